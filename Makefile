@@ -1,0 +1,46 @@
+# One entry point for every set-up: a fresh machine needs only `make demo` or `make test`.
+# Everything is installed into .venv by the project's own files; the stamps make
+# re-runs do nothing when nothing changed.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+# DDS never leaves the loopback on these machines.
+export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+export ROS_DOMAIN_ID ?= 61
+
+STAMP_PY := $(VENV)/.stamp-python
+STAMP_MSGS := $(VENV)/.stamp-msgs
+MSG_SOURCES := $(wildcard msg_defs/msg/*.msg msg_defs/srv/*.srv msg_defs/action/*.action) \
+	msg_defs/CMakeLists.txt msg_defs/package.xml package.xml scripts/build_msgs.sh scripts/fix_wheel_targets.cmake
+
+.PHONY: setup test demo lint bench clean
+
+setup: $(STAMP_MSGS)
+
+$(PY):
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade "pip>=23.2" "setuptools>=68" wheel
+
+$(STAMP_PY): setup.py setup.cfg | $(PY)
+	$(PY) -m pip install --quiet -e '.[ros,dev]'
+	touch $@
+
+$(STAMP_MSGS): $(STAMP_PY) $(MSG_SOURCES)
+	bash scripts/build_msgs.sh $(VENV)
+	touch $@
+
+lint: setup
+	$(VENV)/bin/ruff check rc_verifier test bench scripts launch_scripts
+
+test: setup lint
+	$(PY) -m pytest -q test
+
+demo: setup
+	$(VENV)/bin/rc-verifier demo
+
+bench: setup
+	$(PY) bench/run.py
+
+clean:
+	rm -rf $(VENV) build install log

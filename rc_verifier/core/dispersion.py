@@ -1,0 +1,262 @@
+"""Choosing dispersions and transformations (§3.2 eq. 7–8, §4.2, §4.3).
+
+Sample sets are cell-centred grids in the transformed coordinates: ⌊w/2α⌋ + 1 points per
+axis give dispersion w/2N < α strictly (the paper's endpoint grid needs one more). The work
+model counts segments: eq. (7) for the tree, eq. (8) capped by the tree's own count for the
+grid (cells keyed by depth). Everything is done in logarithms so long horizons overflow
+to +inf instead of to nonsense.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import minimize
+
+from .lipschitz import EntryBounds, transformed_norms
+from .problem import Problem, Transform
+from .rc import RCCoefficients, rc_coefficients
+
+#: largest condition number of a searched T_x (and T_u): rounding errors of the integration
+#: grow with it in the transformed coordinates, and are then multiplied by λ.
+MAX_CONDITION = 1.0e4
+
+#: θ splits the RC budget between the state term (θ) and the input term (1 − θ).
+_THETAS = 1.0 / (1.0 + np.exp(-np.linspace(-14.0, 14.0, 1201)))
+
+
+@dataclass(frozen=True)
+class SamplingPlan:
+    """Dispersions, the sample counts they imply, and the predicted work."""
+
+    mode: str
+    alpha_x: float  # in the units of Theorem 3 (ᾱ_x = ‖T_x⁻¹‖ α_x in transformed coordinates)
+    alpha_u: float
+    cell_side: float  # grid cell side in transformed coordinates (0 for the tree)
+    init_counts: tuple[int, ...]
+    input_counts: tuple[int, ...]
+    predicted_segments: float
+    predicted_nodes: float
+    predicted_cells: float
+    notes: tuple[str, ...] = field(default=())
+
+    @property
+    def n_init(self) -> int:
+        return int(np.prod(self.init_counts, dtype=object)) if self.init_counts else 1
+
+    @property
+    def n_inputs(self) -> int:
+        return int(np.prod(self.input_counts, dtype=object)) if self.input_counts else 1
+
+
+def _counts(widths: np.ndarray, alpha_bar: float) -> list[float]:
+    """Points per axis for dispersion < alpha_bar (floats: may be astronomically large)."""
+    out = []
+    for w in widths:
+        if w == 0:
+            out.append(1.0)
+        elif alpha_bar <= 0:
+            out.append(math.inf)
+        else:
+            out.append(math.floor(w / (2.0 * alpha_bar)) + 1.0)
+    return out
+
+
+def _log_sum_exp(values: np.ndarray, axis: int = 0) -> np.ndarray:
+    peak = np.max(values, axis=axis)
+    safe = np.where(np.isfinite(peak), peak, 0.0)
+    with np.errstate(invalid="ignore", over="ignore"):
+        out = safe + np.log(np.sum(np.exp(values - np.expand_dims(safe, axis)), axis=axis))
+    return np.where(np.isfinite(peak), out, peak)
+
+
+def log_work(
+    problem: Problem, transform: Transform, log_ax_bar: np.ndarray, log_au_bar: np.ndarray, mode: str, smooth: bool = False
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """log of predicted segments, nodes and cells for arrays of transformed dispersions.
+
+    ``smooth`` drops the floors (for the optimiser of the transformation).
+    """
+    w_init = problem.initial_box.widths / transform.tx
+    w_state = problem.state_box.widths / transform.tx
+    w_in = problem.input_box.widths / transform.tu if problem.m else np.zeros(0)
+    with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
+        ax = np.exp(log_ax_bar)
+        au = np.exp(log_au_bar)
+
+        def axis_log_counts(widths: np.ndarray, alpha: np.ndarray, cells: bool) -> np.ndarray:
+            total = np.zeros_like(alpha)
+            for w in widths:
+                if w == 0 and not cells:
+                    continue
+                ratio = w / alpha if cells else w / (2.0 * alpha)
+                count = ratio + (2.0 if cells else 1.0) if smooth else np.floor(ratio) + (2.0 if cells else 1.0)
+                total = total + np.log(count)
+            return total
+
+        log_sx = axis_log_counts(w_init, ax, cells=False)
+        log_su = axis_log_counts(w_in, au, cells=False)
+        log_c = axis_log_counts(w_state, ax, cells=True)
+        k_seg = np.arange(problem.horizon, dtype=np.float64)[:, None]
+        k_node = np.arange(problem.horizon + 1, dtype=np.float64)[:, None]
+        per_depth_nodes = log_sx[None, :] + k_node * log_su[None, :]
+        if mode == "grid":
+            per_depth_nodes = np.minimum(per_depth_nodes, log_c[None, :])
+        nodes = _log_sum_exp(per_depth_nodes)
+        expanded = per_depth_nodes[: len(k_seg)]
+        segments = _log_sum_exp(expanded) + log_su
+    return segments, nodes, log_c
+
+
+def make_plan(problem: Problem, transform: Transform, alpha_x: float, alpha_u: float, mode: str) -> SamplingPlan:
+    """Sample counts and achieved dispersions for requested ones (achieved ≤ requested)."""
+    ax_bar = alpha_x * transform.tx_inv_norm
+    au_bar = alpha_u * transform.tu_inv_norm
+    w_init = problem.initial_box.widths / transform.tx
+    w_in = problem.input_box.widths / transform.tu if problem.m else np.zeros(0)
+    init_counts = _counts(w_init, ax_bar)
+    input_counts = _counts(w_in, au_bar)
+    notes: list[str] = []
+    if mode == "grid":
+        achieved_x = alpha_x
+    else:
+        spans = [w / (2 * c) for w, c in zip(w_init, init_counts) if w > 0 and math.isfinite(c)]
+        achieved_x = (max(spans) / transform.tx_inv_norm) if spans else 0.0
+        if not spans and np.all(w_init == 0):
+            notes.append("X_init is a point: no state sampling, α_x = 0")
+    spans_u = [w / (2 * c) for w, c in zip(w_in, input_counts) if w > 0 and math.isfinite(c)]
+    achieved_u = (max(spans_u) / transform.tu_inv_norm) if spans_u else 0.0
+    if problem.m and not spans_u:
+        notes.append("U is a point: one input sample, α_u = 0")
+    lax = np.array([math.log(ax_bar) if ax_bar > 0 else -math.inf])
+    lau = np.array([math.log(au_bar) if au_bar > 0 else -math.inf])
+    segs, nodes, cells = log_work(problem, transform, lax, lau, mode)
+    to_float = lambda v: float(math.exp(v)) if v < 709 else math.inf  # noqa: E731
+    return SamplingPlan(
+        mode=mode,
+        alpha_x=achieved_x,
+        alpha_u=achieved_u,
+        cell_side=ax_bar if mode == "grid" else 0.0,
+        init_counts=tuple(int(c) if math.isfinite(c) else -1 for c in init_counts),
+        input_counts=tuple(int(c) if math.isfinite(c) else -1 for c in input_counts),
+        predicted_segments=to_float(float(segs[0])),
+        predicted_nodes=to_float(float(nodes[0])),
+        predicted_cells=to_float(float(cells[0])) if mode == "grid" else 0.0,
+        notes=tuple(notes),
+    )
+
+
+def _split(problem: Problem, rc: RCCoefficients, target: float, mode: str) -> tuple[np.ndarray, np.ndarray]:
+    """Candidate (log ᾱ_x / ‖T⁻¹‖-free) pairs on the line λ α_x + γ α_u = target."""
+    degenerate_init = bool(np.all(problem.initial_box.widths == 0))
+    no_inputs = problem.m == 0 or rc.gamma == 0 or bool(np.all(problem.input_box.widths == 0))
+    log_t = math.log(target) if target > 0 else -math.inf
+    if no_inputs and degenerate_init and mode == "tree":
+        return np.array([-math.inf]), np.array([-math.inf])
+    if no_inputs:
+        return np.array([log_t - rc.log_lam]), np.array([-math.inf])
+    if degenerate_init and mode == "tree":
+        return np.array([-math.inf]), np.array([log_t - rc.log_gamma])
+    return log_t + np.log(_THETAS) - rc.log_lam, log_t + np.log1p(-_THETAS) - rc.log_gamma
+
+
+def best_log_work(
+    problem: Problem, transform: Transform, rc: RCCoefficients, target: float, mode: str, smooth: bool = False
+) -> tuple[float, float, float]:
+    """(log segments, α_x, α_u) of the cheapest admissible split for one transformation."""
+    lax, lau = _split(problem, rc, target, mode)
+    lax_bar = lax + math.log(transform.tx_inv_norm)
+    lau_bar = lau + math.log(transform.tu_inv_norm)
+    segs, _, _ = log_work(problem, transform, lax_bar, lau_bar, mode, smooth=smooth)
+    i = int(np.argmin(segs))
+    with np.errstate(under="ignore"):
+        return float(segs[i]), float(np.exp(lax[i])), float(np.exp(lau[i]))
+
+
+def choose_plan(problem: Problem, transform: Transform, rc: RCCoefficients, mode: str, reserve: float) -> SamplingPlan:
+    """Dispersions on λα_x + γα_u = (1 − reserve)σ that minimise the predicted segments."""
+    target = rc.sigma * (1.0 - reserve)
+    _, ax, au = best_log_work(problem, transform, rc, target, mode)
+    return make_plan(problem, transform, ax, au, mode)
+
+
+def search_transform(
+    problem: Problem, bounds: EntryBounds, eps: float, l_b: float, mode: str, reserve: float, seed: int = 0
+) -> Transform:
+    """The diagonal transformation (Theorem 3) with the cheapest admissible dispersions.
+
+    T_c is fixed to 1: a uniform scaling changes nothing (Corollary 1), and L_x̄ δt̄ does
+    not depend on T_c, which only enters through max(T_c, ‖T_x‖).
+    """
+    n, m = problem.n, problem.m
+    target = eps / l_b * (1.0 - reserve)
+    half_range = 0.5 * math.log(MAX_CONDITION)
+
+    def transform_of(z: np.ndarray) -> Transform:
+        # every diagonal entry within [1/√C, √C]: cond(T) ≤ C keeps the transformed numerics sane
+        z = half_range * np.tanh(z / half_range)
+        return Transform(np.exp(z[:n]), np.exp(z[n:]), 1.0)
+
+    def objective(z: np.ndarray, smooth: bool = True) -> float:
+        t = transform_of(z)
+        lx, lu, _ = transformed_norms(bounds.jx, bounds.ju, t)
+        rc = rc_coefficients(lx, lu, problem.dt, problem.horizon, t, eps, l_b, problem.m > 0)
+        value, _, _ = best_log_work(problem, t, rc, target, mode, smooth=smooth)
+        return value if math.isfinite(value) else 1e6 + float(rc.log_lam)
+
+    rng = np.random.default_rng(seed)
+    starts = [np.zeros(n + m)]
+    starts.append(np.concatenate([np.zeros(n), np.full(m, 2.0)]))
+    # heuristic start: scale each state by the spread of its row, a Jacobi-like balancing
+    row = bounds.jx.sum(axis=1) + 1e-9
+    starts.append(np.concatenate([-0.5 * np.log(row / row.max()), np.zeros(m)]))
+    starts += [rng.normal(0.0, 2.0, n + m) for _ in range(4)]
+    best_z, best_val = starts[0], objective(starts[0], smooth=False)
+    for z0 in starts:
+        res = minimize(objective, z0, method="Nelder-Mead", options={"maxiter": 300 * (n + m), "xatol": 1e-3, "fatol": 1e-4})
+        val = objective(res.x, smooth=False)
+        if val < best_val - 1e-9:
+            best_z, best_val = res.x, val
+    t = transform_of(best_z)
+    # normalise: round to 4 significant digits so reports are readable (any T is sound)
+    tx = np.array([float(f"{v:.4g}") for v in t.tx / t.tx.max()])
+    tu = np.array([float(f"{v:.4g}") for v in t.tu / t.tx.max()]) if m else t.tu
+    return Transform(tx, tu, 1.0)
+
+
+def min_eps_for_budget(
+    problem: Problem, transform: Transform, l_x: float, l_u: float, l_b: float, budget: float, mode: str, reserve: float
+) -> float:
+    """The smallest ε whose cheapest admissible dispersions fit ``budget`` segments (§4.2)."""
+    if budget < 1:
+        return math.inf
+
+    def fits(eps: float) -> bool:
+        rc = rc_coefficients(l_x, l_u, problem.dt, problem.horizon, transform, eps, l_b, problem.m > 0)
+        value, _, _ = best_log_work(problem, transform, rc, rc.sigma * (1.0 - reserve), mode)
+        return value <= math.log(budget)
+
+    lo, hi = -30.0, 30.0
+    if not fits(math.exp(hi)):
+        return math.inf
+    if fits(math.exp(lo)):
+        return math.exp(lo)
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        if fits(math.exp(mid)):
+            hi = mid
+        else:
+            lo = mid
+    return round_up(math.exp(hi))
+
+
+def round_up(value: float, digits: int = 3) -> float:
+    """Round up to ``digits`` significant digits: a reported ε must never be too small."""
+    if not math.isfinite(value) or value <= 0:
+        return value
+    exponent = math.floor(math.log10(value)) - digits + 1
+    scale = 10.0**exponent
+    rounded = math.ceil(value / scale) * scale
+    return rounded if rounded >= value else rounded + scale

@@ -1,0 +1,108 @@
+"""Reference re-simulation of a chain: a witness is only called genuine if this confirms it.
+
+scipy's DOP853 at tight tolerance integrates the chain's own initial state and input
+sequence (no grid jumps) and the spec is evaluated on a dense sampling of the result.
+For ``eventually`` atoms the sampled max may miss the true max between samples, so their
+value is raised by the time-sampling bound before the sign is judged; ``always`` atoms
+are sampled minima, which can only be above the true minimum, so g < 0 stays sound.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from .dynamics import BatchRHS
+from .result import Witness
+from .spec import PredicateFn, Spec
+
+RTOL = 1e-11
+ATOL = 1e-12
+SAMPLES_PER_SEGMENT = 400
+#: integration error allowance of the reference itself, added against a genuine verdict
+TOLERANCE = 1e-7
+
+
+def simulate(
+    f: BatchRHS,
+    x0: np.ndarray,
+    inputs: Sequence[np.ndarray],
+    dt: float,
+    n_inputs: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(times, states (T, n), inputs (T, m)) of the continuous trajectory, segment by segment."""
+    times, states, applied = [np.array([0.0])], [np.asarray(x0, dtype=float)[None, :]], []
+    x = np.asarray(x0, dtype=float)
+    first_u = np.asarray(inputs[0], dtype=float) if len(inputs) else np.zeros(n_inputs)
+    applied.append(first_u[None, :])
+    for k, u in enumerate(inputs):
+        u = np.asarray(u, dtype=float)
+
+        def rhs(_t: float, y: np.ndarray, u: np.ndarray = u) -> np.ndarray:
+            return f(y[:, None], u[:, None])[:, 0]
+
+        t_eval = k * dt + np.linspace(0.0, dt, SAMPLES_PER_SEGMENT + 1)[1:]
+        sol = solve_ivp(rhs, (k * dt, (k + 1) * dt), x, method="DOP853", rtol=RTOL, atol=ATOL, t_eval=t_eval)
+        if not sol.success:
+            raise FloatingPointError(f"reference integration failed on segment {k}: {sol.message}")
+        times.append(sol.t)
+        states.append(sol.y.T)
+        applied.append(np.repeat(u[None, :], sol.t.size, axis=0))
+        x = sol.y[:, -1]
+    return np.concatenate(times), np.concatenate(states), np.concatenate(applied)
+
+
+def evaluate(
+    spec: Spec, predicates: list[PredicateFn], times: np.ndarray, states: np.ndarray, time_rates: Sequence[float]
+) -> tuple[float, float]:
+    """(g sampled, g upper bound) of one dense trajectory."""
+    spacing = float(np.max(np.diff(times))) if times.size > 1 else 0.0
+    sampled, upper = [], []
+    x = states.T
+    for k, atom in enumerate(spec.atoms):
+        values = predicates[k](x, times)  # type: ignore[arg-type]  # time broadcasts per column
+        if atom.kind == "always":
+            v = float(values.min())
+            sampled.append(v)
+            upper.append(v)
+        elif atom.kind == "eventually":
+            v = float(values.max())
+            sampled.append(v)
+            upper.append(v + time_rates[k] * spacing / 2)
+        else:
+            v = float(values[-1])
+            sampled.append(v)
+            upper.append(v)
+    g = float(spec.combine(np.array(sampled)[:, None])[0])
+    g_up = float(spec.combine(np.array(upper)[:, None])[0])
+    return g, g_up
+
+
+def witness(
+    spec: Spec,
+    predicates: list[PredicateFn],
+    f: BatchRHS,
+    state_names: Sequence[str],
+    input_names: Sequence[str],
+    x0: np.ndarray,
+    inputs: Sequence[np.ndarray],
+    dt: float,
+    time_rates: Sequence[float],
+) -> Witness:
+    """Re-simulate and judge a chain: genuine iff the upper bound of g is below -TOLERANCE."""
+    times, states, applied = simulate(f, x0, inputs, dt, len(input_names))
+    g, g_up = evaluate(spec, predicates, times, states, time_rates)
+    seq = np.array([np.asarray(u, dtype=float) for u in inputs]).reshape(len(inputs), len(input_names))
+    return Witness(
+        state_names=list(state_names),
+        input_names=list(input_names),
+        times=times,
+        states=states,
+        inputs=applied,
+        g=g,
+        genuine=bool(g_up + TOLERANCE < 0),
+        initial_state=np.asarray(x0, dtype=float),
+        input_sequence=seq,
+    )

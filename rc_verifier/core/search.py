@@ -1,0 +1,398 @@
+"""The searches of §3: the tree (§3.1) and the state-discretised graph (§3.2).
+
+Both expand whole frontiers as arrays: every (node, input) pair of a chunk is one column
+of an (n, N) batch integrated at once. Chains carry running values of the spec's atoms
+(min so far for ``always``, max so far for ``eventually``); from them each chain has an
+interval [g_lo, g_hi] of its final g, which decides early: g_hi < 0 is a falsifier
+candidate (re-simulated with a reference integrator), g_lo ≥ ε can never become a relaxed
+falsifier and is pruned.
+
+Merge rule of the grid (§3.2): cells of side s̄ in the transformed coordinates, keyed by
+depth (time matters for every spec with a deadline or a moving target). Nodes that land in
+the same cell at the same depth merge into one representative: the member with the lowest
+g_hi, carrying the componentwise minimum of the members' running values. Every spec is
+monotone (min/max trees) in its atoms, so the merged chain's g is ≤ that of every member:
+a merge never hides a chain whose robustness is lower than what the kept node carries.
+The jump from a member to the representative is < s̄, which is what λ α_x pays for.
+
+Search order: the tree is explored depth-first by chunks, children sorted so that the
+least robust chunk is expanded first (counterexamples come sooner); memory is bounded by
+K · chunk · |S_u| columns. The grid goes level by level (every node of a depth must be
+known before merging), chunked within a level.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .dynamics import BatchRHS
+from .errors import Cancelled
+from .integrate import integrate_segments
+from .spec import PredicateFn, Spec
+
+ProgressHook = Callable[[float, int], None]
+CancelHook = Callable[[], bool]
+
+
+@dataclass(frozen=True)
+class Chain:
+    """A chain of the search: its initial sample and the input sample of each segment."""
+
+    root: int
+    inputs: tuple[int, ...]
+
+
+@dataclass
+class GenuineCheck:
+    """What the reference re-simulation of a chain found."""
+
+    genuine: bool
+    g: float
+    payload: object = None
+
+
+ReferenceHook = Callable[[Chain], GenuineCheck]
+
+
+@dataclass
+class SearchSetup:
+    """Everything one search needs, already validated and planned."""
+
+    spec: Spec
+    predicates: list[PredicateFn]
+    f: BatchRHS
+    init_points: np.ndarray  # (n, S)
+    input_points: np.ndarray  # (m, M)
+    dt: float
+    horizon: int
+    steps: int
+    growth: float
+    inv_tx: np.ndarray  # diagonal of T_x⁻¹
+    threshold: float  # relaxed falsifier: ĝ < threshold (ε)
+    mode: str
+    cell_side: float = 0.0
+    cell_origin: np.ndarray | None = None  # transformed lower corner of X
+    stop_at_first: bool = True
+    chunk_nodes: int = 4096
+    max_columns: int = 262144
+    max_reference_checks: int = 8
+    reference: ReferenceHook | None = None
+    cancel: CancelHook | None = None
+    progress: ProgressHook | None = None
+    predicted_segments: float = 0.0
+
+
+@dataclass
+class SearchOutcome:
+    """Counts, the least robust chain, and any genuine falsifier."""
+
+    segments: int = 0
+    substeps: int = 0
+    nodes: int = 0
+    cells: int = 0
+    pruned: int = 0
+    relaxed: int = 0
+    min_g: float = math.inf
+    min_chain: Chain | None = None
+    falsifier: GenuineCheck | None = None
+    falsifier_chain: Chain | None = None
+    checked: int = 0
+    spurious: int = 0  # candidates whose reference re-simulation was not a falsifier
+    lowest_relaxed: Chain | None = None
+    lowest_relaxed_g: float = math.inf
+    err_end: float = 0.0
+    err_max: float = 0.0
+    hull_lo: np.ndarray | None = None
+    hull_hi: np.ndarray | None = None
+    stopped_early: bool = False
+    notes: list[str] = field(default_factory=list)
+
+    def absorb_hull(self, lo: np.ndarray, hi: np.ndarray) -> None:
+        if self.hull_lo is None or self.hull_hi is None:
+            self.hull_lo, self.hull_hi = lo.copy(), hi.copy()
+        else:
+            np.minimum(self.hull_lo, lo, out=self.hull_lo)
+            np.maximum(self.hull_hi, hi, out=self.hull_hi)
+
+
+class _Stop(Exception):
+    """A genuine falsifier was found and the run was asked to stop at the first."""
+
+
+class Search:
+    """Runs one search; create, call :meth:`run`, read the outcome."""
+
+    def __init__(self, setup: SearchSetup) -> None:
+        self.s = setup
+        self.out = SearchOutcome()
+        self.n = setup.init_points.shape[0]
+        self.m_count = max(1, setup.input_points.shape[1])
+
+    # ------------------------------------------------------------------ shared pieces
+
+    def _initial(self) -> tuple[np.ndarray, np.ndarray]:
+        s = self.s
+        x = np.array(s.init_points, dtype=np.float64)
+        run = s.spec.initial_running(x.shape[1])
+        self._sample(run, x, 0.0, final=s.horizon == 0)
+        self.out.absorb_hull(x.min(axis=1), x.max(axis=1))
+        self.out.nodes += x.shape[1]
+        return x, run
+
+    def _sample(self, run: np.ndarray, x: np.ndarray, time: float, final: bool) -> None:
+        for k, atom in enumerate(self.s.spec.atoms):
+            if atom.kind == "always":
+                np.minimum(run[k], self.s.predicates[k](x, time), out=run[k])
+            elif atom.kind == "eventually":
+                np.maximum(run[k], self.s.predicates[k](x, time), out=run[k])
+            elif final:
+                run[k] = self.s.predicates[k](x, time)
+
+    def _expand(self, x: np.ndarray, run: np.ndarray, depth: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Children of every node under every input: states, running values, input index."""
+        s = self.s
+        count = x.shape[1] * self.m_count
+        xs = np.repeat(x, self.m_count, axis=1)
+        runs = np.repeat(run, self.m_count, axis=1)
+        u_idx = np.tile(np.arange(self.m_count), x.shape[1])
+        us = s.input_points[:, u_idx] if s.input_points.shape[1] else np.zeros((0, count))
+        t0 = depth * s.dt
+        final = depth + 1 == s.horizon
+        out_x = np.empty_like(xs)
+        for start in range(0, count, s.max_columns):
+            stop = min(count, start + s.max_columns)
+            block_run = runs[:, start:stop]
+            block_x = xs[:, start:stop]
+            last = s.steps
+
+            def hook(state: np.ndarray, offset: float, block_run: np.ndarray = block_run) -> None:
+                self._hook_calls += 1
+                self._sample(block_run, state, t0 + offset, final=final and self._hook_calls == last)
+
+            self._hook_calls = 0
+            res = integrate_segments(s.f, block_x, us[:, start:stop], s.dt, s.steps, s.growth, s.inv_tx, hook)
+            runs[:, start:stop] = block_run
+            out_x[:, start:stop] = res.x_end
+            self.out.err_end = max(self.out.err_end, float(res.err_end.max(initial=0.0)))
+            self.out.err_max = max(self.out.err_max, float(res.err_max.max(initial=0.0)))
+            self.out.absorb_hull(res.lo, res.hi)
+            self.out.segments += stop - start
+            self.out.substeps += (stop - start) * s.steps
+            if s.cancel is not None and s.cancel():
+                raise Cancelled("cancelled")
+        if s.progress is not None and s.predicted_segments > 0:
+            s.progress(min(1.0, self.out.segments / s.predicted_segments), self.out.segments)
+        return out_x, runs, u_idx
+
+    def _classify(
+        self, run: np.ndarray, final: bool, chain_of: Callable[[int], Chain]
+    ) -> np.ndarray:
+        """Decide what can be decided; return the mask of chains to keep expanding."""
+        s, out = self.s, self.out
+        g_lo, g_hi = s.spec.bounds(run, final)
+        with np.errstate(invalid="ignore"):
+            done_value = np.where(final, g_hi, np.where(g_lo >= s.threshold, g_lo, np.inf))
+        if done_value.size:
+            i = int(np.argmin(done_value))
+            if done_value[i] < out.min_g:
+                out.min_g = float(done_value[i])
+                out.min_chain = chain_of(i)
+        relaxed = g_hi < s.threshold
+        if final:
+            out.relaxed += int(np.count_nonzero(relaxed))
+        if np.any(relaxed):
+            i = int(np.argmin(np.where(relaxed, g_hi, np.inf)))
+            if g_hi[i] < out.lowest_relaxed_g:
+                out.lowest_relaxed_g = float(g_hi[i])
+                out.lowest_relaxed = chain_of(i)
+        candidates = np.flatnonzero(g_hi < 0)
+        if candidates.size and out.falsifier is None and s.reference is not None:
+            order = candidates[np.argsort(g_hi[candidates])]
+            for i in order[: max(0, s.max_reference_checks - out.checked)]:
+                chain = chain_of(int(i))
+                check = s.reference(chain)
+                out.checked += 1
+                if check.genuine:
+                    out.falsifier, out.falsifier_chain = check, chain
+                    if s.stop_at_first:
+                        out.stopped_early = True
+                        raise _Stop
+                    break
+                out.spurious += 1
+        keep = ~(g_lo >= s.threshold)
+        if not final:
+            out.pruned += int(np.count_nonzero(~keep))
+        return keep & (not final)
+
+    # ------------------------------------------------------------------ tree (§3.1)
+
+    def _run_tree(self) -> None:
+        s = self.s
+        x, run = self._initial()
+        codes = np.arange(x.shape[1], dtype=np.int64)
+        if s.horizon == 0:
+            self._classify(run, True, lambda i: Chain(int(codes[i]), ()))
+            return
+        keep = self._classify(run, False, lambda i: Chain(int(codes[i]), ()))
+        stack: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []
+        self._push(stack, 0, x[:, keep], run[:, keep], codes[keep])
+        m = self.m_count
+        while stack:
+            depth, x, run, codes = stack.pop()
+            cx, crun, u_idx = self._expand(x, run, depth)
+            ccodes = np.repeat(codes, m) * m + u_idx
+            self.out.nodes += cx.shape[1]
+            final = depth + 1 == s.horizon
+            keep = self._classify(crun, final, lambda i, d=depth + 1, c=ccodes: self._decode(int(c[i]), d))
+            if not final and np.any(keep):
+                self._push(stack, depth + 1, cx[:, keep], crun[:, keep], ccodes[keep])
+
+    def _push(self, stack: list, depth: int, x: np.ndarray, run: np.ndarray, codes: np.ndarray) -> None:
+        """Push in chunks, the least robust chunk last (popped first)."""
+        if x.shape[1] == 0:
+            return
+        _, g_hi = self.s.spec.bounds(run, False)
+        order = np.argsort(-np.nan_to_num(g_hi, nan=np.inf, posinf=1e300, neginf=-1e300), kind="stable")
+        chunk = self.s.chunk_nodes
+        for start in range(0, order.size, chunk):
+            idx = order[start : start + chunk]
+            stack.append((depth, x[:, idx], run[:, idx], codes[idx]))
+
+    def _decode(self, code: int, depth: int) -> Chain:
+        m = self.m_count
+        inputs = []
+        for _ in range(depth):
+            code, u = divmod(code, m)
+            inputs.append(u)
+        return Chain(code, tuple(reversed(inputs)))
+
+    # ------------------------------------------------------------------ grid (§3.2)
+
+    def _cells(self, x: np.ndarray) -> np.ndarray:
+        s = self.s
+        assert s.cell_origin is not None
+        scaled = (x * s.inv_tx[:, None] - s.cell_origin[:, None]) / s.cell_side
+        return np.floor(scaled).astype(np.int64)
+
+    def _run_grid(self) -> None:
+        s = self.s
+        x, run = self._initial()
+        # levels[d] = (parent index into level d-1, input index) for d >= 1; level 0 = roots
+        levels: list[tuple[np.ndarray, np.ndarray]] = [(np.arange(x.shape[1]), np.zeros(x.shape[1], dtype=np.int64))]
+
+        def chain_at(depth: int, parent: np.ndarray, inp: np.ndarray) -> Callable[[int], Chain]:
+            def make(i: int) -> Chain:
+                inputs = [int(inp[i])] if depth > 0 else []
+                j = int(parent[i]) if depth > 0 else i
+                for d in range(depth - 1, 0, -1):
+                    p, u = levels[d]
+                    inputs.append(int(u[j]))
+                    j = int(p[j])
+                return Chain(j, tuple(reversed(inputs)))
+
+            return make
+
+        keep = self._classify(run, s.horizon == 0, chain_at(0, np.zeros(0), np.zeros(0)))
+        alive = np.flatnonzero(keep)
+        x, run = x[:, alive], run[:, alive]
+        index = alive  # position of each frontier node in its level's arrays
+        for depth in range(s.horizon):
+            final = depth + 1 == s.horizon
+            merger = _LevelMerger(s.spec, 4 * s.max_columns)
+            for start in range(0, x.shape[1], s.chunk_nodes):
+                stop = min(x.shape[1], start + s.chunk_nodes)
+                cx, crun, u_idx = self._expand(x[:, start:stop], run[:, start:stop], depth)
+                parent = np.repeat(index[start:stop], self.m_count)
+                self.out.nodes += cx.shape[1]
+                keep = self._classify(crun, final, chain_at(depth + 1, parent, u_idx))
+                if final or not np.any(keep):
+                    continue
+                kx = cx[:, keep]
+                merger.add(kx, crun[:, keep], parent[keep], u_idx[keep], self._cells(kx))
+            level = merger.result()
+            if final or level is None:
+                break
+            lx, lrun, lpar, lu = level
+            levels.append((lpar, lu))
+            self.out.cells += lx.shape[1]
+            x, run = lx, lrun
+            index = np.arange(x.shape[1])
+
+    # ------------------------------------------------------------------ entry point
+
+    def run(self) -> SearchOutcome:
+        try:
+            if self.s.mode == "tree":
+                self._run_tree()
+            else:
+                self._run_grid()
+        except _Stop:
+            pass
+        return self.out
+
+
+class _LevelMerger:
+    """Merges one depth's survivors into occupied cells, in batches to bound memory and sorting."""
+
+    def __init__(self, spec: Spec, batch: int) -> None:
+        self.spec = spec
+        self.batch = batch
+        self.parts: list[tuple[np.ndarray, ...]] = []
+        self.pending = 0
+        self.merged_size = 0
+
+    def add(self, x: np.ndarray, run: np.ndarray, parent: np.ndarray, inp: np.ndarray, keys: np.ndarray) -> None:
+        self.parts.append((x, run, parent, inp, keys))
+        self.pending += x.shape[1]
+        if self.pending > max(self.batch, 2 * self.merged_size):
+            self._collapse()
+
+    def _collapse(self) -> None:
+        if len(self.parts) == 1 and self.pending == 0:
+            return
+        x, run, parent, inp, keys = (np.concatenate(p, axis=-1) for p in zip(*self.parts))
+        rep, merged = _merge(keys, run, self.spec)
+        self.parts = [(x[:, rep], merged, parent[rep], inp[rep], keys[:, rep])]
+        self.merged_size = rep.size
+        self.pending = 0
+
+    def result(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+        if not self.parts:
+            return None
+        self._collapse()
+        x, run, parent, inp, _ = self.parts[0]
+        return x, run, parent, inp
+
+
+def _merge(keys: np.ndarray, run: np.ndarray, spec: Spec) -> tuple[np.ndarray, np.ndarray]:
+    """Group columns by cell key; representative = lowest g_hi, running = componentwise min."""
+    _, score = spec.bounds(run, False)
+    score = np.nan_to_num(score, nan=np.inf)
+    flat = _flatten_keys(keys)
+    order = np.lexsort((score, flat))
+    sorted_keys = flat[order]
+    starts = np.flatnonzero(np.concatenate([[True], sorted_keys[1:] != sorted_keys[:-1]]))
+    rep = order[starts]
+    merged = np.minimum.reduceat(run[:, order], starts, axis=1) if run.shape[0] else run[:, rep]
+    # NaN (final atoms before the end) stays NaN: every member is NaN there
+    return rep, merged
+
+
+def _flatten_keys(keys: np.ndarray) -> np.ndarray:
+    """Exact single int64 per cell (mixed radix over the batch's own range), never a hash."""
+    lo = keys.min(axis=1)
+    span = keys.max(axis=1) - lo + 1
+    total = 1
+    for v in span.tolist():
+        total *= int(v)
+    if total < 2**62:
+        strides = np.ones(keys.shape[0], dtype=np.int64)
+        for i in range(keys.shape[0] - 2, -1, -1):
+            strides[i] = strides[i + 1] * span[i + 1]
+        return ((keys - lo[:, None]) * strides[:, None]).sum(axis=0)
+    _, inverse = np.unique(keys, axis=1, return_inverse=True)
+    return inverse.reshape(-1).astype(np.int64)

@@ -1,0 +1,477 @@
+"""verify(problem, eps) → VerificationResult: the ε-relaxed problem of §4, decided soundly.
+
+Steps: bound the dynamics (Lipschitz constants), pick a transformation (Theorem 3) and
+dispersions (§4.2), spend a reserved part of ε on the numerics (integration error and
+checking the spec at sampled instants), search (§3), then re-check the constants over
+the box the trajectories actually reached and decide:
+
+* ``verified``     no chain has ĝ < ε and λα_x + γα_u + margin/L_b < σ (Theorems 1–3);
+* ``falsified``    a chain whose reference re-simulation has g < 0 (a genuine witness);
+* ``inconclusive`` only relaxed falsifiers (ĝ < ε), or the RC inequality does not hold;
+* ``over_budget``  the dispersions ε demands exceed the work budget.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import reference
+from .dispersion import SamplingPlan, choose_plan, make_plan, min_eps_for_budget, round_up, search_transform
+from .dynamics import SymbolicDynamics
+from .errors import InputError
+from .interval import IntervalFunction
+from .lipschitz import GrowthBound, IntervalLipschitzBound, LipschitzConstants, UserLipschitzBound
+from .problem import MODES, Box, Problem, Transform
+from .rc import RCCoefficients, rc_coefficients
+from .result import Margin, Verdict, VerificationResult, Witness
+from .sampling import grid
+from .search import Chain, GenuineCheck, Search, SearchOutcome, SearchSetup
+from .spec import TIME, PredicateFn
+
+DEFAULT_BUDGET = 2.0e7
+DEFAULT_RESERVE = 0.1
+MAX_STEPS = 8192
+
+_SHARED_BOUND = IntervalLipschitzBound()
+
+
+@dataclass
+class Prepared:
+    """A problem ready to search: constants, transformation, RC coefficients, predicates."""
+
+    problem: Problem
+    eps: float
+    mode: str
+    l_b: float
+    transform: Transform
+    transform_source: str
+    constants: LipschitzConstants
+    rc: RCCoefficients
+    predicates: list[PredicateFn]
+    atom_rates: list[float]  # sup |d/dt h(x(t), t)| per atom (0 for final atoms)
+    bound: GrowthBound
+
+
+def _check_eps(eps: float | None, problem: Problem) -> float:
+    if eps is None:
+        eps = problem.default_eps
+    if eps is None:
+        raise InputError(f"problem {problem.name!r} has no default ε: give --eps")
+    try:
+        eps = float(eps)
+    except (TypeError, ValueError):
+        raise InputError(f"ε must be a number, got {eps!r}") from None
+    if not math.isfinite(eps) or eps <= 0:
+        raise InputError(f"ε must be a finite number > 0, got {eps}")
+    return eps
+
+
+def _spec_constants(problem: Problem, box: Box, rates: np.ndarray) -> tuple[list[PredicateFn], list[float]]:
+    """Derive missing predicate Lipschitz constants (interval arithmetic) and each atom's rate."""
+    states = problem.dynamics.states if isinstance(problem.dynamics, SymbolicDynamics) else None
+    if states is None:
+        import sympy
+
+        states = tuple(sympy.Symbol(n, real=True) for n in problem.state_names)
+    lo = np.concatenate([box.lower, [0.0]])
+    hi = np.concatenate([box.upper, [problem.duration]])
+    predicates, atom_rates = [], []
+    for atom in problem.spec.atoms:
+        pred = atom.predicate
+        if pred.lipschitz is None or pred.time_rate is None:
+            grads = [pred.expr.diff(s) for s in states]
+            fn = IntervalFunction([*grads, pred.expr.diff(TIME)], (*states, TIME))
+            glo, ghi = fn(lo[:, None], hi[:, None])
+            mags = np.maximum(np.abs(glo[:, 0]), np.abs(ghi[:, 0]))
+            if pred.lipschitz is None:
+                pred.lipschitz = float(np.sum(mags[:-1]))  # ℓ1 norm of the gradient: dual of ‖·‖∞
+            if pred.time_rate is None:
+                if pred.center_rates:
+                    cfn = IntervalFunction(list(pred.center_rates), (TIME,))
+                    clo, chi = cfn(np.array([[0.0]]), np.array([[problem.duration]]))
+                    pred.time_rate = pred.rate_scale * float(np.max(np.maximum(np.abs(clo), np.abs(chi))))
+                else:
+                    pred.time_rate = float(mags[-1])
+            if not (math.isfinite(pred.lipschitz) and math.isfinite(pred.time_rate)):
+                raise InputError(f"spec {pred.label}: its Lipschitz constant is unbounded over the state box")
+        predicates.append(pred.compile(states))
+        coords = pred.coords(states)
+        if atom.kind == "final":
+            atom_rates.append(0.0)
+        else:
+            state_rate = float(np.max(rates[coords])) if coords else 0.0
+            atom_rates.append(float(pred.lipschitz) * state_rate + float(pred.time_rate))
+    return predicates, atom_rates
+
+
+def prepare(
+    problem: Problem,
+    eps: float | None = None,
+    mode: str | None = None,
+    transform: Transform | str | None = "auto",
+    bound: GrowthBound | None = None,
+    reserve: float = DEFAULT_RESERVE,
+) -> Prepared:
+    """Constants, transformation and RC coefficients for one run (no search yet)."""
+    eps = _check_eps(eps, problem)
+    mode = mode or problem.default_mode
+    if mode not in MODES:
+        raise InputError(f"mode must be one of {MODES}, got {mode!r}")
+    symbolic = isinstance(problem.dynamics, SymbolicDynamics)
+    if bound is None:
+        bound = _SHARED_BOUND if symbolic else UserLipschitzBound()
+    identity = Transform.identity(problem.n, problem.m)
+    base = bound.constants(problem, identity, problem.state_box)
+    predicates, atom_rates = _spec_constants(problem, problem.state_box, base.rate)
+    l_b = problem.spec.lipschitz
+    if isinstance(transform, Transform):
+        transform.check(problem.n, problem.m)
+        chosen, source = transform, "given"
+    elif transform in (None, "identity"):
+        chosen, source = identity, "identity (Theorem 2)"
+    elif problem.transform is not None:
+        chosen, source = problem.transform, "from the problem definition"
+    elif symbolic and isinstance(bound, IntervalLipschitzBound):
+        eb = bound.entry_bounds(problem, problem.state_box)
+        chosen = search_transform(problem, eb, eps, l_b, mode, reserve)
+        source = "searched over diagonal T_x, T_u (Theorem 3) for the fewest predicted segments"
+        if _cost(problem, identity, bound, eps, l_b, mode, reserve) <= _cost(problem, chosen, bound, eps, l_b, mode, reserve):
+            chosen, source = identity, "identity (Theorem 2): no diagonal transformation predicted fewer segments"
+    else:
+        chosen, source = identity, "identity (user-given constants hold only without a transformation)"
+    constants = bound.constants(problem, chosen, problem.state_box)
+    rc = rc_coefficients(constants.l_x, constants.l_u, problem.dt, problem.horizon, chosen, eps, l_b, problem.m > 0)
+    return Prepared(problem, eps, mode, l_b, chosen, source, constants, rc, predicates, atom_rates, bound)
+
+
+def _cost(problem: Problem, t: Transform, bound: GrowthBound, eps: float, l_b: float, mode: str, reserve: float) -> float:
+    c = bound.constants(problem, t, problem.state_box)
+    rc = rc_coefficients(c.l_x, c.l_u, problem.dt, problem.horizon, t, eps, l_b, problem.m > 0)
+    return choose_plan(problem, t, rc, mode, reserve).predicted_segments
+
+
+def plan_for(prep: Prepared, alpha_x: float | None, alpha_u: float | None, reserve: float) -> SamplingPlan:
+    """User-given dispersions, or the cheapest admissible ones."""
+    problem = prep.problem
+    if alpha_x is None and alpha_u is None:
+        return choose_plan(problem, prep.transform, prep.rc, prep.mode, reserve)
+    auto = choose_plan(problem, prep.transform, prep.rc, prep.mode, reserve)
+    ax = auto.alpha_x if alpha_x is None else float(alpha_x)
+    au = auto.alpha_u if alpha_u is None else float(alpha_u)
+    for label, value in (("--alpha-x", ax), ("--alpha-u", au)):
+        if not math.isfinite(value) or value < 0:
+            raise InputError(f"{label} must be a finite number >= 0, got {value}")
+    if prep.mode == "grid" and ax <= 0:
+        raise InputError("--alpha-x must be > 0 in grid mode (it is the cell size)")
+    if ax == 0 and np.any(problem.initial_box.widths > 0):
+        raise InputError("--alpha-x must be > 0 when X_init is not a point")
+    if au == 0 and problem.m and np.any(problem.input_box.widths > 0):
+        raise InputError("--alpha-u must be > 0 when U is not a point")
+    return make_plan(problem, prep.transform, ax, au, prep.mode)
+
+
+def _choose_steps(atom_rates: list[float], growth: float, dt: float, slack: float) -> int:
+    """RK steps per segment so that checking the spec at sampled instants costs ≤ 60% of the slack."""
+    rate = max(atom_rates, default=0.0)
+    steps = max(8, math.ceil(4 * growth * dt))
+    if rate > 0 and slack > 0:
+        steps = max(steps, math.ceil(dt * rate / (2 * 0.6 * slack)))
+    return min(MAX_STEPS, steps)
+
+
+def _margin(prep: Prepared, out: SearchOutcome, steps: int, rc: RCCoefficients, rates: list[float], scale: float) -> Margin:
+    t = prep.transform
+    err_end = out.err_end * scale
+    err_max = out.err_max * scale
+    integration = prep.l_b * (rc.lam * err_end / t.tx_inv_norm + t.tx_norm * err_max) if (err_end or err_max) else 0.0
+    h = prep.problem.dt / steps
+    time_sampling = max((r * h / 2 for r in rates), default=0.0)
+    return Margin(
+        integration=integration,
+        time_sampling=time_sampling,
+        err_end=err_end,
+        err_max=err_max,
+        substeps=steps,
+        method=(
+            "Dormand–Prince 5(4), fixed steps; local errors estimated by the embedded 4th-order solution and "
+            "propagated with e^{L h} in transformed coordinates (an a-posteriori estimate, not interval-validated); "
+            "spec checked at every step, with rate·h/2 between samples"
+        ),
+    )
+
+
+def verify(
+    problem: Problem,
+    eps: float | None = None,
+    *,
+    mode: str | None = None,
+    alpha_x: float | None = None,
+    alpha_u: float | None = None,
+    transform: Transform | str | None = "auto",
+    budget: float = DEFAULT_BUDGET,
+    reserve: float = DEFAULT_RESERVE,
+    stop_at_first: bool = True,
+    bound: GrowthBound | None = None,
+    cancel: Callable[[], bool] | None = None,
+    progress: Callable[[float, int], None] | None = None,
+) -> VerificationResult:
+    """Decide the ε-relaxed problem; raise InputError/ProblemError on bad input, Cancelled if cancelled."""
+    started = time.perf_counter()
+    if not (isinstance(budget, (int, float)) and budget > 0 and not math.isnan(budget)):
+        raise InputError(f"budget must be a positive number of segments, got {budget}")
+    if not 0 < reserve < 1:
+        raise InputError(f"reserve must be in (0, 1), got {reserve}")
+    prep = prepare(problem, eps, mode, transform, bound, reserve)
+    plan = plan_for(prep, alpha_x, alpha_u, reserve)
+    result = _base_result(prep, plan, budget)
+    if plan.predicted_segments > budget:
+        smallest = min_eps_for_budget(
+            problem, prep.transform, prep.constants.l_x, prep.constants.l_u, prep.l_b, budget, prep.mode, reserve
+        )
+        result.verdict = Verdict.OVER_BUDGET
+        result.min_eps_for_budget = smallest
+        result.message = (
+            f"over budget: ε = {prep.eps:g} needs about {plan.predicted_segments:.3g} segments "
+            f"(budget {budget:.3g}); the smallest ε this budget can certify is {smallest:.4g}"
+        )
+        result.wall_time = time.perf_counter() - started
+        return result
+
+    rc = prep.rc
+    slack = prep.eps - prep.l_b * rc.lhs(plan.alpha_x, plan.alpha_u)
+    steps = _choose_steps(prep.atom_rates, prep.constants.growth, problem.dt, slack)
+    for _ in range(3):
+        outcome, margin, rc_final, constants, checks, rates = _search_and_check(
+            prep, plan, steps, stop_at_first, cancel, progress
+        )
+        if outcome.falsifier is not None or margin.total <= 0.9 * slack or steps >= MAX_STEPS or slack <= 0:
+            break
+        # the numerics ate the slack (often: the rates over the reached box are larger): finer steps
+        finer = _choose_steps(rates, constants.growth, problem.dt, slack)
+        if margin.integration > 0.3 * slack:
+            finer = max(finer, steps * 8)
+        if finer <= steps:
+            break
+        steps = min(MAX_STEPS, finer)
+    _decide(result, prep, plan, outcome, margin, rc_final, constants, checks)
+    result.wall_time = time.perf_counter() - started
+    return result
+
+
+def _base_result(prep: Prepared, plan: SamplingPlan, budget: float) -> VerificationResult:
+    p = prep.problem
+    return VerificationResult(
+        verdict=Verdict.INCONCLUSIVE,
+        message="",
+        problem=p.name,
+        mode=prep.mode,
+        eps=prep.eps,
+        alpha_x=plan.alpha_x,
+        alpha_u=plan.alpha_u,
+        transform=prep.transform.to_dict(),
+        transform_source=prep.transform_source,
+        l_x=prep.constants.l_x,
+        l_u=prep.constants.l_u,
+        l_b=prep.l_b,
+        lipschitz_source=prep.constants.source,
+        lipschitz_sound=prep.constants.sound,
+        lam=prep.rc.lam,
+        gamma=prep.rc.gamma,
+        sigma=prep.rc.sigma,
+        budget=budget,
+        counts={
+            "predicted_segments": plan.predicted_segments,
+            "predicted_nodes": plan.predicted_nodes,
+            "predicted_cells": plan.predicted_cells,
+            "initial_samples": plan.n_init,
+            "input_samples": plan.n_inputs,
+            "initial_samples_per_axis": list(plan.init_counts),
+            "input_samples_per_axis": list(plan.input_counts),
+        },
+        params=dict(p.params),
+        input_box=p.input_box.to_list(),
+        problem_summary=p.summary(),
+        checks=list(plan.notes),
+    )
+
+
+def _search_and_check(
+    prep: Prepared,
+    plan: SamplingPlan,
+    steps: int,
+    stop_at_first: bool,
+    cancel: Callable[[], bool] | None,
+    progress: Callable[[float, int], None] | None,
+) -> tuple[SearchOutcome, Margin, RCCoefficients, LipschitzConstants, list[str], list[float]]:
+    p, t = prep.problem, prep.transform
+    f = p.dynamics.batch(p.params)
+    init_points = grid(p.initial_box, plan.init_counts)
+    input_points = grid(p.input_box, plan.input_counts) if p.m else np.zeros((0, 1))
+    inv_tx = 1.0 / t.tx
+
+    def check(chain: Chain) -> GenuineCheck:
+        w = _witness(prep, f, init_points, input_points, chain)
+        return GenuineCheck(w.genuine, w.g, w)
+
+    setup = SearchSetup(
+        spec=p.spec,
+        predicates=prep.predicates,
+        f=f,
+        init_points=init_points,
+        input_points=input_points,
+        dt=p.dt,
+        horizon=p.horizon,
+        steps=steps,
+        growth=prep.constants.growth,
+        inv_tx=inv_tx,
+        threshold=prep.eps,
+        mode=prep.mode,
+        cell_side=plan.cell_side,
+        cell_origin=p.state_box.lower * inv_tx,
+        stop_at_first=stop_at_first,
+        reference=check,
+        cancel=cancel,
+        progress=progress,
+        predicted_segments=plan.predicted_segments,
+    )
+    outcome = Search(setup).run()
+    outcome.notes.append(f"{steps} RK steps per segment")
+    # re-check the constants over the box the explored trajectories reached, widened by the RC radius
+    checks: list[str] = []
+    constants, rc, rates = prep.constants, prep.rc, prep.atom_rates
+    scale = 1.0
+    if outcome.hull_lo is not None and outcome.hull_hi is not None:
+        reached = Box(outcome.hull_lo, outcome.hull_hi).inflate(prep.rc.sigma)
+        if not p.state_box.contains(reached):
+            box = p.state_box.union(reached)
+            names = [n for i, n in enumerate(p.state_names) if reached.lower[i] < p.state_box.lower[i] or reached.upper[i] > p.state_box.upper[i]]
+            if not prep.constants.sound:
+                checks.append(f"trajectories (widened by σ) leave X in {names}, where the user-given constants are not known to hold")
+                rc = RCCoefficients(rc.sigma, math.inf, math.inf, math.inf, math.inf)
+            else:
+                constants = prep.bound.constants(p, t, box)
+                constants = LipschitzConstants(
+                    max(constants.l_x, prep.constants.l_x),
+                    max(constants.l_u, prep.constants.l_u),
+                    max(constants.growth, prep.constants.growth),
+                    np.maximum(constants.rate, prep.constants.rate),
+                    constants.source + f"; re-derived over the reached box {box.to_list()} (explored trajectories widened by σ leave X in {names})",
+                    True,
+                )
+                rc = rc_coefficients(constants.l_x, constants.l_u, p.dt, p.horizon, t, prep.eps, prep.l_b, p.m > 0)
+                _, rates = _spec_constants(p, box, constants.rate)
+                scale = math.exp(max(0.0, constants.growth - prep.constants.growth) * p.dt)
+                checks.append(
+                    f"the explored trajectories widened by σ leave X in {names}; Lipschitz constants and rates "
+                    "re-derived over that box"
+                )
+    margin = _margin(prep, outcome, steps, rc, rates, scale)
+    return outcome, margin, rc, constants, checks, rates
+
+
+def _witness(prep: Prepared, f, init_points: np.ndarray, input_points: np.ndarray, chain: Chain) -> Witness:  # noqa: ANN001
+    p = prep.problem
+    x0 = init_points[:, chain.root]
+    inputs = [input_points[:, u] for u in chain.inputs] if p.m else [np.zeros(0) for _ in chain.inputs]
+    if not inputs:
+        inputs = []
+    return reference.witness(
+        p.spec, prep.predicates, f, p.state_names, p.input_names, x0, inputs, p.dt, prep.atom_rates
+    )
+
+
+def _decide(
+    result: VerificationResult,
+    prep: Prepared,
+    plan: SamplingPlan,
+    out: SearchOutcome,
+    margin: Margin,
+    rc: RCCoefficients,
+    constants: LipschitzConstants,
+    checks: list[str],
+) -> None:
+    """Fill the verdict, the numbers it rests on and the witness."""
+    p = prep.problem
+    result.margin = margin
+    result.l_x, result.l_u = constants.l_x, constants.l_u
+    result.lipschitz_source = constants.source
+    result.lam, result.gamma = rc.lam, rc.gamma
+    lhs = rc.lhs(plan.alpha_x, plan.alpha_u) + margin.total / prep.l_b
+    result.rc_lhs = lhs
+    result.rc_holds = bool(lhs < rc.sigma)
+    result.checks.extend(checks + out.notes)
+    result.counts.update(
+        {
+            "segments": out.segments,
+            "nodes": out.nodes,
+            "cells": out.cells,
+            "rk_steps": out.substeps,
+            "pruned": out.pruned,
+            "relaxed_falsifiers": out.relaxed,
+            "reference_checks": out.checked,
+            "unconfirmed_candidates": out.spurious,
+        }
+    )
+    guarantee = "" if constants.sound else " The guarantee rests on the user-given Lipschitz constants."
+    if out.falsifier is not None:
+        w = out.falsifier.payload
+        assert isinstance(w, Witness)
+        result.verdict = Verdict.FALSIFIED
+        result.witness = w
+        result.robustness = w.g
+        result.message = f"falsified: a disturbance sequence drives g to {w.g:.6g} < 0 (confirmed by reference re-simulation)."
+        return
+    if out.lowest_relaxed is not None:
+        f = p.dynamics.batch(p.params)
+        init_points = grid(p.initial_box, plan.init_counts)
+        input_points = grid(p.input_box, plan.input_counts) if p.m else np.zeros((0, 1))
+        w = _witness(prep, f, init_points, input_points, out.lowest_relaxed)
+        result.witness = w
+        result.robustness = min(out.lowest_relaxed_g, w.g)
+        if w.genuine:
+            result.verdict = Verdict.FALSIFIED
+            result.robustness = w.g
+            result.message = f"falsified: a disturbance sequence drives g to {w.g:.6g} < 0 (confirmed by reference re-simulation)."
+            return
+        result.verdict = Verdict.INCONCLUSIVE
+        low = min(out.lowest_relaxed_g, w.g)
+        if low > margin.total:
+            suggestion = _round_down(0.9 * (low - margin.total))
+            result.suggested_eps = suggestion
+            hint = f" Rerun with ε ≤ {suggestion:.3g} to decide (the least robust chain has g ≈ {low:.4g})."
+        else:
+            hint = " The lowest chains are not genuine falsifiers after re-simulation; smaller dispersions or the tree mode may decide."
+        result.message = (
+            f"inconclusive: {max(out.relaxed, 1)} relaxed falsifier(s) with 0 ≤ g < ε = {prep.eps:g} and no genuine one."
+            + hint
+        )
+        return
+    result.robustness = out.min_g
+    if result.rc_holds:
+        result.verdict = Verdict.VERIFIED
+        result.message = (
+            f"verified: no chain has g < ε = {prep.eps:g} (least robust explored chain g = {out.min_g:.6g}) and the RC "
+            f"inequality holds, so no trajectory violates the spec (Theorems 1–3).{guarantee}"
+        )
+    else:
+        result.verdict = Verdict.INCONCLUSIVE
+        result.message = (
+            f"inconclusive: no relaxed falsifier was found, but λα_x + γα_u + margin/L_b = {lhs:.6g} is not < σ = "
+            f"{rc.sigma:.6g}, so this is not a proof.{guarantee}"
+        )
+        result.suggested_eps = round_up(prep.l_b * lhs * 1.01)
+
+
+def _round_down(value: float, digits: int = 2) -> float:
+    """Round down to ``digits`` significant digits (a suggested ε must stay below the chain's g)."""
+    if value <= 0 or not math.isfinite(value):
+        return value
+    exponent = math.floor(math.log10(value)) - digits + 1
+    scale = 10.0**exponent
+    rounded = math.floor(value / scale) * scale
+    return rounded if rounded <= value else rounded - scale
