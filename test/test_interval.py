@@ -174,8 +174,11 @@ def test_enclosure_contains_values(expr: sympy.Expr, bx: tuple[float, float], by
     px, py = np.clip(px, bx[0], bx[1]), np.clip(py, by[0], by[1])
 
     f_np = sympy.lambdify([X, Y], expr, modules="numpy")
-    with np.errstate(all="ignore"):
-        vals = np.broadcast_to(np.asarray(f_np(px, py), dtype=np.float64), px.shape)
+    try:
+        with np.errstate(all="ignore"):
+            vals = np.broadcast_to(np.asarray(f_np(px, py), dtype=np.float64), px.shape)
+    except (OverflowError, ZeroDivisionError):  # constant subtrees are evaluated by Python's math
+        vals = np.full(px.shape, np.nan)
     ok = np.isfinite(vals)
     bad = ok & ((vals < e_lo) | (vals > e_hi))
     assert not bad.any(), (

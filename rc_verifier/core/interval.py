@@ -121,22 +121,34 @@ def _slack(v: Array) -> Array:
 
 
 def _add(_: sympy.Basic, *xs: Interval) -> Interval:
-    """n-ary sum; lo+lo never meets +inf by the invariants, so no NaN."""
+    """n-ary sum; lo+lo never meets +inf by the invariants, so no NaN.
+
+    A float sum that is exactly 0 is exact (x + y == 0 only when y == -x), so it is
+    not widened: that keeps, e.g., 1/(x - c) at x = c one-sided.
+    """
     lo, hi = xs[0]
     for a, b in xs[1:]:
-        lo = _dn(lo + a)
-        hi = _up(hi + b)
+        s_lo, s_hi = lo + a, hi + b
+        lo = np.where(s_lo == 0, s_lo, _dn(s_lo))
+        hi = np.where(s_hi == 0, s_hi, _up(s_hi))
     return lo, hi
 
 
 def _mul2(x: Interval, y: Interval) -> Interval:
-    """Interval product via the four endpoint products."""
+    """Interval product via the four endpoint products.
+
+    A product with an exactly-zero factor is exact (0 * inf counts as 0), so only the
+    others are widened: keeps [0, 1] * [0, 1] at [0, 1+] instead of [-tiny, 1+].
+    """
     a, b = x
     c, d = y
-    p1, p2, p3, p4 = _fix_nan(a * c), _fix_nan(a * d), _fix_nan(b * c), _fix_nan(b * d)
-    lo = np.minimum(np.minimum(p1, p2), np.minimum(p3, p4))
-    hi = np.maximum(np.maximum(p1, p2), np.maximum(p3, p4))
-    return _dn(lo), _up(hi)
+    za, zb, zc, zd = a == 0, b == 0, c == 0, d == 0
+    lows, highs = [], []
+    for p, exact in ((a * c, za | zc), (a * d, za | zd), (b * c, zb | zc), (b * d, zb | zd)):
+        p = _fix_nan(p)
+        lows.append(np.where(exact, 0.0, _dn(p)))
+        highs.append(np.where(exact, 0.0, _up(p)))
+    return np.minimum.reduce(lows), np.maximum.reduce(highs)
 
 
 def _mul(_: sympy.Basic, *xs: Interval) -> Interval:
@@ -164,7 +176,7 @@ def _ipow_nonneg(base: Array, n: int, down: bool) -> Array:
                 sq = np.maximum(sq, 0.0)
     if down:
         result = np.maximum(result, 0.0)  # the true power of a base >= 0 is >= 0
-    return result
+    return np.where(base == 0, 0.0, result)  # 0**n is exactly 0 (n >= 1)
 
 
 def _recip(x: Interval) -> Interval:

@@ -162,7 +162,8 @@ class Problem:
         self.initial_box.check(self.state_names, f"{where}: initial")
         self.input_box.check(self.input_names, f"{where}: inputs")
         if not self.state_box.contains(self.initial_box):
-            bad = [n for i, n in enumerate(self.state_names) if self.initial_box.lower[i] < self.state_box.lower[i] or self.initial_box.upper[i] > self.state_box.upper[i]]
+            outside = (self.initial_box.lower < self.state_box.lower) | (self.initial_box.upper > self.state_box.upper)
+            bad = [n for n, o in zip(self.state_names, outside) if o]
             raise ProblemError(f"{where}: initial set leaves the state box in {bad}")
         if np.any(self.state_box.widths <= 0):
             bad = [n for i, n in enumerate(self.state_names) if self.state_box.widths[i] <= 0]

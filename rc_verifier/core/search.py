@@ -91,6 +91,7 @@ class SearchOutcome:
     """Counts, the least robust chain, and any genuine falsifier."""
 
     segments: int = 0
+    probe_segments: int = 0  # spent by the robustness-guided dive before the full search
     substeps: int = 0
     nodes: int = 0
     cells: int = 0
@@ -131,6 +132,8 @@ class Search:
         self.out = SearchOutcome()
         self.n = setup.init_points.shape[0]
         self.m_count = max(1, setup.input_points.shape[1])
+        # chunks of about 32k columns: big enough for numpy, small enough to reach depth K early
+        self.s.chunk_nodes = max(1, min(setup.chunk_nodes, 32768 // self.m_count))
 
     # ------------------------------------------------------------------ shared pieces
 
@@ -169,7 +172,7 @@ class Search:
             block_x = xs[:, start:stop]
             last = s.steps
 
-            def hook(state: np.ndarray, offset: float, block_run: np.ndarray = block_run) -> None:
+            def hook(state: np.ndarray, offset: float, block_run: np.ndarray = block_run, last: int = last) -> None:
                 self._hook_calls += 1
                 self._sample(block_run, state, t0 + offset, final=final and self._hook_calls == last)
 
@@ -228,6 +231,46 @@ class Search:
             out.pruned += int(np.count_nonzero(~keep))
         return keep & (not final)
 
+    def _score(self, x: np.ndarray, run: np.ndarray, time: float) -> np.ndarray:
+        """Ordering heuristic: g as if the chain ended now (final atoms read at the current state)."""
+        values = np.array(run, copy=True)
+        for k, atom in enumerate(self.s.spec.atoms):
+            if atom.kind == "final":
+                values[k] = self.s.predicates[k](x, time)
+        return np.nan_to_num(self.s.spec.combine(values), nan=np.inf)
+
+    def _probe(self, width: int = 16) -> None:
+        """Robustness-guided dive: follow the least robust chains to depth K before the full search.
+
+        Its segments are counted; it only looks for a genuine falsifier, so the full search
+        that follows decides everything else.
+        """
+        s = self.s
+        x = np.array(s.init_points, dtype=np.float64)
+        run = s.spec.initial_running(x.shape[1])
+        self._sample(run, x, 0.0, final=False)
+        codes = np.arange(x.shape[1], dtype=np.int64)
+        m = self.m_count
+        for depth in range(s.horizon):
+            order = np.argsort(self._score(x, run, depth * s.dt), kind="stable")[:width]
+            x, run, codes = x[:, order], run[:, order], codes[order]
+            cx, crun, u_idx = self._expand(x, run, depth)
+            ccodes = np.repeat(codes, m) * m + u_idx
+            final = depth + 1 == s.horizon
+            _, g_hi = s.spec.bounds(crun, final)
+            for i in np.flatnonzero(g_hi < 0)[np.argsort(g_hi[g_hi < 0])][:2]:
+                if self.out.checked >= s.max_reference_checks or s.reference is None:
+                    break
+                chain = self._decode(int(ccodes[i]), depth + 1)
+                check = s.reference(chain)
+                self.out.checked += 1
+                if check.genuine:
+                    self.out.falsifier, self.out.falsifier_chain = check, chain
+                    self.out.stopped_early = True
+                    raise _Stop
+                self.out.spurious += 1
+            x, run, codes = cx, crun, ccodes
+
     # ------------------------------------------------------------------ tree (§3.1)
 
     def _run_tree(self) -> None:
@@ -255,8 +298,8 @@ class Search:
         """Push in chunks, the least robust chunk last (popped first)."""
         if x.shape[1] == 0:
             return
-        _, g_hi = self.s.spec.bounds(run, False)
-        order = np.argsort(-np.nan_to_num(g_hi, nan=np.inf, posinf=1e300, neginf=-1e300), kind="stable")
+        score = self._score(x, run, depth * self.s.dt)
+        order = np.argsort(-np.clip(score, -1e300, 1e300), kind="stable")
         chunk = self.s.chunk_nodes
         for start in range(0, order.size, chunk):
             idx = order[start : start + chunk]
@@ -326,6 +369,11 @@ class Search:
 
     def run(self) -> SearchOutcome:
         try:
+            if self.s.stop_at_first and self.s.horizon > 1 and self.s.reference is not None:
+                try:
+                    self._probe()
+                finally:
+                    self.out.probe_segments, self.out.segments = self.out.segments, 0
             if self.s.mode == "tree":
                 self._run_tree()
             else:

@@ -374,7 +374,7 @@ def _search_and_check(
     return outcome, margin, rc, constants, checks, rates
 
 
-def _witness(prep: Prepared, f, init_points: np.ndarray, input_points: np.ndarray, chain: Chain) -> Witness:  # noqa: ANN001
+def _witness(prep: Prepared, f, init_points: np.ndarray, input_points: np.ndarray, chain: Chain) -> Witness:
     p = prep.problem
     x0 = init_points[:, chain.root]
     inputs = [input_points[:, u] for u in chain.inputs] if p.m else [np.zeros(0) for _ in chain.inputs]
@@ -408,6 +408,7 @@ def _decide(
     result.counts.update(
         {
             "segments": out.segments,
+            "probe_segments": out.probe_segments,
             "nodes": out.nodes,
             "cells": out.cells,
             "rk_steps": out.substeps,

@@ -1,0 +1,301 @@
+"""``rc-verifier``: the command line over the engine (problems, bounds, verify, demo, node)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections.abc import Sequence
+from typing import Any, NoReturn
+
+from .core.errors import Cancelled, RCVerifierError
+from .core.problem import Problem, Transform
+from .core.result import VerificationResult
+
+
+class CLIError(RCVerifierError):
+    """A bad command line: one line on stderr, exit 2."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:  # one line, never a usage dump or a traceback
+        raise CLIError(message)
+
+
+def _floats(text: str, flag: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise CLIError(f"{flag}: expected comma-separated numbers, got {text!r}") from None
+    if not values:
+        raise CLIError(f"{flag}: expected at least one number")
+    for v in values:
+        if not math.isfinite(v):
+            raise CLIError(f"{flag}: {v} is not a finite number")
+    return values
+
+
+def _number(text: str | None, flag: str) -> float | None:
+    if text is None:
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        raise CLIError(f"{flag}: expected a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise CLIError(f"{flag}: {value} is not a finite number")
+    return value
+
+
+def _load_problem(args: argparse.Namespace) -> Problem:
+    from .core.problem_file import load_problem_file
+    from .core.registry import get_problem
+
+    if args.problem_file:
+        if args.problem not in (None, ""):
+            raise CLIError("give either a problem name or --problem-file, not both")
+        problem = load_problem_file(args.problem_file)
+    elif args.problem:
+        problem = get_problem(args.problem)
+    else:
+        raise CLIError("a problem name (see `rc-verifier problems`) or --problem-file is required")
+    params: dict[str, float] = {}
+    for item in getattr(args, "param", None) or []:
+        if "=" not in item:
+            raise CLIError(f"--param: expected NAME=VALUE, got {item!r}")
+        name, value = item.split("=", 1)
+        number = _number(value, f"--param {name}")
+        assert number is not None
+        params[name.strip()] = number
+    if params:
+        problem = problem.with_params(params)
+    names, lower, upper = [], [], []
+    for item in getattr(args, "input", None) or []:
+        if "=" not in item:
+            raise CLIError(f"--input: expected NAME=LOWER,UPPER, got {item!r}")
+        name, rng = item.split("=", 1)
+        bounds = _floats(rng, f"--input {name}")
+        if len(bounds) != 2:
+            raise CLIError(f"--input {name}: expected LOWER,UPPER")
+        names.append(name.strip())
+        lower.append(bounds[0])
+        upper.append(bounds[1])
+    if names:
+        problem = problem.with_input_box(lower, upper, names)
+    return problem
+
+
+def _transform(args: argparse.Namespace, problem: Problem) -> Transform | None:
+    if args.tx is None and args.tu is None and args.tc is None:
+        return None
+    tx = _floats(args.tx, "--tx") if args.tx else [1.0] * problem.n
+    tu = _floats(args.tu, "--tu") if args.tu else [1.0] * problem.m
+    tc = _number(args.tc, "--tc") if args.tc is not None else 1.0
+    assert tc is not None
+    return Transform.of(tx, tu, tc, problem.n, problem.m)
+
+
+# ---------------------------------------------------------------------------- commands
+
+
+def cmd_problems(args: argparse.Namespace) -> int:
+    from .core.registry import list_problems
+
+    rows = list_problems()
+    if args.json:
+        print(json.dumps([{"name": n, "description": d} for n, d in rows], indent=2))
+        return 0
+    width = max(len(n) for n, _ in rows)
+    for name, desc in rows:
+        print(f"{name:<{width}}  {desc}")
+    return 0
+
+
+def bounds_report(problem: Problem, eps: float | None, transform: Transform | None, mode: str | None, budget: float) -> dict[str, Any]:
+    """L_x, L_u, λ, γ, σ (Theorems 2–3) and the dispersions and counts they imply."""
+    from .core.dispersion import min_eps_for_budget
+    from .core.result import _num
+    from .core.verify import DEFAULT_RESERVE, plan_for, prepare
+
+    prep = prepare(problem, eps, mode, transform if transform is not None else "identity")
+    plan = plan_for(prep, None, None, DEFAULT_RESERVE)
+    c = prep.constants
+    smallest = min_eps_for_budget(problem, prep.transform, c.l_x, c.l_u, prep.l_b, budget, prep.mode, DEFAULT_RESERVE)
+    return {
+        "problem": problem.name,
+        "eps": prep.eps,
+        "L_x": _num(c.l_x),
+        "L_u": _num(c.l_u),
+        "lambda": _num(prep.rc.lam),
+        "gamma": _num(prep.rc.gamma),
+        "sigma": _num(prep.rc.sigma),
+        "L_b": prep.l_b,
+        "transform": prep.transform.to_dict(),
+        "transform_source": prep.transform_source,
+        "lipschitz_source": c.source,
+        "mode": prep.mode,
+        "alpha_x": _num(plan.alpha_x),
+        "alpha_u": _num(plan.alpha_u),
+        "predicted_segments": _num(plan.predicted_segments),
+        "predicted_nodes": _num(plan.predicted_nodes),
+        "initial_samples_per_axis": list(plan.init_counts),
+        "input_samples_per_axis": list(plan.input_counts),
+        "budget": budget,
+        "min_eps_for_budget": _num(smallest),
+    }
+
+
+def cmd_bounds(args: argparse.Namespace) -> int:
+    problem = _load_problem(args)
+    budget = _number(args.budget, "--budget") or 2e7
+    if budget <= 0:
+        raise CLIError("--budget must be > 0")
+    report = bounds_report(problem, _number(args.eps, "--eps"), _transform(args, problem), args.mode, budget)
+    print(json.dumps(report, indent=2))
+    return 0
+
+
+class _Progress:
+    """Throttled progress lines on stderr once a run takes longer than a second."""
+
+    def __init__(self) -> None:
+        self.start = time.perf_counter()
+        self.last = 0.0
+
+    def __call__(self, fraction: float, segments: int) -> None:
+        now = time.perf_counter()
+        if now - self.start > 1.0 and now - self.last > 1.0:
+            self.last = now
+            print(f"rc-verifier: {fraction:6.1%} of predicted work, {segments} segments", file=sys.stderr, flush=True)
+
+
+def format_result(r: VerificationResult) -> str:
+    lines = [
+        f"{r.problem}: {r.verdict.value.upper()}",
+        f"  {r.message}",
+        f"  ε = {r.eps:g}, margin = {r.margin.total:.3g}" if r.margin else f"  ε = {r.eps:g}",
+        f"  mode = {r.mode}, α_x = {r.alpha_x:.4g}, α_u = {r.alpha_u:.4g}, transform = {r.transform} ({r.transform_source})",
+        f"  L_x = {r.l_x:.6g}, L_u = {r.l_u:.6g}, λ = {r.lam:.6g}, γ = {r.gamma:.6g}, σ = {r.sigma:.6g}",
+        f"  RC: λα_x + γα_u + margin/L_b = {r.rc_lhs:.6g} {'<' if r.rc_holds else '>='} σ" if math.isfinite(r.rc_lhs) else "",
+        f"  Lipschitz: {r.lipschitz_source}",
+        f"  counts: {r.counts}",
+        f"  robustness = {r.robustness:.6g}, wall time = {r.wall_time:.3f} s",
+    ]
+    if r.witness is not None:
+        lines.append(f"  witness: {r.witness.summary()}")
+    return "\n".join(line for line in lines if line)
+
+
+def cmd_verify(args: argparse.Namespace) -> int:
+    from .core.verify import verify
+
+    problem = _load_problem(args)
+    budget = _number(args.budget, "--budget")
+    if budget is not None and budget <= 0:
+        raise CLIError("--budget must be > 0")
+    transform = _transform(args, problem)
+    result = verify(
+        problem,
+        _number(args.eps, "--eps"),
+        mode=args.mode,
+        alpha_x=_number(args.alpha_x, "--alpha-x"),
+        alpha_u=_number(args.alpha_u, "--alpha-u"),
+        transform=transform if transform is not None else "auto",
+        budget=budget or 2e7,
+        stop_at_first=not args.go_on,
+        progress=_Progress(),
+    )
+    data = result.to_dict()
+    if args.out:
+        try:
+            with open(args.out, "w", encoding="utf-8") as fh:
+                json.dump(data, fh, indent=1)
+        except OSError as exc:
+            raise CLIError(f"--out {args.out}: cannot write: {exc.strerror}") from None
+    print(json.dumps(data, indent=2) if args.json else format_result(result))
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    """Verify every paper problem at its ε of §5 and print a table."""
+    from .core.registry import get_problem, problem_names
+    from .core.verify import verify
+
+    names = args.names or [n for n in problem_names()]
+    print(f"{'problem':<14} {'verdict':<13} {'ε':>6} {'robust.':>9} {'α_x':>10} {'α_u':>10} {'λ':>10} {'γ':>10} {'segments':>9} {'time s':>7}")
+    for name in names:
+        r = verify(get_problem(name))
+        print(
+            f"{name:<14} {r.verdict.value:<13} {r.eps:>6g} {r.robustness:>9.4g} {r.alpha_x:>10.3g} {r.alpha_u:>10.3g} "
+            f"{r.lam:>10.4g} {r.gamma:>10.4g} {r.counts.get('segments', 0):>9} {r.wall_time:>7.3f}"
+        )
+    return 0
+
+
+def cmd_node(args: argparse.Namespace, rest: list[str]) -> int:
+    from .ros.node import main as node_main
+
+    return int(node_main(rest) or 0)
+
+
+def _common(p: argparse.ArgumentParser, with_eps: bool = True) -> None:
+    p.add_argument("problem", nargs="?", help="a registered problem (see `rc-verifier problems`)")
+    p.add_argument("--problem-file", help="a YAML problem file (or a Python module exposing PROBLEM)")
+    if with_eps:
+        p.add_argument("--eps", help="relaxation ε > 0 (default: the problem's)")
+    p.add_argument("--tx", help="diagonal of T_x, comma-separated")
+    p.add_argument("--tu", help="diagonal of T_u, comma-separated")
+    p.add_argument("--tc", help="time scaling T_c")
+    p.add_argument("--mode", choices=["tree", "grid"], help="search: tree (§3.1) or state-space grid (§3.2)")
+    p.add_argument("--budget", help="work budget in integrated segments (default 2e7)")
+    p.add_argument("--param", action="append", metavar="NAME=VALUE", help="set a controller parameter")
+    p.add_argument("--input", action="append", metavar="NAME=LO,HI", help="set a disturbance bound")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="rc-verifier", description="Sampling-based falsification and resolution-complete verification.")
+    sub = parser.add_subparsers(dest="command", parser_class=_Parser)
+    p = sub.add_parser("problems", help="list the registered problems")
+    p.add_argument("--json", action="store_true")
+    p = sub.add_parser("bounds", help="Lipschitz constants and RC coefficients (JSON)")
+    _common(p)
+    p = sub.add_parser("verify", help="decide the ε-relaxed problem")
+    _common(p)
+    p.add_argument("--alpha-x", help="state dispersion α_x (default: chosen)")
+    p.add_argument("--alpha-u", help="input dispersion α_u (default: chosen)")
+    p.add_argument("--json", action="store_true", help="print the result as JSON")
+    p.add_argument("--out", help="also save the result as JSON to this file")
+    p.add_argument("--go-on", action="store_true", help="do not stop at the first genuine counterexample")
+    p = sub.add_parser("demo", help="verify the built-in problems and print a table")
+    p.add_argument("names", nargs="*")
+    sub.add_parser("node", help="run the ROS 2 node (arguments go to rclpy)", add_help=False)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        if argv[:1] == ["node"]:
+            return cmd_node(argparse.Namespace(), argv[1:])
+        parser = build_parser()
+        args = parser.parse_args(argv)
+        if args.command is None:
+            parser.print_help()
+            return 2
+        handler = {"problems": cmd_problems, "bounds": cmd_bounds, "verify": cmd_verify, "demo": cmd_demo}[args.command]
+        return handler(args)
+    except RCVerifierError as exc:
+        print(f"rc-verifier: error: {exc}", file=sys.stderr)
+        return 2
+    except Cancelled:
+        print("rc-verifier: cancelled", file=sys.stderr)
+        return 130
+    except KeyboardInterrupt:
+        print("rc-verifier: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
