@@ -38,6 +38,7 @@ test: setup lint
 
 demo: setup
 	$(VENV)/bin/rc-verifier demo
+	$(PY) scripts/demo.py
 
 bench: setup
 	$(PY) bench/run.py

@@ -229,7 +229,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         r = verify(get_problem(name))
         print(
             f"{name:<14} {r.verdict.value:<13} {r.eps:>6g} {r.robustness:>9.4g} {r.alpha_x:>10.3g} {r.alpha_u:>10.3g} "
-            f"{r.lam:>10.4g} {r.gamma:>10.4g} {r.counts.get('segments', 0):>9} {r.wall_time:>7.3f}"
+            f"{r.lam:>10.4g} {r.gamma:>10.4g} {r.counts.get('segments', 0) + r.counts.get('probe_segments', 0):>9} {r.wall_time:>7.3f}"
         )
     return 0
 

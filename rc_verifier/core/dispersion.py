@@ -212,10 +212,10 @@ def search_transform(
     # heuristic start: scale each state by the spread of its row, a Jacobi-like balancing
     row = bounds.jx.sum(axis=1) + 1e-9
     starts.append(np.concatenate([-0.5 * np.log(row / row.max()), np.zeros(m)]))
-    starts += [rng.normal(0.0, 2.0, n + m) for _ in range(4)]
+    starts += [rng.normal(0.0, 2.0, n + m) for _ in range(2)]
     best_z, best_val = starts[0], objective(starts[0], smooth=False)
     for z0 in starts:
-        res = minimize(objective, z0, method="Nelder-Mead", options={"maxiter": 300 * (n + m), "xatol": 1e-3, "fatol": 1e-4})
+        res = minimize(objective, z0, method="Nelder-Mead", options={"maxiter": 150 * (n + m), "xatol": 1e-2, "fatol": 1e-3})
         val = objective(res.x, smooth=False)
         if val < best_val - 1e-9:
             best_z, best_val = res.x, val
