@@ -22,8 +22,9 @@ import numpy as np
 
 from . import reference
 from .dispersion import SamplingPlan, choose_plan, make_plan, min_eps_for_budget, round_up, search_transform
-from .dynamics import SymbolicDynamics
+from .dynamics import BatchRHS, SymbolicDynamics
 from .errors import InputError
+from .integrate import integrate_segments
 from .interval import IntervalFunction
 from .lipschitz import GrowthBound, IntervalLipschitzBound, LipschitzConstants, UserLipschitzBound
 from .problem import MODES, Box, Problem, Transform
@@ -370,8 +371,46 @@ def _search_and_check(
                     f"the explored trajectories widened by σ leave X in {names}; Lipschitz constants and rates "
                     "re-derived over that box"
                 )
+    validation = _validate_errors(prep, f, init_points, input_points, outcome, steps)
+    if validation is not None:
+        observed, note = validation
+        checks.append(note)
+        if observed > outcome.err_end:
+            # the estimate was too small on this chain: never round in our favour
+            outcome.err_end = max(outcome.err_end, 10 * observed)
+            outcome.err_max = max(outcome.err_max, 10 * observed)
     margin = _margin(prep, outcome, steps, rc, rates, scale)
     return outcome, margin, rc, constants, checks, rates
+
+
+def _validate_errors(
+    prep: Prepared, f: BatchRHS, init_points: np.ndarray, input_points: np.ndarray, out: SearchOutcome, steps: int
+) -> tuple[float, str] | None:
+    """Cross-check the error estimate: the least robust chain, engine vs reference, at segment ends.
+
+    Returns the largest observed end-of-segment discrepancy (transformed norm) and a note.
+    """
+    chain = out.min_chain or out.lowest_relaxed
+    if chain is None or not chain.inputs:
+        return None
+    p, t = prep.problem, prep.transform
+    x = init_points[:, chain.root : chain.root + 1].astype(np.float64)
+    worst = 0.0
+    estimate = 0.0
+    for u in chain.inputs:
+        uu = input_points[:, u : u + 1] if p.m else np.zeros((0, 1))
+        res = integrate_segments(f, x, uu, p.dt, steps, prep.constants.growth, 1.0 / t.tx)
+        _, ref_states, _ = reference.simulate(f, x[:, 0], [uu[:, 0]], p.dt, p.m)
+        gap = float(np.max(np.abs(res.x_end[:, 0] - ref_states[-1]) / t.tx))
+        worst = max(worst, gap)
+        estimate = max(estimate, float(res.err_end[0]))
+        x = res.x_end
+    tol = reference.TOLERANCE * 1e-3
+    status = "consistent with" if worst <= estimate + tol else "LARGER than"
+    return worst, (
+        f"integration check on the least robust chain: engine vs DOP853 reference differ by {worst:.3g} at segment ends, "
+        f"{status} the estimated {estimate:.3g}"
+    )
 
 
 def _witness(prep: Prepared, f, init_points: np.ndarray, input_points: np.ndarray, chain: Chain) -> Witness:
