@@ -440,7 +440,11 @@ def _const_iv(expr: sympy.Basic) -> tuple[float, float]:
         return _rational_iv(Fraction(int(expr.p), int(expr.q)))
     if isinstance(expr, sympy.Float):
         v = float(expr)
-        if np.isfinite(v) and v == int(v) and sympy.Rational(expr) == sympy.Integer(int(v)):
+        if not np.isfinite(v):  # beyond the double range (sympy Floats have huge exponents)
+            big = float(np.finfo(np.float64).max)
+            return (big, np.inf) if v > 0 else (-np.inf, -big)
+        # Small integers print exactly; anything else may not (see below).
+        if v == int(v) and abs(v) <= 2.0**49 and sympy.Rational(expr) == sympy.Integer(int(v)):
             return v, v
         # A Float stands for its decimal text too: sympy prints (and lambdify, hence the
         # simulator, re-parses) it with only prec_to_dps(prec) digits, e.g. 15 for a
@@ -510,11 +514,13 @@ class IntervalFunction:
     # -- compilation
 
     def _emit(self, expr: sympy.Basic, node: tuple) -> int:
+        """Append a node; memoised so a shared subexpression is evaluated once."""
         self._nodes.append(node)
         self._memo[expr] = len(self._nodes) - 1
         return self._memo[expr]
 
     def _op(self, expr: sympy.Basic, handler: _Handler, args: Sequence[sympy.Basic]) -> int:
+        """Compile the arguments first (post-order), then the op that combines them."""
         ids = tuple(self._compile(a) for a in args)
         return self._emit(expr, ("op", handler, expr, ids))
 

@@ -161,6 +161,10 @@ class Problem:
         self.state_box.check(self.state_names, f"{where}: states")
         self.initial_box.check(self.state_names, f"{where}: initial")
         self.input_box.check(self.input_names, f"{where}: inputs")
+        assert self.declared_input_box is not None
+        self.declared_input_box.check(self.input_names, f"{where}: declared inputs")
+        if not self.declared_input_box.contains(self.input_box):
+            raise ProblemError(f"{where}: the input box leaves the declared input range")
         if not self.state_box.contains(self.initial_box):
             outside = (self.initial_box.lower < self.state_box.lower) | (self.initial_box.upper > self.state_box.upper)
             bad = [n for n, o in zip(self.state_names, outside) if o]
@@ -248,6 +252,7 @@ class Problem:
             "initial_box": self.initial_box.to_list(),
             "inputs": list(self.input_names),
             "input_box": self.input_box.to_list(),
+            "declared_input_box": self.declared_input_box.to_list() if self.declared_input_box else None,
             "params": dict(self.params),
             "dt": self.dt,
             "horizon": self.horizon,

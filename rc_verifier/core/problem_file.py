@@ -93,7 +93,20 @@ def _build(cfg: Mapping[str, Any], source: str) -> Problem:
     if missing or extra:
         raise ProblemError(f"initial: every state needs a value or [lower, upper] (missing {missing}, unknown {extra})")
     init_box = [_interval(init_cfg[k], f"initial.{k}") for k in states_cfg]
-    input_box = [_interval(v, f"inputs.{k}") for k, v in inputs_cfg.items()]
+    declared_box, input_box = [], []
+    for k, v in inputs_cfg.items():
+        if isinstance(v, Mapping):
+            extra = set(v) - {"range", "default"}
+            if extra or "range" not in v:
+                raise ProblemError(f"inputs.{k}: expected [lower, upper] or {{range: [lower, upper], default: [lower, upper]}}")
+            envelope = _interval(v["range"], f"inputs.{k}.range")
+            default = _interval(v.get("default", v["range"]), f"inputs.{k}.default")
+            if default[0] < envelope[0] or default[1] > envelope[1]:
+                raise ProblemError(f"inputs.{k}.default: {list(default)} leaves the range {list(envelope)}")
+        else:
+            envelope = default = _interval(v, f"inputs.{k}")
+        declared_box.append(envelope)
+        input_box.append(default)
     param_values = {k: _number(v, f"params.{k}") for k, v in params_cfg.items()}
 
     dyn_cfg = _mapping(cfg, "dynamics")
@@ -126,6 +139,7 @@ def _build(cfg: Mapping[str, Any], source: str) -> Problem:
     if plot is not None and (not isinstance(plot, (list, tuple)) or len(plot) != 2):
         raise ProblemError("plot: expected [x_state, y_state]")
     in_box = Box.of([a for a, _ in input_box], [b for _, b in input_box])
+    envelope_box = Box.of([a for a, _ in declared_box], [b for _, b in declared_box])
     return Problem(
         name=str(name),
         description=str(cfg.get("description", "")).strip(),
@@ -134,6 +148,7 @@ def _build(cfg: Mapping[str, Any], source: str) -> Problem:
         initial_box=Box.of([a for a, _ in init_box], [b for _, b in init_box]),
         input_names=tuple(inputs),
         input_box=in_box,
+        declared_input_box=envelope_box,
         params=param_values,
         dynamics=dynamics,
         dt=dt,

@@ -5,12 +5,13 @@ description: >
   vehicle must stay within 0.5 m of the centre for 1.5 s.
 notes: >
   Lateral dynamics as a double integrator: de/dt = v, dv/dt = -kp e - kd v + w, with w the
-  crosswind's lateral acceleration in m/s^2. The declared bound |w| <= 3 is the envelope; the
-  run-time bounds (DisturbanceBounds) choose a box inside it. Initial offset and lateral speed
-  are uncertain (sensor tolerance).
+  crosswind's lateral acceleration in m/s^2. The declared range |w| <= 3 is the envelope; the
+  run-time bounds (DisturbanceBounds) choose a box inside it (default |w| <= 0.3).
+  The vehicle starts 0.1 m off centre at zero lateral speed.
 states: {e: [-1.5, 1.5], v: [-3, 3]}
 initial: {e: 0.1, v: 0.0}
-inputs: {w: [-3, 3]}
+inputs:
+  w: {range: [-3, 3], default: [-0.3, 0.3]}
 params: {kp: 1.0, kd: 1.2}
 dynamics:
   e: v
