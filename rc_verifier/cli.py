@@ -295,6 +295,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("rc-verifier: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # e.g. `rc-verifier verify ... | head`: not an error of ours
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":

@@ -60,7 +60,7 @@ class SymbolicDynamics:
 
     def _compiled(self) -> Callable[..., list]:
         if self._fn is None:
-            self._fn = sympy.lambdify(self.all_symbols, list(self.rhs), modules="numpy", cse=True)
+            self._fn = sympy.lambdify(self.all_symbols, list(self.rhs), modules="numpy", cse=True, dummify=True)
         return self._fn
 
     def batch(self, params: Mapping[str, float]) -> BatchRHS:

@@ -38,6 +38,9 @@ FUNCTIONS: dict[str, object] = {
 }
 CONSTANTS: dict[str, sympy.Expr] = {"pi": sympy.pi, "E": sympy.E}
 
+#: exponents larger than this are refused: exact integer powers could take minutes or gigabytes
+MAX_EXPONENT = 64
+
 _ALLOWED_NODES = (
     ast.Expression,
     ast.BinOp,
@@ -107,6 +110,10 @@ def _build(node: ast.AST, symbols: Mapping[str, sympy.Symbol]) -> sympy.Expr:
             return left * right
         if isinstance(node.op, ast.Div):
             return left / right
+        if right.is_number and (not right.is_finite or abs(float(right)) > MAX_EXPONENT):
+            raise ProblemError(f"exponent {right} is too large (at most {MAX_EXPONENT} in absolute value)")
+        if left.is_number and right.is_number and abs(float(left)) > 1e6:
+            left = sympy.Float(left)
         return left**right
     assert isinstance(node, ast.Call) and isinstance(node.func, ast.Name)
     func = FUNCTIONS[node.func.id]

@@ -206,7 +206,7 @@ class IntervalLipschitzBound:
             corners = np.array(np.meshgrid(*[[a, b] for a, b in zip(lo, hi)], indexing="ij")).reshape(k, -1).T
             pts.append(corners)
         points = np.concatenate(pts).T  # (k, P)
-        fn = sympy.lambdify(variables + params, entries, modules="numpy")
+        fn = sympy.lambdify(variables + params, entries, modules="numpy", dummify=True)
         with np.errstate(all="ignore"):
             values = fn(*points, *pvals)
         out = np.empty(len(entries))

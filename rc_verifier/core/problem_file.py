@@ -132,9 +132,21 @@ def _build(cfg: Mapping[str, Any], source: str) -> Problem:
     transform = None
     if "transform" in cfg:
         t = _mapping(cfg, "transform")
-        transform = Transform.of(
-            t.get("tx", [1.0] * len(states)), t.get("tu", [1.0] * len(inputs)), t.get("tc", 1.0), len(states), len(inputs)
-        )
+        unknown_t = set(t) - {"tx", "tu", "tc"}
+        if unknown_t:
+            raise ProblemError(f"transform: unknown keys {sorted(unknown_t)}; use tx, tu, tc")
+        tx = t.get("tx", [1.0] * len(states))
+        tu = t.get("tu", [1.0] * len(inputs))
+        for key, values, count in (("tx", tx, len(states)), ("tu", tu, len(inputs))):
+            if not isinstance(values, (list, tuple)) or len(values) != count:
+                raise ProblemError(f"transform.{key}: expected a list of {count} positive numbers")
+            for v in values:
+                if _number(v, f"transform.{key}") <= 0:
+                    raise ProblemError(f"transform.{key}: entries must be > 0, got {v}")
+        tc = _number(t.get("tc", 1.0), "transform.tc")
+        if tc <= 0:
+            raise ProblemError(f"transform.tc: must be > 0, got {tc}")
+        transform = Transform.of(tx, tu, tc, len(states), len(inputs))
     plot = cfg.get("plot")
     if plot is not None and (not isinstance(plot, (list, tuple)) or len(plot) != 2):
         raise ProblemError("plot: expected [x_state, y_state]")

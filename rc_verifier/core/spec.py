@@ -48,7 +48,7 @@ class Predicate:
     def compile(self, states: Sequence[sympy.Symbol]) -> PredicateFn:
         """Vectorised h: x of shape (n, N) and a scalar time give shape (N,)."""
         if self._fn is None:
-            self._fn = sympy.lambdify((*states, TIME), self.expr, modules="numpy", cse=True)
+            self._fn = sympy.lambdify((*states, TIME), self.expr, modules="numpy", cse=True, dummify=True)
         fn = self._fn
 
         def evaluate(x: np.ndarray, time: float) -> np.ndarray:

@@ -72,8 +72,26 @@ def _check_eps(eps: float | None, problem: Problem) -> float:
     return eps
 
 
-def _spec_constants(problem: Problem, box: Box, rates: np.ndarray) -> tuple[list[PredicateFn], list[float]]:
-    """Derive missing predicate Lipschitz constants (interval arithmetic) and each atom's rate."""
+@dataclass
+class SpecConstants:
+    """Predicate constants valid over one box: L_b, and each atom's sup |d/dt h(x(t), t)|."""
+
+    predicates: list[PredicateFn]
+    lipschitz: list[float]
+    atom_rates: list[float]  # 0 for final atoms
+    sources: list[str]
+
+    @property
+    def l_b(self) -> float:
+        return max(self.lipschitz)
+
+
+def _spec_constants(problem: Problem, box: Box, rates: np.ndarray) -> SpecConstants:
+    """Predicate Lipschitz constants over ``box`` × [0, D_T] (interval arithmetic where not analytic).
+
+    Nothing is cached on the predicates: when trajectories leave X the constants are taken
+    again over the box they reached.
+    """
     states = problem.dynamics.states if isinstance(problem.dynamics, SymbolicDynamics) else None
     if states is None:
         import sympy
@@ -81,33 +99,37 @@ def _spec_constants(problem: Problem, box: Box, rates: np.ndarray) -> tuple[list
         states = tuple(sympy.Symbol(n, real=True) for n in problem.state_names)
     lo = np.concatenate([box.lower, [0.0]])
     hi = np.concatenate([box.upper, [problem.duration]])
-    predicates, atom_rates = [], []
+    out = SpecConstants([], [], [], [])
     for atom in problem.spec.atoms:
         pred = atom.predicate
-        if pred.lipschitz is None or pred.time_rate is None:
+        lipschitz, time_rate = pred.lipschitz, pred.time_rate
+        if lipschitz is None or time_rate is None:
             grads = [pred.expr.diff(s) for s in states]
             fn = IntervalFunction([*grads, pred.expr.diff(TIME)], (*states, TIME))
             glo, ghi = fn(lo[:, None], hi[:, None])
             mags = np.maximum(np.abs(glo[:, 0]), np.abs(ghi[:, 0]))
-            if pred.lipschitz is None:
-                pred.lipschitz = float(np.sum(mags[:-1]))  # ℓ1 norm of the gradient: dual of ‖·‖∞
-            if pred.time_rate is None:
+            if lipschitz is None:
+                lipschitz = float(np.sum(mags[:-1]))  # ℓ1 norm of the gradient: dual of ‖·‖∞
+            if time_rate is None:
                 if pred.center_rates:
                     cfn = IntervalFunction(list(pred.center_rates), (TIME,))
                     clo, chi = cfn(np.array([[0.0]]), np.array([[problem.duration]]))
-                    pred.time_rate = pred.rate_scale * float(np.max(np.maximum(np.abs(clo), np.abs(chi))))
+                    time_rate = pred.rate_scale * float(np.max(np.maximum(np.abs(clo), np.abs(chi))))
                 else:
-                    pred.time_rate = float(mags[-1])
-            if not (math.isfinite(pred.lipschitz) and math.isfinite(pred.time_rate)):
+                    time_rate = float(mags[-1])
+            if not (math.isfinite(lipschitz) and math.isfinite(time_rate)):
                 raise InputError(f"spec {pred.label}: its Lipschitz constant is unbounded over the state box")
-        predicates.append(pred.compile(states))
+        source = pred.lipschitz_source if pred.lipschitz is not None else f"interval arithmetic over {box.to_list()}"
+        out.predicates.append(pred.compile(states))
+        out.lipschitz.append(max(float(lipschitz), 1e-300))
+        out.sources.append(source)
         coords = pred.coords(states)
         if atom.kind == "final":
-            atom_rates.append(0.0)
+            out.atom_rates.append(0.0)
         else:
             state_rate = float(np.max(rates[coords])) if coords else 0.0
-            atom_rates.append(float(pred.lipschitz) * state_rate + float(pred.time_rate))
-    return predicates, atom_rates
+            out.atom_rates.append(float(lipschitz) * state_rate + float(time_rate))
+    return out
 
 
 def prepare(
@@ -128,8 +150,8 @@ def prepare(
         bound = _SHARED_BOUND if symbolic else UserLipschitzBound()
     identity = Transform.identity(problem.n, problem.m)
     base = bound.constants(problem, identity, problem.state_box)
-    predicates, atom_rates = _spec_constants(problem, problem.state_box, base.rate)
-    l_b = problem.spec.lipschitz
+    spec_constants = _spec_constants(problem, problem.state_box, base.rate)
+    predicates, atom_rates, l_b = spec_constants.predicates, spec_constants.atom_rates, spec_constants.l_b
     if isinstance(transform, Transform):
         transform.check(problem.n, problem.m)
         chosen, source = transform, "given"
@@ -189,7 +211,8 @@ def _margin(prep: Prepared, out: SearchOutcome, steps: int, rc: RCCoefficients, 
     t = prep.transform
     err_end = out.err_end * scale
     err_max = out.err_max * scale
-    integration = prep.l_b * (rc.lam * err_end / t.tx_inv_norm + t.tx_norm * err_max) if (err_end or err_max) else 0.0
+    l_b = prep.eps / rc.sigma  # L_b in force (re-derived over the reached box when trajectories left X)
+    integration = l_b * (rc.lam * err_end / t.tx_inv_norm + t.tx_norm * err_max) if (err_end or err_max) else 0.0
     h = prep.problem.dt / steps
     time_sampling = max((r * h / 2 for r in rates), default=0.0)
     return Margin(
@@ -364,8 +387,11 @@ def _search_and_check(
                     constants.source + f"; re-derived over the reached box {box.to_list()} (explored trajectories widened by σ leave X in {names})",
                     True,
                 )
-                rc = rc_coefficients(constants.l_x, constants.l_u, p.dt, p.horizon, t, prep.eps, prep.l_b, p.m > 0)
-                _, rates = _spec_constants(p, box, constants.rate)
+                reached_spec = _spec_constants(p, box, constants.rate)
+                rates, l_b = reached_spec.atom_rates, reached_spec.l_b
+                if l_b > prep.l_b:
+                    checks.append(f"spec Lipschitz constant re-derived over the reached box: L_b = {l_b:.6g} (was {prep.l_b:.6g})")
+                rc = rc_coefficients(constants.l_x, constants.l_u, p.dt, p.horizon, t, prep.eps, max(l_b, prep.l_b), p.m > 0)
                 scale = math.exp(max(0.0, constants.growth - prep.constants.growth) * p.dt)
                 checks.append(
                     f"the explored trajectories widened by σ leave X in {names}; Lipschitz constants and rates "
@@ -440,7 +466,9 @@ def _decide(
     result.l_x, result.l_u = constants.l_x, constants.l_u
     result.lipschitz_source = constants.source
     result.lam, result.gamma = rc.lam, rc.gamma
-    lhs = rc.lhs(plan.alpha_x, plan.alpha_u) + margin.total / prep.l_b
+    l_b = prep.eps / rc.sigma
+    result.l_b = l_b
+    lhs = rc.lhs(plan.alpha_x, plan.alpha_u) + margin.total / l_b
     result.rc_lhs = lhs
     result.rc_holds = bool(lhs < rc.sigma)
     result.checks.extend(checks + out.notes)
@@ -480,12 +508,22 @@ def _decide(
             return
         result.verdict = Verdict.INCONCLUSIVE
         low = min(out.lowest_relaxed_g, w.g)
-        if low > margin.total:
-            suggestion = _round_down(0.9 * (low - margin.total))
+        # every real trajectory is within the RC radius of some chain: g* ≥ low − L_b·ρ − margin
+        g_star_lower = low - l_b * rc.lhs(plan.alpha_x, plan.alpha_u) - margin.total
+        # a rerun at ε' decides if ε' < g* − (its own margin); grid chains jump, so leave room for their radius too
+        factor = 0.9 if prep.mode == "tree" else 0.45
+        if g_star_lower > 0:
+            suggestion = _round_down(factor * g_star_lower)
             result.suggested_eps = suggestion
-            hint = f" Rerun with ε ≤ {suggestion:.3g} to decide (the least robust chain has g ≈ {low:.4g})."
+            hint = (
+                f" Every trajectory has g ≥ {g_star_lower:.4g} (least robust chain {low:.4g} minus the RC radius and margin):"
+                f" rerun with ε ≤ {suggestion:.3g} to decide."
+            )
         else:
-            hint = " The lowest chains are not genuine falsifiers after re-simulation; smaller dispersions or the tree mode may decide."
+            hint = (
+                f" The least robust chain has g ≈ {low:.4g}, within the resolution of 0; a smaller ε (finer sampling) "
+                "will either find a genuine falsifier or verify."
+            )
         result.message = (
             f"inconclusive: {max(out.relaxed, 1)} relaxed falsifier(s) with 0 ≤ g < ε = {prep.eps:g} and no genuine one."
             + hint
@@ -504,7 +542,7 @@ def _decide(
             f"inconclusive: no relaxed falsifier was found, but λα_x + γα_u + margin/L_b = {lhs:.6g} is not < σ = "
             f"{rc.sigma:.6g}, so this is not a proof.{guarantee}"
         )
-        result.suggested_eps = round_up(prep.l_b * lhs * 1.01)
+        result.suggested_eps = round_up(l_b * lhs * 1.01)
 
 
 def _round_down(value: float, digits: int = 2) -> float:
