@@ -181,6 +181,8 @@ class VerificationResult:
             "wall_time": self.wall_time,
             "witness": self.witness.to_dict() if self.witness else None,
             "params": self.params,
+            "state_names": list(self.problem_summary.get("states", [])),
+            "input_names": list(self.problem_summary.get("inputs", [])),
             "input_box": self.input_box,
             "problem_summary": self.problem_summary,
             "checks": self.checks,

@@ -78,7 +78,7 @@ class SearchSetup:
     cell_origin: np.ndarray | None = None  # transformed lower corner of X
     stop_at_first: bool = True
     chunk_nodes: int = 4096
-    max_columns: int = 262144
+    max_columns: int = 65536
     max_reference_checks: int = 8
     reference: ReferenceHook | None = None
     cancel: CancelHook | None = None
@@ -174,6 +174,8 @@ class Search:
 
             def hook(state: np.ndarray, offset: float, block_run: np.ndarray = block_run, last: int = last) -> None:
                 self._hook_calls += 1
+                if s.cancel is not None and self._hook_calls % 16 == 0 and s.cancel():
+                    raise Cancelled("cancelled")
                 self._sample(block_run, state, t0 + offset, final=final and self._hook_calls == last)
 
             self._hook_calls = 0

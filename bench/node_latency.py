@@ -1,0 +1,125 @@
+"""Latency of the rc_verifier node: publishing a ControllerParams -> receiving the final verdict for it.
+
+The realistic example (lane-keeping, crosswind |w| <= 0.3 from launch_scripts/rc_verifier.params.yaml),
+with ~20 updates alternating between the tuned PD gains (kp=1, kd=1.2: VERIFIED) and a derivative
+gain of the wrong sign (kp=0, kd=-1: FALSIFIED). Each update waits for its verdict before the next.
+The node runs as its own process (the installed executable, DDS on the loopback only) unless
+``--in-process``. Prints p50/p95 and writes bench/node_latency.json, with the engine's own compute
+time per run so that the node's overhead (latency - compute) can be read off.
+
+    .venv/bin/python bench/node_latency.py [--updates 20] [--in-process]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from rclpy.parameter import Parameter
+
+from rc_verifier.ros.harness import Session, VerifierClient, next_domain_id, node_command, start_node_process, stop_node_process
+from rc_verifier.ros.node import VerifierNode
+
+REPO = Path(__file__).resolve().parents[1]
+PARAMS = REPO / "launch_scripts" / "rc_verifier.params.yaml"
+GAINS = [((1.0, 1.2), "VERIFIED"), ((0.0, -1.0), "FALSIFIED")]
+
+
+def measure(client: VerifierClient, updates: int, timeout: float) -> list[dict]:
+    samples = []
+    for i in range(updates):
+        (kp, kd), expected = GAINS[i % 2]
+        sent = time.monotonic()
+        seq = client.send_params(["kp", "kd"], [kp, kd])
+        msg = client.wait_final(params_seq=seq, timeout=timeout)
+        arrived = client.received[next(k for k in range(len(client.statuses) - 1, -1, -1) if client.statuses[k] is msg)]
+        samples.append(
+            {
+                "update": i,
+                "kp": kp,
+                "kd": kd,
+                "verdict": msg.verdict_label,
+                "expected": expected,
+                "latency_s": arrived - sent,
+                "compute_s": msg.compute_time,
+            }
+        )
+    return samples
+
+
+def stats(values: list[float]) -> dict[str, float]:
+    a = np.asarray(values)
+    return {
+        "p50_s": float(np.percentile(a, 50)),
+        "p95_s": float(np.percentile(a, 95)),
+        "mean_s": float(a.mean()),
+        "min_s": float(a.min()),
+        "max_s": float(a.max()),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--updates", type=int, default=20)
+    parser.add_argument("--in-process", action="store_true", help="node in this process (same Context) instead of the executable")
+    parser.add_argument("--timeout", type=float, default=30.0)
+    parser.add_argument("--out", default=str(REPO / "bench" / "node_latency.json"))
+    args = parser.parse_args(argv)
+    domain = next_domain_id()
+    proc = None
+    if args.in_process:
+        session = Session(domain)
+        overrides = [Parameter("disturbance.lower", value=[-0.3]), Parameter("disturbance.upper", value=[0.3])]
+        session.add(VerifierNode(context=session.context, parameter_overrides=overrides))
+    else:
+        proc = start_node_process(domain, node_command(str(PARAMS)), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        session = Session(domain, discovery="LOCALHOST")
+    try:
+        client = VerifierClient(session, name="rc_verifier_bench")
+        client.wait_connected(timeout=20.0)
+        client.wait_final(run_id=1, timeout=args.timeout)  # start-up run: worker warm, engine caches filled
+        samples = measure(client, args.updates, args.timeout)
+    finally:
+        session.close()
+        if proc is not None:
+            stop_node_process(proc)
+    latency = stats([s["latency_s"] for s in samples])
+    compute = stats([s["compute_s"] for s in samples])
+    overhead = stats([s["latency_s"] - s["compute_s"] for s in samples])
+    wrong = [s for s in samples if s["verdict"] != s["expected"]]
+    report = {
+        "benchmark": "ControllerParams published -> final VerificationStatus received (lane-keeping, |w| <= 0.3)",
+        "node": "in-process" if args.in_process else "separate process (installed executable), DDS on the loopback",
+        "updates": len(samples),
+        "latency": latency,
+        "engine_compute": compute,
+        "node_overhead": overhead,
+        "unexpected_verdicts": len(wrong),
+        "machine": {
+            "python": platform.python_version(),
+            "cpus": os.cpu_count(),
+            "platform": platform.platform(),
+            "load_average_1min": os.getloadavg()[0],  # engine times grow with other work on the machine
+        },
+        "samples": samples,
+    }
+    Path(args.out).write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+    print(
+        f"latency over {len(samples)} updates: p50 {latency['p50_s'] * 1e3:.1f} ms, p95 {latency['p95_s'] * 1e3:.1f} ms "
+        f"(engine p50 {compute['p50_s'] * 1e3:.1f} ms; node overhead p50 {overhead['p50_s'] * 1e3:.1f} ms, "
+        f"p95 {overhead['p95_s'] * 1e3:.1f} ms) -> {args.out}"
+    )
+    if wrong:
+        print(f"{len(wrong)} verdicts differ from the expected ones: {wrong[:2]}", file=sys.stderr)
+    return 1 if wrong else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

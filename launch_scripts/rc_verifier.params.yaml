@@ -1,0 +1,23 @@
+# Parameters of the rc_verifier node (installed to share/rc_verifier/config/).
+# Run: .venv/lib/rc_verifier/node --ros-args --params-file launch_scripts/rc_verifier.params.yaml
+rc_verifier:
+  ros__parameters:
+    problem: lane-keeping          # a registered problem (rc-verifier list)
+    eps: 0.2                       # resolution ε (> 0); the problem's default is 0.2
+    mode: ""                       # "" = the problem's default (tree), or tree / grid
+    budget: 2.0e+7                 # work budget in simulated segments
+    # Defaults a ControllerParams / DisturbanceBounds message overrides (names it omits keep these).
+    controller:
+      names: [kp, kd]
+      values: [1.0, 1.2]
+    disturbance:
+      names: [w]                   # crosswind, lateral acceleration in m/s^2 (declared box [-3, 3])
+      lower: [-0.3]
+      upper: [0.3]
+    params_topic: "~/controller_params"    # topic names are read-only
+    bounds_topic: "~/disturbance_bounds"
+    status_topic: "~/status"
+    frame_id: map                  # frame of ~/witness_path
+    log_dir: ""                    # MCAP run log directory; "" = no log
+    run_on_start: true             # verify the defaults above at start-up
+    cancel_grace: 2.0              # s a stale run may take to stop before the worker is restarted

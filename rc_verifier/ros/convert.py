@@ -1,0 +1,274 @@
+"""Pure conversions between the engine's data and the ROS messages, and validation of incoming messages.
+
+Kept apart from the node so that every rule (which field a number comes from, what a bad message is
+called) can be unit-tested without a context, a node or DDS. Validation errors name the message field
+(``ControllerParams.values[1] (kd)``) because that is what the sender must fix.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from builtin_interfaces.msg import Time
+from geometry_msgs.msg import Pose, PoseStamped
+from nav_msgs.msg import Path
+from rc_verifier_msgs.msg import VerificationStatus, WitnessTrajectory
+from std_msgs.msg import Header
+
+from rc_verifier.core.errors import InputError
+
+#: engine verdict (Verdict.value) -> VerificationStatus constant
+VERDICT_CODES: dict[str, int] = {
+    "verified": VerificationStatus.VERIFIED,
+    "falsified": VerificationStatus.FALSIFIED,
+    "inconclusive": VerificationStatus.INCONCLUSIVE,
+    "over_budget": VerificationStatus.OVER_BUDGET,
+    "running": VerificationStatus.RUNNING,
+    "error": VerificationStatus.ERROR,
+}
+VERDICT_LABELS: dict[int, str] = {code: name.upper() for name, code in VERDICT_CODES.items()}
+
+NAN = math.nan
+
+
+class InputFieldError(InputError):
+    """A received message is unusable; ``field`` names the offending field, e.g. ``ControllerParams.values[0]``."""
+
+    def __init__(self, field: str, text: str) -> None:
+        super().__init__(f"{field}: {text}")
+        self.field = field
+
+
+# ------------------------------------------------------------------------------------------ numbers
+
+
+def to_float(value: Any) -> float:
+    """A number from ``VerificationResult.to_dict()``: it writes NaN/inf as strings and absent ones as None."""
+    if value is None:
+        return NAN
+    if isinstance(value, str):
+        try:
+            return float(value)  # 'nan', 'inf', '-inf'
+        except ValueError:
+            return NAN
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return NAN
+
+
+def to_count(value: Any) -> int:
+    """A uint64 field: counts the engine did not report (or reported as non-finite) become 0."""
+    number = to_float(value)
+    if not math.isfinite(number) or number < 0:
+        return 0
+    return int(number)
+
+
+def stamp_from_ns(ns: int) -> Time:
+    return Time(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+
+
+def ns_from_stamp(stamp: Time) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+# ------------------------------------------------------------------------------------------ results
+
+
+def witness_msg(witness: Mapping[str, Any]) -> WitnessTrajectory:
+    """Witness dict -> WitnessTrajectory with row-major flattened states and inputs."""
+    states = [float(v) for row in witness.get("states", []) for v in row]
+    inputs = [float(v) for row in witness.get("inputs", []) for v in row]
+    return WitnessTrajectory(
+        state_names=[str(s) for s in witness.get("state_names", [])],
+        input_names=[str(s) for s in witness.get("input_names", [])],
+        times=[float(t) for t in witness.get("times", [])],
+        states=states,
+        inputs=inputs,
+        g=to_float(witness.get("g")),
+        genuine=bool(witness.get("genuine", False)),
+    )
+
+
+def status_from_result(result: Mapping[str, Any]) -> VerificationStatus:
+    """The verdict, numbers, inputs and witness of a run; the node fills header, run_id and input seqs."""
+    counts = result.get("counts") or {}
+    margin = result.get("margin") or {}
+    summary = result.get("problem_summary") or {}
+    params = result.get("params") or {}
+    box = result.get("input_box") or []
+    witness = result.get("witness")
+    msg = VerificationStatus(
+        verdict=VERDICT_CODES.get(str(result.get("verdict")), VerificationStatus.ERROR),
+        problem=str(result.get("problem", "")),
+        mode=str(result.get("mode", "")),
+        eps=to_float(result.get("eps")),
+        margin=to_float(margin.get("total")),
+        alpha_x=to_float(result.get("alpha_x")),
+        alpha_u=to_float(result.get("alpha_u")),
+        rc_lambda=to_float(result.get("lambda")),
+        rc_gamma=to_float(result.get("gamma")),
+        rc_sigma=to_float(result.get("sigma")),
+        rc_lhs=to_float(result.get("rc_lhs")),
+        l_x=to_float(result.get("L_x")),
+        l_u=to_float(result.get("L_u")),
+        lipschitz_source=str(result.get("lipschitz_source", "")),
+        robustness=to_float(result.get("robustness")),
+        nodes=to_count(counts.get("nodes")),
+        segments=to_count(counts.get("segments")),
+        cells=to_count(counts.get("cells")),
+        compute_time=to_float(result.get("wall_time")),
+        detail=str(result.get("message", "")),
+        param_names=[str(k) for k in params],
+        param_values=[to_float(v) for v in params.values()],
+        input_names=[str(s) for s in summary.get("inputs", [])][: len(box)],
+        input_lower=[to_float(lo) for lo, _ in box],
+        input_upper=[to_float(hi) for _, hi in box],
+        has_witness=witness is not None,
+    )
+    msg.verdict_label = VERDICT_LABELS[msg.verdict]
+    if witness is not None:
+        msg.witness = witness_msg(witness)
+    return msg
+
+
+def blank_status(verdict: int, problem: str, detail: str) -> VerificationStatus:
+    """A status without run numbers (RUNNING, ERROR): every number NaN, so none is mistaken for a result."""
+    return VerificationStatus(
+        verdict=verdict,
+        verdict_label=VERDICT_LABELS[verdict],
+        problem=problem,
+        eps=NAN,
+        margin=NAN,
+        alpha_x=NAN,
+        alpha_u=NAN,
+        rc_lambda=NAN,
+        rc_gamma=NAN,
+        rc_sigma=NAN,
+        rc_lhs=NAN,
+        l_x=NAN,
+        l_u=NAN,
+        robustness=NAN,
+        compute_time=NAN,
+        detail=detail,
+    )
+
+
+def plot_columns(state_names: Sequence[str], plot_xy: tuple[str, str] | None) -> tuple[int | None, int | None]:
+    """Column indices of (x, y) in the states; ``None`` stands for time (a 1-state problem plots x over t)."""
+    names = list(state_names)
+    if plot_xy is not None and all(c in names for c in plot_xy):
+        return names.index(plot_xy[0]), names.index(plot_xy[1])
+    if len(names) >= 2:
+        return 0, 1
+    if len(names) == 1:
+        return None, 0
+    return None, None
+
+
+def witness_path(witness: Mapping[str, Any] | None, plot_xy: tuple[str, str] | None, frame_id: str, stamp: Time) -> Path:
+    """The witness in the plane ``plot_xy`` as nav_msgs/Path; pose k is stamped ``stamp + times[k]``.
+
+    No witness gives an empty Path, so a latched subscriber never keeps showing an old trajectory.
+    """
+    path = Path(header=Header(stamp=stamp, frame_id=frame_id))
+    if not witness:
+        return path
+    cx, cy = plot_columns(witness.get("state_names", []), plot_xy)
+    base = ns_from_stamp(stamp)
+    poses = []
+    for t, row in zip(witness.get("times", []), witness.get("states", [])):
+        pose = Pose()
+        pose.position.x = float(t) if cx is None else float(row[cx])
+        pose.position.y = 0.0 if cy is None else float(row[cy])
+        pose.orientation.w = 1.0
+        poses.append(PoseStamped(header=Header(stamp=stamp_from_ns(base + int(float(t) * 1e9)), frame_id=frame_id), pose=pose))
+    path.poses = poses
+    return path
+
+
+# ----------------------------------------------------------------------------------------- messages
+
+
+def _finite(field: str, value: Any) -> float:
+    number = to_float(value)
+    if not math.isfinite(number):
+        raise InputFieldError(field, f"{value!r} is not a finite number")
+    return number
+
+
+def _check_names(field: str, names: Sequence[str], known: Sequence[str], kind: str, problem: str) -> None:
+    seen: set[str] = set()
+    for i, name in enumerate(names):
+        where = f"{field}[{i}]"
+        if not name:
+            raise InputFieldError(where, "empty name")
+        if name not in known:
+            raise InputFieldError(where, f"unknown {kind} {name!r} for problem {problem!r}; known: {', '.join(known)}")
+        if name in seen:
+            raise InputFieldError(where, f"{kind} {name!r} appears twice")
+        seen.add(name)
+
+
+def params_from_msg(
+    names: Sequence[str],
+    values: Sequence[float],
+    known: Sequence[str],
+    problem: str,
+    *,
+    what: str = "ControllerParams",
+    fields: tuple[str, str] = ("names", "values"),
+) -> dict[str, float]:
+    """ControllerParams (or a goal's param_names/param_values) -> {name: value}; raises InputFieldError."""
+    nf, vf = (f"{what}.{f}" for f in fields)
+    names, values = list(names), list(values)
+    if not names and not values:
+        raise InputFieldError(what, f"empty message (no {fields[0]}, no {fields[1]}): nothing to verify")
+    if len(names) != len(values):
+        raise InputFieldError(vf, f"{len(values)} values for {len(names)} names; they must have the same length")
+    _check_names(nf, names, known, "parameter", problem)
+    return {name: _finite(f"{vf}[{i}] ({name})", v) for i, (name, v) in enumerate(zip(names, values))}
+
+
+def bounds_from_msg(
+    names: Sequence[str],
+    lower: Sequence[float],
+    upper: Sequence[float],
+    known: Sequence[str],
+    declared: Sequence[tuple[float, float]],
+    problem: str,
+    *,
+    what: str = "DisturbanceBounds",
+    fields: tuple[str, str, str] = ("names", "lower", "upper"),
+) -> dict[str, tuple[float, float]]:
+    """DisturbanceBounds -> {input: (lower, upper)}, each inside the problem's declared box ``declared``."""
+    nf, lf, uf = (f"{what}.{f}" for f in fields)
+    names, lower, upper = list(names), list(lower), list(upper)
+    if not names and not lower and not upper:
+        raise InputFieldError(what, f"empty message (no {fields[0]}, no bounds): nothing to verify")
+    if not (len(names) == len(lower) == len(upper)):
+        field = lf if len(lower) != len(names) else uf
+        raise InputFieldError(
+            field, f"{len(names)} names but {len(lower)} lower and {len(upper)} upper bounds; they must have the same length"
+        )
+    _check_names(nf, names, known, "input", problem)
+    out: dict[str, tuple[float, float]] = {}
+    for i, name in enumerate(names):
+        lo = _finite(f"{lf}[{i}] ({name})", lower[i])
+        hi = _finite(f"{uf}[{i}] ({name})", upper[i])
+        if lo > hi:
+            raise InputFieldError(f"{lf}[{i}] ({name})", f"lower {lo:g} > upper {hi:g}")
+        dlo, dhi = declared[list(known).index(name)]
+        if lo < dlo:
+            raise InputFieldError(
+                f"{lf}[{i}] ({name})", f"{lo:g} leaves the declared box [{dlo:g}, {dhi:g}] of problem {problem!r}"
+            )
+        if hi > dhi:
+            raise InputFieldError(
+                f"{uf}[{i}] ({name})", f"{hi:g} leaves the declared box [{dlo:g}, {dhi:g}] of problem {problem!r}"
+            )
+        out[name] = (lo, hi)
+    return out

@@ -1,0 +1,237 @@
+"""MCAP run log of one node run: inputs received, statuses and witness paths published, problem configs.
+
+Written with ``mcap_ros2.writer.Writer``, which encodes CDR from the definition: the bytes of
+``rclpy.serialization.serialize_message`` carry trailing padding beyond what the CDR length allows
+for some of our types (e.g. 8 extra bytes after WitnessTrajectory's final bool), and rosbags refuses
+those ("CDR message size mismatch"). The full message definitions are embedded (dependencies after
+80 '=' and ``MSG:`` lines), so rosbags/Foxglove decode our custom types without our package. The
+chunk size is 1 byte, so every message closes its own chunk and the file is flushed after each one:
+a node that is killed leaves every message logged so far in complete chunks. A failing log
+(unwritable dir, disk full) never raises into the node: it disables itself and reports ``error``
+for diagnostics and statuses.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import re
+import sys
+import threading
+import time
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import IO, Any
+
+from mcap.writer import CompressionType
+from mcap_ros2.writer import Schema, Writer
+
+#: a chunk is closed as soon as it holds more than this many bytes: 1 = one chunk per message
+CHUNK_SIZE = 1
+SEPARATOR = "=" * 80
+PRIMITIVES = frozenset("bool byte char float32 float64 int8 uint8 int16 uint16 int32 uint32 int64 uint64 string wstring".split())
+
+
+# ----------------------------------------------------------------------------- message definitions
+
+
+def share_dirs() -> list[Path]:
+    """Where installed packages keep ``share/<pkg>/msg``: the ament prefixes, then this interpreter's prefix."""
+    prefixes = [p for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    prefixes.append(sys.prefix)
+    out: list[Path] = []
+    for prefix in prefixes:
+        share = Path(prefix) / "share"
+        if share.is_dir() and share not in out:
+            out.append(share)
+    return out
+
+
+def _msg_text(msgtype: str, shares: list[Path]) -> str:
+    pkg, kind, name = msgtype.split("/")
+    for share in shares:
+        path = share / pkg / kind / f"{name}.msg"
+        if path.is_file():
+            return path.read_text(encoding="utf-8")
+    raise FileNotFoundError(f"no definition of {msgtype} under {[str(s) for s in shares]}")
+
+
+def _dependencies(pkg: str, text: str) -> list[str]:
+    """The non-primitive field types of a .msg text, as ``pkg/msg/Type``, in order of appearance."""
+    out: list[str] = []
+    for raw in text.splitlines():
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        parts = line.split()
+        if len(parts) < 2 or "=" in parts[1] or "=" in parts[0]:  # constants: 'uint8 FOO=1'
+            continue
+        base = re.sub(r"\[.*\]$", "", parts[0])  # arrays: T[], T[3], T[<=3]
+        base = re.sub(r"<=\d+$", "", base)  # bounded strings
+        if base in PRIMITIVES:
+            continue
+        if base == "Header":
+            dep = "std_msgs/msg/Header"
+        elif "/" in base:
+            dpkg, dname = base.split("/")[0], base.split("/")[-1]
+            dep = f"{dpkg}/msg/{dname}"
+        else:
+            dep = f"{pkg}/msg/{base}"
+        if dep not in out:
+            out.append(dep)
+    return out
+
+
+def full_definition(msgtype: str, shares: list[Path] | None = None) -> str:
+    """The complete ``ros2msg`` definition of ``pkg/msg/Type``: its text, then every dependency once."""
+    shares = share_dirs() if shares is None else shares
+    top = _msg_text(msgtype, shares)
+    seen: list[str] = []
+    blocks: list[str] = []
+
+    def visit(t: str, text: str) -> None:
+        for dep in _dependencies(t.split("/")[0], text):
+            if dep in seen or dep == msgtype:
+                continue
+            seen.append(dep)
+            dep_text = _msg_text(dep, shares)
+            blocks.append(f"{SEPARATOR}\nMSG: {dep}\n{dep_text.rstrip()}\n")
+            visit(dep, dep_text)
+
+    visit(msgtype, top)
+    return top.rstrip() + "\n" + "".join(blocks)
+
+
+def msgtype_of(msg: Any) -> str:
+    """'pkg/msg/Type' of a generated message instance."""
+    module = type(msg).__module__.split(".")
+    return f"{module[0]}/{module[1]}/{type(msg).__name__}"
+
+
+# ------------------------------------------------------------------------------------------ the log
+
+
+def log_file_name(node_name: str, now: float | None = None) -> str:
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.localtime(time.time() if now is None else now))
+    return f"{node_name}_{stamp}_{os.getpid()}.mcap"
+
+
+class RunLog:
+    """One MCAP file per node run; thread-safe; every failure ends up in :attr:`error`, never raised."""
+
+    def __init__(
+        self,
+        log_dir: str,
+        node_name: str = "rc_verifier",
+        *,
+        opener: Callable[[str], IO[bytes]] | None = None,
+    ) -> None:
+        self.log_dir = log_dir
+        self.path: str = ""
+        self.error: str = ""
+        self.messages = 0
+        self._lock = threading.Lock()
+        self._writer: Writer | None = None
+        self._stream: IO[bytes] | None = None
+        self._schemas: dict[str, Schema] = {}
+        self._closed = False
+        self._opener = opener or (lambda p: open(p, "xb"))
+        if log_dir:
+            self._open(node_name)
+
+    @property
+    def enabled(self) -> bool:
+        return self._writer is not None
+
+    @property
+    def status(self) -> str:
+        """One line for diagnostics: where the log goes, or why it does not."""
+        if self.error:
+            return f"error: {self.error}"
+        if not self.log_dir:
+            return "disabled (log_dir is empty)"
+        if self._closed:
+            return f"closed: {self.path} ({self.messages} messages)"
+        return f"ok: {self.path} ({self.messages} messages)"
+
+    def _fail(self, what: str, exc: BaseException) -> None:
+        self.error = f"{what} {self.path or self.log_dir!r} failed: {type(exc).__name__}: {exc}; logging stopped"
+        self._writer = None
+        if self._stream is not None:
+            with contextlib.suppress(Exception):  # already broken; the error above says why
+                self._stream.close()
+            self._stream = None
+
+    def _open(self, node_name: str) -> None:
+        try:
+            os.makedirs(self.log_dir, exist_ok=True)
+            base = log_file_name(node_name)
+            path = os.path.join(self.log_dir, base)
+            n = 1
+            while os.path.exists(path):
+                n += 1
+                path = os.path.join(self.log_dir, base.replace(".mcap", f"_{n}.mcap"))
+            self.path = os.path.abspath(path)
+            self._stream = self._opener(self.path)
+            compression = CompressionType.ZSTD
+            try:
+                import zstandard  # noqa: F401
+            except ImportError:
+                compression = CompressionType.NONE
+            self._writer = Writer(self._stream, chunk_size=CHUNK_SIZE, compression=compression)  # writes the header
+            self._stream.flush()
+        except Exception as exc:
+            self._fail("opening the run log in", exc)
+
+    def _schema(self, msgtype: str) -> Schema:
+        assert self._writer is not None
+        if msgtype not in self._schemas:
+            self._schemas[msgtype] = self._writer.register_msgdef(msgtype, full_definition(msgtype))
+        return self._schemas[msgtype]
+
+    def write(self, topic: str, msg: Any, stamp_ns: int | None = None) -> bool:
+        """Log ``msg`` on ``topic``; ``stamp_ns`` (e.g. its header stamp) is the publish time. False if not logged."""
+        with self._lock:
+            if self._writer is None:
+                return False
+            try:
+                now = time.time_ns()
+                schema = self._schema(msgtype_of(msg))
+                self._writer.write_message(topic, schema, msg, now, stamp_ns or now, self.messages)
+                assert self._stream is not None
+                self._stream.flush()  # the chunk is complete (CHUNK_SIZE): hand it to the OS now
+                self.messages += 1
+                return True
+            except Exception as exc:  # e.g. OSError ENOSPC
+                self._fail("writing", exc)
+                return False
+
+    def metadata(self, name: str, data: Mapping[str, Any]) -> bool:
+        """An MCAP metadata record; non-string values are stored as JSON."""
+        with self._lock:
+            if self._writer is None:
+                return False
+            try:
+                text = {k: v if isinstance(v, str) else json.dumps(v, sort_keys=True, default=str) for k, v in data.items()}
+                self._writer.add_metadata(name, text)
+                assert self._stream is not None
+                self._stream.flush()
+                return True
+            except Exception as exc:
+                self._fail("writing metadata to", exc)
+                return False
+
+    def close(self) -> None:
+        """Write the summary and footer (a finalized MCAP) and close the file; idempotent."""
+        with self._lock:
+            if self._writer is not None:
+                try:
+                    self._writer.finish()
+                    assert self._stream is not None
+                    self._stream.close()
+                except Exception as exc:
+                    self._fail("finalizing", exc)
+            self._writer = None
+            self._stream = None
+            self._closed = True

@@ -1,0 +1,906 @@
+"""The rc_verifier node: re-verifies the controller whenever its parameters or the disturbance bounds change.
+
+Inputs: ``~/controller_params`` (ControllerParams) and ``~/disturbance_bounds`` (DisturbanceBounds),
+each message a complete statement relative to the configured defaults (names it does not list take
+the ``controller.*`` / ``disturbance.*`` parameter values, then the problem's). Every valid message,
+and every change of ``problem``/``eps``/``mode``/``budget``/defaults, starts a new run; the newest
+input wins: an older run still going is cancelled and its result is never published as current.
+
+Outputs (latched: RELIABLE + TRANSIENT_LOCAL, depth 1): ``~/status`` (VerificationStatus: RUNNING when
+a run starts, then its verdict with every number and the witness), ``~/witness_path`` (nav_msgs/Path
+of the witness in the problem's plot plane; empty when there is none), and ``/diagnostics``. A bad
+message yields an ERROR status naming the field and changes nothing else. Runs go to a worker
+process (``worker.py``) so the executor stays responsive; ``~/verify`` (Verify action) runs one-off
+goals there too, queued behind the topic run in progress. One MCAP file per node run goes to
+``log_dir`` (``mcap_log.py``).
+
+Parameters (see the descriptors below): problem, eps, mode, budget, controller.names/values,
+disturbance.names/lower/upper, log_dir, frame_id, run_on_start, cancel_grace, the topic names.
+Changing ``problem`` alone resets eps and the defaults to the new problem's (pre-set callback).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from nav_msgs.msg import Path
+from rc_verifier_msgs.action import Verify
+from rc_verifier_msgs.msg import ControllerParams, DisturbanceBounds, VerificationStatus
+from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.action.server import ServerGoalHandle
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.context import Context
+from rclpy.exceptions import ParameterUninitializedException
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
+
+from rc_verifier import __version__
+from rc_verifier.core.errors import RCVerifierError
+from rc_verifier.core.problem import MODES, Problem
+from rc_verifier.core.registry import get_problem, problem_names
+from rc_verifier.core.verify import DEFAULT_BUDGET
+
+from . import convert
+from .convert import InputFieldError
+from .mcap_log import RunLog
+from .worker import SLOT_GOAL, SLOT_TOPIC, Job, Reply, WorkerHandle
+
+NODE_NAME = "rc_verifier"
+#: latched outputs: a late subscriber gets the current verdict and witness
+LATCHED = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+)
+#: inputs: volatile so that volatile and latched publishers both match, reliable so none is dropped
+INPUTS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE
+)
+#: the worker's replies wake the node at once (guard condition); this timer only catches stale runs
+CHECK_PERIOD_S = 0.1
+#: parameters whose change starts a new run
+RUN_PARAMS = (
+    "problem",
+    "eps",
+    "mode",
+    "budget",
+    "controller.names",
+    "controller.values",
+    "disturbance.names",
+    "disturbance.lower",
+    "disturbance.upper",
+)
+DIAG_LEVEL = {
+    VerificationStatus.VERIFIED: DiagnosticStatus.OK,
+    VerificationStatus.FALSIFIED: DiagnosticStatus.ERROR,
+    VerificationStatus.INCONCLUSIVE: DiagnosticStatus.WARN,
+    VerificationStatus.OVER_BUDGET: DiagnosticStatus.WARN,
+    VerificationStatus.RUNNING: DiagnosticStatus.STALE,
+    VerificationStatus.ERROR: DiagnosticStatus.ERROR,
+}
+
+
+class ConfigError(RCVerifierError):
+    """A parameter value (at start-up or set at run time) is invalid; names the parameter."""
+
+
+@dataclass(frozen=True)
+class Settings:
+    """The validated run configuration taken from the node's parameters."""
+
+    problem: Problem
+    eps: float
+    mode: str  # '' = the problem's default
+    budget: float
+    params: dict[str, float]  # controller.* defaults (a subset of the problem's parameters)
+    bounds: dict[str, tuple[float, float]]  # disturbance.* defaults
+
+
+@dataclass(frozen=True)
+class Inputs:
+    """The last good ControllerParams/DisturbanceBounds (seq 0 and empty: none received yet)."""
+
+    params: dict[str, float] = field(default_factory=dict)
+    params_seq: int = 0
+    params_stamp: int = 0  # ns
+    bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
+    bounds_seq: int = 0
+    bounds_stamp: int = 0
+
+
+@dataclass
+class Run:
+    """A submitted run and the inputs it answers."""
+
+    job: Job
+    inputs: Inputs
+    reason: str
+    started: float | None = None  # monotonic time of the worker's 'started' reply
+    stale_since: float | None = None
+    goal: ServerGoalHandle | None = None
+    done: Future | None = None  # a goal's execute coroutine awaits this (a Reply)
+
+    @property
+    def run_id(self) -> int:
+        return self.job.run_id
+
+
+def _descriptor(
+    text: str, *, read_only: bool = False, lo: float | None = None, hi: float | None = None, constraints: str = ""
+) -> ParameterDescriptor:
+    d = ParameterDescriptor(description=text, read_only=read_only, additional_constraints=constraints)
+    if lo is not None and hi is not None:
+        d.floating_point_range = [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
+    return d
+
+
+def _finite_positive(name: str, value: Any) -> float:
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"parameter {name}: {value!r} is not a number") from None
+    if not (math.isfinite(number) and number > 0):
+        raise ConfigError(f"parameter {name}: must be a finite number > 0, got {value!r}")
+    return number
+
+
+def settings_from(values: dict[str, Any]) -> Settings:
+    """Validate parameter values (name -> value) into Settings; ConfigError names the bad parameter."""
+    name = values["problem"]
+    try:
+        problem = get_problem(name)
+    except RCVerifierError as exc:
+        raise ConfigError(f"parameter problem: {exc}") from None
+    eps = _finite_positive("eps", values["eps"])
+    mode = values["mode"]
+    if mode not in ("", *MODES):
+        raise ConfigError(f"parameter mode: must be '' (problem default) or one of {', '.join(MODES)}, got {mode!r}")
+    budget = _finite_positive("budget", values["budget"])
+    names, vals = list(values["controller.names"]), list(values["controller.values"])
+    params: dict[str, float] = {}
+    bounds: dict[str, tuple[float, float]] = {}
+    try:
+        if names or vals:
+            params = convert.params_from_msg(names, vals, list(problem.params), problem.name, what="controller")
+        d_names, lower, upper = (list(values[f"disturbance.{k}"]) for k in ("names", "lower", "upper"))
+        if d_names or lower or upper:
+            declared = problem.declared_input_box
+            assert declared is not None
+            bounds = convert.bounds_from_msg(
+                d_names,
+                lower,
+                upper,
+                list(problem.input_names),
+                list(zip(declared.lower, declared.upper)),
+                problem.name,
+                what="disturbance",
+            )
+    except InputFieldError as exc:
+        raise ConfigError(f"parameter {exc}") from None
+    return Settings(problem, eps, mode, budget, params, bounds)
+
+
+def effective(settings: Settings, inputs: Inputs) -> tuple[dict[str, float], list[str], list[float], list[float]]:
+    """Parameters and input box of a run: the problem's, overridden by the defaults, then by the last message."""
+    p = settings.problem
+    params = {**p.params, **settings.params, **inputs.params}
+    box = {name: (float(p.input_box.lower[i]), float(p.input_box.upper[i])) for i, name in enumerate(p.input_names)}
+    box.update(settings.bounds)
+    box.update(inputs.bounds)
+    names = list(p.input_names)
+    return params, names, [box[n][0] for n in names], [box[n][1] for n in names]
+
+
+class VerifierNode(Node):
+    """Verifies the controller of one problem on every input change; see the module docstring."""
+
+    def __init__(
+        self, *, context: Context | None = None, parameter_overrides: list[Parameter] | None = None, **kwargs: Any
+    ) -> None:
+        super().__init__(NODE_NAME, context=context, parameter_overrides=parameter_overrides, **kwargs)
+        self._lock = threading.RLock()
+        self._closed = False
+        self._declare_parameters()
+        self._settings = settings_from(self._param_values())  # ConfigError: the caller reports it and exits
+        self._inputs = Inputs()
+        self._params_rx = 0  # every ControllerParams received gets the next seq (bad ones too)
+        self._bounds_rx = 0
+        self._next_run = 0
+        self._runs: dict[int, Run] = {}
+        self._active: int | None = None  # run the worker says it is working on
+        self._last_status: VerificationStatus | None = None
+        self._last_verdict: VerificationStatus | None = None  # last run that ended in a verdict
+        self._last_duration = math.nan
+        self._counts = {"runs_started": 0, "verdicts": 0, "cancelled": 0, "input_errors": 0, "run_errors": 0, "goals": 0}
+        self._progress = (0.0, 0)
+        self._failed_starts = 0  # worker deaths in a row before it was ready
+        self._restart_at = 0.0
+
+        self._log = RunLog(self._param("log_dir"), NODE_NAME)
+        self._group = MutuallyExclusiveCallbackGroup()  # all state changes, in order
+        # the worker's reply pump wakes the executor through this guard condition: no polling delay
+        self._wake = self.create_guard_condition(self._poll, callback_group=self._group)
+        self._worker = WorkerHandle(self._settings.problem.name, notify=self._wake.trigger)
+
+        self._goal_group = ReentrantCallbackGroup()  # goals wait on the worker, concurrently
+        self._status_pub = self.create_publisher(VerificationStatus, self._param("status_topic"), LATCHED)
+        self._path_pub = self.create_publisher(Path, "~/witness_path", LATCHED)
+        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self._params_sub = self.create_subscription(
+            ControllerParams, self._param("params_topic"), self._on_params, INPUTS, callback_group=self._group
+        )
+        self._bounds_sub = self.create_subscription(
+            DisturbanceBounds, self._param("bounds_topic"), self._on_bounds, INPUTS, callback_group=self._group
+        )
+        self._action = ActionServer(
+            self,
+            Verify,
+            "~/verify",
+            execute_callback=self._execute_goal,
+            goal_callback=self._on_goal,
+            cancel_callback=self._on_cancel,
+            callback_group=self._goal_group,
+        )
+        self._poll_timer = self.create_timer(CHECK_PERIOD_S, self._poll, callback_group=self._group)  # stale runs, a lost wake-up
+        self._diag_timer = self.create_timer(1.0, self._publish_diagnostics, callback_group=self._group)
+        self.add_pre_set_parameters_callback(self._pre_set_parameters)
+        self.add_on_set_parameters_callback(self._validate_parameters)
+        self.add_post_set_parameters_callback(self._apply_parameters)
+
+        self._log.metadata(
+            "rc_verifier.node",
+            {
+                "node": self.get_fully_qualified_name(),
+                "version": __version__,
+                "pid": str(os.getpid()),
+                "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            },
+        )
+        self._log_config()
+        if self._log.error:
+            self.get_logger().error(self._log.error)
+        elif self._log.path:
+            self.get_logger().info(f"run log: {self._log.path}")
+        if self._param("run_on_start"):
+            self._start_run("start-up")
+        else:
+            self._publish_diagnostics()
+
+    # ------------------------------------------------------------------------------ parameters
+
+    def _declare_parameters(self) -> None:
+        names = ", ".join(problem_names())
+        problem = self.declare_parameter(
+            "problem", "lane-keeping", _descriptor("registered verification problem", constraints=f"one of: {names}")
+        ).value
+        try:
+            base = get_problem(problem)
+        except RCVerifierError as exc:
+            raise ConfigError(f"parameter problem: {exc}") from None
+        self.declare_parameter(
+            "eps",
+            float(base.default_eps or 0.0),
+            _descriptor("resolution ε of the ε-relaxed problem (> 0); defaults to the problem's", lo=0.0, hi=1.0e6),
+        )
+        self.declare_parameter("mode", "", _descriptor("search mode", constraints="'' (the problem's default), 'tree' or 'grid'"))
+        self.declare_parameter(
+            "budget",
+            float(DEFAULT_BUDGET),
+            _descriptor("work budget in simulated segments; a run needing more ends OVER_BUDGET", lo=1.0, hi=1.0e13),
+        )
+        arrays = [
+            (
+                "controller.names",
+                list(base.params),
+                Parameter.Type.STRING_ARRAY,
+                "default controller parameter names (a subset of the problem's); a ControllerParams message overrides them",
+            ),
+            (
+                "controller.values",
+                [float(v) for v in base.params.values()],
+                Parameter.Type.DOUBLE_ARRAY,
+                "values of controller.names, same order",
+            ),
+            (
+                "disturbance.names",
+                list(base.input_names),
+                Parameter.Type.STRING_ARRAY,
+                "disturbance inputs with default bounds; a DisturbanceBounds message overrides them",
+            ),
+            (
+                "disturbance.lower",
+                [float(v) for v in base.input_box.lower],
+                Parameter.Type.DOUBLE_ARRAY,
+                "default lower bounds of disturbance.names (inside the problem's declared box)",
+            ),
+            (
+                "disturbance.upper",
+                [float(v) for v in base.input_box.upper],
+                Parameter.Type.DOUBLE_ARRAY,
+                "default upper bounds of disturbance.names",
+            ),
+        ]
+        for name, value, kind, text in arrays:
+            # an empty list would be declared as a byte array: declare the type, unset means empty
+            self.declare_parameter(name, value if value else kind, _descriptor(text))
+        for name, default, text in (
+            ("params_topic", "~/controller_params", "ControllerParams input topic"),
+            ("bounds_topic", "~/disturbance_bounds", "DisturbanceBounds input topic"),
+            ("status_topic", "~/status", "VerificationStatus output topic (latched)"),
+            ("log_dir", "", "directory for the MCAP run log (one file per node run); '' = no log"),
+            ("frame_id", "map", "frame_id of the witness Path"),
+        ):
+            self.declare_parameter(name, default, _descriptor(text, read_only=True))
+        self.declare_parameter("run_on_start", True, _descriptor("verify the configured defaults at start-up", read_only=True))
+        self.declare_parameter(
+            "cancel_grace",
+            2.0,
+            _descriptor(
+                "seconds a stale run may take to notice its cancellation before the worker is restarted", lo=0.1, hi=3600.0
+            ),
+        )
+
+    def _param(self, name: str) -> Any:
+        try:
+            value = self.get_parameter(name).value
+        except ParameterUninitializedException:
+            return []
+        return [] if value is None else value
+
+    def _param_values(self) -> dict[str, Any]:
+        return {name: self._param(name) for name in RUN_PARAMS}
+
+    def _pre_set_parameters(self, params: list[Parameter]) -> list[Parameter]:
+        """Switching ``problem`` alone also resets eps and the defaults to the new problem's."""
+        changed = {p.name: p for p in params}
+        new = changed.get("problem")
+        if new is None or new.value == self._settings.problem.name:
+            return params
+        try:
+            problem = get_problem(new.value)
+        except RCVerifierError:
+            return params  # the on-set callback rejects it with the reason
+        defaults = {
+            "eps": float(problem.default_eps or 0.0),
+            "controller.names": list(problem.params),
+            "controller.values": [float(v) for v in problem.params.values()],
+            "disturbance.names": list(problem.input_names),
+            "disturbance.lower": [float(v) for v in problem.input_box.lower],
+            "disturbance.upper": [float(v) for v in problem.input_box.upper],
+        }
+        kinds = {
+            "eps": Parameter.Type.DOUBLE,
+            "controller.names": Parameter.Type.STRING_ARRAY,
+            "disturbance.names": Parameter.Type.STRING_ARRAY,
+        }
+        out = list(params)
+        for name, value in defaults.items():
+            if name not in changed:
+                out.append(Parameter(name, kinds.get(name, Parameter.Type.DOUBLE_ARRAY), value))
+        return out
+
+    def _validate_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        proposed = self._param_values()
+        for p in params:
+            if p.name in proposed:
+                proposed[p.name] = [] if p.value is None else p.value
+        try:
+            settings_from(proposed)
+        except ConfigError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _apply_parameters(self, params: list[Parameter]) -> None:
+        changed = sorted(p.name for p in params if p.name in RUN_PARAMS)
+        if not changed:
+            return
+        with self._lock:
+            old = self._settings.problem.name
+            self._settings = settings_from(self._param_values())
+            if self._settings.problem.name != old:
+                # messages for the old problem do not apply to the new one; their seqs go on counting
+                self._inputs = Inputs()
+            self._log_config()
+            self._start_run(f"parameters {', '.join(changed)} changed")
+
+    def _log_config(self) -> None:
+        s = self._settings
+        params, names, lower, upper = effective(s, self._inputs)
+        self._log.metadata(
+            "rc_verifier.problem",
+            {
+                "problem": s.problem.name,
+                "config": s.problem.config or {},
+                "eps": repr(s.eps),
+                "mode": s.mode or s.problem.default_mode,
+                "budget": repr(s.budget),
+                "params": params,
+                "input_names": names,
+                "input_lower": lower,
+                "input_upper": upper,
+                "next_run_id": str(self._next_run + 1),
+            },
+        )
+
+    # ---------------------------------------------------------------------------------- inputs
+
+    def _on_params(self, msg: ControllerParams) -> None:
+        with self._lock:
+            self._params_rx += 1
+            seq, stamp = self._params_rx, convert.ns_from_stamp(msg.header.stamp)
+            self._log.write(self._params_sub.topic_name, msg, stamp)
+            p = self._settings.problem
+            try:
+                values = convert.params_from_msg(msg.names, msg.values, list(p.params), p.name)
+                p.with_params({**p.params, **self._settings.params, **values})  # the engine's own checks
+            except RCVerifierError as exc:
+                self._reject(exc, params=(seq, stamp))
+                return
+            self._inputs = Inputs(values, seq, stamp, self._inputs.bounds, self._inputs.bounds_seq, self._inputs.bounds_stamp)
+            self._start_run(f"ControllerParams #{seq}")
+
+    def _on_bounds(self, msg: DisturbanceBounds) -> None:
+        with self._lock:
+            self._bounds_rx += 1
+            seq, stamp = self._bounds_rx, convert.ns_from_stamp(msg.header.stamp)
+            self._log.write(self._bounds_sub.topic_name, msg, stamp)
+            p = self._settings.problem
+            declared = p.declared_input_box
+            assert declared is not None
+            try:
+                values = convert.bounds_from_msg(
+                    msg.names, msg.lower, msg.upper, list(p.input_names), list(zip(declared.lower, declared.upper)), p.name
+                )
+                _, names, lower, upper = effective(self._settings, Inputs(bounds=values))
+                p.with_input_box(lower, upper, names)
+            except RCVerifierError as exc:
+                self._reject(exc, bounds=(seq, stamp))
+                return
+            i = self._inputs
+            self._inputs = Inputs(i.params, i.params_seq, i.params_stamp, values, seq, stamp)
+            self._start_run(f"DisturbanceBounds #{seq}")
+
+    def _reject(self, exc: Exception, *, params: tuple[int, int] | None = None, bounds: tuple[int, int] | None = None) -> None:
+        """ERROR status for a bad message: it names the field; inputs, runs and the last verdict stay as they were."""
+        self._counts["input_errors"] += 1
+        i = self._inputs
+        kept = f"input ignored; still using ControllerParams #{i.params_seq} and DisturbanceBounds #{i.bounds_seq}"
+        last = self._last_verdict
+        if last is not None:
+            kept += f"; last verdict: {last.verdict_label} (run {last.run_id}): {last.detail}"
+        msg = convert.blank_status(VerificationStatus.ERROR, self._settings.problem.name, f"{exc}; {kept}")
+        answered = Inputs(
+            i.params,
+            params[0] if params else i.params_seq,
+            params[1] if params else i.params_stamp,
+            i.bounds,
+            bounds[0] if bounds else i.bounds_seq,
+            bounds[1] if bounds else i.bounds_stamp,
+        )
+        self._fill(msg, self._job_for(0, SLOT_TOPIC), answered, run_id=0)
+        self.get_logger().warning(str(exc))
+        self._publish_status(msg)
+
+    # ------------------------------------------------------------------------------------ runs
+
+    def _job_for(self, run_id: int, slot: int, settings: Settings | None = None, inputs: Inputs | None = None) -> Job:
+        s = settings or self._settings
+        params, names, lower, upper = effective(s, inputs or self._inputs)
+        return Job(run_id, s.problem.name, params, names, lower, upper, s.eps, s.mode or s.problem.default_mode, s.budget, slot)
+
+    def _start_run(self, reason: str) -> None:
+        """Submit a run of the current settings and inputs; the previous topic run goes stale."""
+        with self._lock:
+            if self._closed:
+                return
+            self._next_run += 1
+            job = self._job_for(self._next_run, SLOT_TOPIC)
+            run = Run(job, self._inputs, reason)
+            self._runs[job.run_id] = run
+            self._worker.submit(job)
+            self._counts["runs_started"] += 1
+            self._progress = (0.0, 0)
+            msg = convert.blank_status(VerificationStatus.RUNNING, job.problem, f"running ({reason}): run {job.run_id}")
+            msg.eps = job.eps if job.eps is not None else math.nan
+            msg.mode = job.mode or ""
+            self._fill(msg, job, run.inputs)
+            self._publish_status(msg)
+
+    def _fill(self, msg: VerificationStatus, job: Job, inputs: Inputs, run_id: int | None = None) -> None:
+        """Header, run id, the inputs' seqs and stamps, and (when the result has none) the run's inputs."""
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.run_id = job.run_id if run_id is None else run_id
+        msg.params_seq, msg.params_stamp = inputs.params_seq, convert.stamp_from_ns(inputs.params_stamp)
+        msg.bounds_seq, msg.bounds_stamp = inputs.bounds_seq, convert.stamp_from_ns(inputs.bounds_stamp)
+        if not msg.param_names:
+            msg.param_names, msg.param_values = list(job.params), [float(v) for v in job.params.values()]
+        if not msg.input_names:
+            msg.input_names, msg.input_lower, msg.input_upper = list(job.input_names), list(job.lower), list(job.upper)
+        if self._log.error:
+            msg.detail += f" [run log error: {self._log.error}]"
+
+    def _status_for(self, run: Run, reply: Reply) -> VerificationStatus:
+        if reply.kind == "result" and reply.result is not None:
+            msg = convert.status_from_result(reply.result)
+        elif reply.kind == "cancelled":
+            msg = convert.blank_status(VerificationStatus.ERROR, run.job.problem, f"run {run.run_id} was cancelled")
+        else:
+            msg = convert.blank_status(VerificationStatus.ERROR, run.job.problem, reply.error or "run failed")
+            msg.compute_time = reply.wall_time
+        if reply.kind != "result":
+            msg.eps = run.job.eps if run.job.eps is not None else math.nan
+            msg.mode = run.job.mode or ""
+        self._fill(msg, run.job, run.inputs)
+        return msg
+
+    def _poll(self) -> None:
+        """Guard condition / timer: handle the worker's replies, notice its death or a stale run that does not stop."""
+        finished: list[tuple[Future, Reply]] = []
+        with self._lock:
+            if self._closed:
+                return
+            alive = self._worker.alive()  # before polling: a dead worker's last replies are read first
+            for reply in self._worker.poll():
+                done = self._handle(reply)
+                if done is not None:
+                    finished.append(done)
+            if not alive:
+                if time.monotonic() >= self._restart_at:  # back off when the worker cannot even start
+                    finished += self._worker_died()
+            else:
+                self._check_stale()
+        for future, reply in finished:  # outside the lock: completing a future may run a goal's coroutine
+            if not future.done():
+                future.set_result(reply)
+
+    def _handle(self, reply: Reply) -> tuple[Future, Reply] | None:
+        if reply.kind == "ready":
+            info = reply.info
+            self.get_logger().info(f"worker ready (pid {info.get('pid')})")
+            if info.get("rclpy_loaded"):
+                self.get_logger().warning("the worker process loaded rclpy; it must not (see worker.py)")
+            return None
+        run = self._runs.get(reply.run_id)
+        if run is None:
+            return None
+        if reply.kind == "started":
+            run.started = time.monotonic()
+            self._active = reply.run_id
+            return None
+        if reply.kind == "progress":
+            if run.goal is not None:
+                feedback = Verify.Feedback(stage="searching", fraction=reply.fraction, segments=reply.segments)
+                with contextlib.suppress(Exception):  # a goal that just ended takes no feedback
+                    run.goal.publish_feedback(feedback)
+            elif run.run_id == self._worker.wanted(SLOT_TOPIC):
+                self._progress = (reply.fraction, reply.segments)
+            return None
+        # a terminal reply: result, error or cancelled
+        del self._runs[reply.run_id]
+        if self._active == reply.run_id:
+            self._active = None
+        if run.done is not None:
+            return run.done, reply
+        if reply.run_id != self._worker.wanted(SLOT_TOPIC):
+            self._counts["cancelled"] += 1  # stale: superseded by newer input, never published as current
+            return None
+        self._finish(run, reply)
+        return None
+
+    def _finish(self, run: Run, reply: Reply) -> None:
+        """Publish the verdict (or the run's error) of the current topic run, its witness and diagnostics."""
+        msg = self._status_for(run, reply)
+        self._last_duration = reply.wall_time
+        witness = None
+        if reply.kind == "result" and reply.result is not None:
+            self._counts["verdicts"] += 1
+            self._last_verdict = msg
+            witness = reply.result.get("witness")
+        else:
+            self._counts["run_errors"] += 1
+        plot_xy, frame = self._settings.problem.plot_xy, self._param("frame_id")
+        self._publish_status(msg, path=lambda: convert.witness_path(witness, plot_xy, frame, msg.header.stamp))
+
+    def _worker_died(self) -> list[tuple[Future, Reply]]:
+        """ERROR for the run in flight, a fresh worker, and the still-wanted queued runs resubmitted."""
+        code = self._worker.exitcode
+        finished: list[tuple[Future, Reply]] = []
+        self._failed_starts = 0 if self._worker.ready else self._failed_starts + 1
+        self._restart_at = time.monotonic() + (min(30.0, 0.5 * 2**self._failed_starts) if self._failed_starts else 0.0)
+        self.get_logger().error(f"worker process {self._worker.pid} died (exit code {code}); restarting it")
+        in_flight = self._runs.pop(self._active, None) if self._active is not None else None
+        wanted = self._restart_worker()
+        if in_flight is not None:
+            text = (
+                f"problem {in_flight.job.problem!r}: the worker process died (exit code {code}) during run "
+                f"{in_flight.run_id}; a new worker was started, the next input is verified normally"
+            )
+            reply = Reply("error", in_flight.run_id, in_flight.job.slot, error=text)
+            if in_flight.done is not None:
+                finished.append((in_flight.done, reply))
+            elif in_flight.run_id == wanted[SLOT_TOPIC]:
+                self._finish(in_flight, reply)
+        return finished
+
+    def _restart_worker(self) -> dict[int, int]:
+        """Replace the worker; queue again the pending runs that were still wanted, drop the others."""
+        wanted = {slot: self._worker.wanted(slot) for slot in (SLOT_TOPIC, SLOT_GOAL)}
+        self._active = None
+        self._worker.restart()
+        for run_id in sorted(self._runs):
+            run = self._runs[run_id]
+            if run_id == wanted[run.job.slot]:
+                self._worker.submit(run.job)
+            elif run.done is None:
+                del self._runs[run_id]
+                self._counts["cancelled"] += 1
+        return wanted
+
+    def _check_stale(self) -> None:
+        """A stale run the engine does not stop within cancel_grace blocks newer input: restart the worker."""
+        if self._active is None:
+            return
+        run = self._runs.get(self._active)
+        if run is None or self._worker.wanted(run.job.slot) == run.run_id:
+            return
+        now = time.monotonic()
+        if run.stale_since is None:
+            run.stale_since = now
+            return
+        if now - run.stale_since > float(self._param("cancel_grace")):
+            self.get_logger().warning(f"run {run.run_id} did not stop within cancel_grace; restarting the worker")
+            del self._runs[run.run_id]
+            self._counts["cancelled"] += 1
+            self._restart_worker()
+
+    # ---------------------------------------------------------------------------------- output
+
+    def _publish_status(self, msg: VerificationStatus, path: Callable[[], Path] | None = None) -> None:
+        """Publish and log a status first (latency), then its witness path (built only now), then the diagnostics."""
+        self._publish(self._status_pub, msg)
+        self._last_status = msg
+        self._log.write(self._status_pub.topic_name, msg, convert.ns_from_stamp(msg.header.stamp))
+        if path is not None:
+            witness_path = path()
+            self._publish(self._path_pub, witness_path)
+            self._log.write(self._path_pub.topic_name, witness_path, convert.ns_from_stamp(witness_path.header.stamp))
+        self._publish_diagnostics()
+
+    def _publish(self, publisher: Any, msg: Any) -> None:
+        """Publish, except while shutting down (SIGINT shuts the context down under a running callback)."""
+        try:
+            publisher.publish(msg)
+        except Exception:
+            if self.context.ok() and not self._closed:
+                raise
+
+    def diagnostics(self) -> DiagnosticArray:
+        """The node's DiagnosticArray: the verdict's level, last run duration, worker and log state."""
+        with self._lock:
+            st = self._last_status
+            active = self._runs.get(self._active) if self._active is not None else None
+            level = DIAG_LEVEL.get(st.verdict, DiagnosticStatus.STALE) if st is not None else DiagnosticStatus.STALE
+            s, i = self._settings, self._inputs
+            values = {
+                "verdict": st.verdict_label if st else "NONE",
+                "run_id": str(st.run_id if st else 0),
+                "problem": s.problem.name,
+                "eps": f"{s.eps:g}",
+                "mode": s.mode or s.problem.default_mode,
+                "budget": f"{s.budget:g}",
+                "params_seq": str(i.params_seq),
+                "bounds_seq": str(i.bounds_seq),
+                "last_run_duration_s": f"{self._last_duration:.4f}",
+                "progress": f"{self._progress[0]:.3f} ({self._progress[1]} segments)",
+                "running_for_s": f"{time.monotonic() - active.started:.2f}" if active and active.started else "",
+                "last_verdict": f"{self._last_verdict.verdict_label} (run {self._last_verdict.run_id})"
+                if self._last_verdict
+                else "none",
+                "worker_pid": str(self._worker.pid),
+                "worker_restarts": str(self._worker.restarts),
+                "log": self._log.status,
+                **{k: str(v) for k, v in self._counts.items()},
+            }
+            stamp = self.get_clock().now().to_msg()
+            summary = st.detail if st else "no run yet"
+            verification = DiagnosticStatus(
+                level=level,
+                name=f"{NODE_NAME}: verification",
+                hardware_id=s.problem.name,
+                message=f"{values['verdict']}: {summary[:200]}",
+                values=[KeyValue(key=k, value=v) for k, v in values.items()],
+            )
+            log = DiagnosticStatus(
+                level=DiagnosticStatus.ERROR if self._log.error else DiagnosticStatus.OK,
+                name=f"{NODE_NAME}: run log",
+                hardware_id=s.problem.name,
+                message=self._log.status,
+                values=[KeyValue(key="path", value=self._log.path), KeyValue(key="messages", value=str(self._log.messages))],
+            )
+        array = DiagnosticArray(status=[verification, log])
+        array.header.stamp = stamp
+        return array
+
+    def _publish_diagnostics(self) -> None:
+        if not self._closed:
+            self._publish(self._diag_pub, self.diagnostics())
+
+    # ---------------------------------------------------------------------------- Verify action
+
+    def _on_goal(self, goal: Verify.Goal) -> GoalResponse:
+        return GoalResponse.ACCEPT  # a bad goal gets an ERROR result naming the field, not a bare rejection
+
+    def _on_cancel(self, goal_handle: ServerGoalHandle) -> CancelResponse:
+        with self._lock:
+            for run in self._runs.values():
+                if run.goal is goal_handle and self._worker.wanted(SLOT_GOAL) == run.run_id:
+                    self._worker.cancel(SLOT_GOAL)
+        return CancelResponse.ACCEPT
+
+    def _goal_job(self, goal: Verify.Goal, run_id: int) -> tuple[Job, Inputs]:
+        """A goal's job: the node's current settings and inputs, overridden by the goal's fields."""
+        s, inputs = self._settings, self._inputs
+        if goal.problem and goal.problem != s.problem.name:
+            try:
+                problem = get_problem(goal.problem)
+            except RCVerifierError as exc:
+                raise InputFieldError("Verify.Goal.problem", str(exc)) from None
+            s = Settings(problem, float(problem.default_eps or 0.0), "", s.budget, {}, {})
+            inputs = Inputs()
+        if goal.eps > 0:
+            if not math.isfinite(goal.eps):
+                raise InputFieldError("Verify.Goal.eps", f"{goal.eps!r} is not a finite number")
+            s = Settings(s.problem, float(goal.eps), s.mode, s.budget, s.params, s.bounds)
+        if goal.mode:
+            if goal.mode not in MODES:
+                raise InputFieldError("Verify.Goal.mode", f"must be empty or one of {', '.join(MODES)}, got {goal.mode!r}")
+            s = Settings(s.problem, s.eps, goal.mode, s.budget, s.params, s.bounds)
+        p = s.problem
+        params, bounds = dict(inputs.params), dict(inputs.bounds)
+        if len(goal.param_names) or len(goal.param_values):
+            params.update(
+                convert.params_from_msg(
+                    goal.param_names,
+                    goal.param_values,
+                    list(p.params),
+                    p.name,
+                    what="Verify.Goal",
+                    fields=("param_names", "param_values"),
+                )
+            )
+            inputs = Inputs(params, 0, 0, inputs.bounds, inputs.bounds_seq, inputs.bounds_stamp)
+        if len(goal.input_names) or len(goal.input_lower) or len(goal.input_upper):
+            declared = p.declared_input_box
+            assert declared is not None
+            bounds.update(
+                convert.bounds_from_msg(
+                    goal.input_names,
+                    goal.input_lower,
+                    goal.input_upper,
+                    list(p.input_names),
+                    list(zip(declared.lower, declared.upper)),
+                    p.name,
+                    what="Verify.Goal",
+                    fields=("input_names", "input_lower", "input_upper"),
+                )
+            )
+            inputs = Inputs(inputs.params, inputs.params_seq, inputs.params_stamp, bounds, 0, 0)
+        job = self._job_for(run_id, SLOT_GOAL, s, inputs)
+        p.with_params(job.params).with_input_box(job.lower, job.upper, job.input_names)  # the engine's own checks
+        return job, inputs
+
+    async def _execute_goal(self, goal_handle: ServerGoalHandle) -> Verify.Result:
+        """Run the goal in the worker (a newer goal preempts it) and return its final status."""
+        done: Future = Future()
+        with self._lock:
+            self._counts["goals"] += 1
+            self._next_run += 1
+            run_id = self._next_run
+            try:
+                job, inputs = self._goal_job(goal_handle.request, run_id)
+            except RCVerifierError as exc:
+                msg = convert.blank_status(
+                    VerificationStatus.ERROR, goal_handle.request.problem or self._settings.problem.name, str(exc)
+                )
+                self._fill(msg, self._job_for(run_id, SLOT_GOAL), Inputs(), run_id=run_id)
+                self._log.write(self._goal_topic, msg, convert.ns_from_stamp(msg.header.stamp))
+                goal_handle.abort()
+                return Verify.Result(status=msg)
+            run = Run(job, inputs, "Verify goal", goal=goal_handle, done=done)
+            self._runs[run_id] = run
+            self._worker.submit(job)
+        goal_handle.publish_feedback(Verify.Feedback(stage="queued", fraction=0.0, segments=0))
+        reply: Reply = await done
+        with self._lock:
+            msg = self._status_for(run, reply)
+            self._log.write(self._goal_topic, msg, convert.ns_from_stamp(msg.header.stamp))
+        if reply.kind == "result":
+            goal_handle.succeed()
+        elif goal_handle.is_cancel_requested:
+            msg.detail = f"run {run_id} cancelled on request"
+            goal_handle.canceled()
+        else:
+            if reply.kind == "cancelled":
+                msg.detail = f"run {run_id} preempted by a newer Verify goal"
+            goal_handle.abort()
+        return Verify.Result(status=msg)
+
+    @property
+    def _goal_topic(self) -> str:
+        return f"{self.get_fully_qualified_name()}/verify/status"
+
+    # -------------------------------------------------------------------------------- shutdown
+
+    @property
+    def log_path(self) -> str:
+        return self._log.path
+
+    @property
+    def worker(self) -> WorkerHandle:
+        return self._worker
+
+    def close(self) -> None:
+        """Finalize the MCAP log and stop the worker (well under 2 s); idempotent, safe after rclpy shutdown."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            pending = [(run.done, run.run_id) for run in self._runs.values() if run.done is not None]
+            self._log.metadata("rc_verifier.summary", {k: str(v) for k, v in self._counts.items()})
+            self._log.close()
+            self._worker.stop(timeout=0.5)
+        for future, run_id in pending:
+            if not future.done():
+                future.set_result(Reply("error", run_id, SLOT_GOAL, error="the node is shutting down"))
+
+    def destroy_node(self) -> None:
+        self.close()
+        super().destroy_node()
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point (``python -m rc_verifier.ros.node``, ``ros2 run rc_verifier node``): spin until SIGINT/SIGTERM."""
+    # DDS must not leave the machine unless asked to: LOCALHOST unless the range is set explicitly
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    rclpy.init(args=list(argv) if argv is not None else None)
+    node: VerifierNode | None = None
+    code = 0
+    try:
+        node = VerifierNode()
+        executor = MultiThreadedExecutor(num_threads=4)
+        executor.add_node(node)
+        try:
+            executor.spin()
+        finally:
+            executor.shutdown(timeout_sec=0.5)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except ConfigError as exc:
+        print(f"rc_verifier: {exc}", file=sys.stderr)
+        code = 2
+    finally:
+        if node is not None:
+            node.close()
+            log = node.log_path
+            with contextlib.suppress(Exception):
+                node.destroy_node()
+            if log:
+                print(f"rc_verifier: run log {log}", file=sys.stderr)
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

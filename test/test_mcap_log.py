@@ -1,0 +1,207 @@
+"""The MCAP run log: what the node logs reads back with rosbags and matches what it published; failures never crash.
+
+The log's custom types are decoded from the definitions embedded in the file (AnyReader builds its
+typestore from them), not from our installed package.
+"""
+
+from __future__ import annotations
+
+import errno
+import io
+import json
+import math
+import os
+import shutil
+from pathlib import Path
+
+import pytest
+from mcap.exceptions import EndOfFile
+from mcap.reader import make_reader
+from mcap.records import Message
+from mcap.stream_reader import StreamReader
+from rc_verifier_msgs.msg import ControllerParams, VerificationStatus
+from rclpy.parameter import Parameter
+from rclpy.serialization import deserialize_message
+from rosbags.highlevel import AnyReader
+
+from rc_verifier.core.registry import get_problem
+from rc_verifier.ros.harness import Session, VerifierClient, next_domain_id
+from rc_verifier.ros.mcap_log import SEPARATOR, RunLog, full_definition
+from rc_verifier.ros.node import VerifierNode
+
+FIELDS = (
+    "run_id",
+    "verdict",
+    "verdict_label",
+    "problem",
+    "params_seq",
+    "bounds_seq",
+    "detail",
+    "mode",
+    "eps",
+    "segments",
+    "has_witness",
+)
+
+
+def key(msg: VerificationStatus) -> tuple:
+    """The compared fields of a status, NaN made comparable."""
+    values = (getattr(msg, f) for f in FIELDS)
+    return tuple("nan" if isinstance(v, float) and math.isnan(v) else v for v in values)
+
+
+def read_log(path: Path) -> dict[str, list]:
+    """Every message of the log, decoded by rosbags from the embedded definitions, by topic."""
+    out: dict[str, list] = {}
+    with AnyReader([path]) as reader:
+        for conn, _, raw in reader.messages():
+            out.setdefault(conn.topic, []).append(reader.deserialize(raw, conn.msgtype))
+    return out
+
+
+def test_definitions_are_complete() -> None:
+    text = full_definition("rc_verifier_msgs/msg/VerificationStatus")
+    blocks = text.split(SEPARATOR + "\n")
+    names = [b.splitlines()[0] for b in blocks[1:]]
+    assert names == [
+        "MSG: std_msgs/msg/Header",
+        "MSG: builtin_interfaces/msg/Time",
+        "MSG: rc_verifier_msgs/msg/WitnessTrajectory",
+    ]
+    assert "uint8 RUNNING=4" in blocks[0]
+
+
+def test_node_log_reads_back_and_matches_published(tmp_path: Path) -> None:
+    session = Session(next_domain_id())
+    try:
+        overrides = [
+            Parameter("log_dir", value=str(tmp_path)),
+            Parameter("disturbance.lower", value=[-0.3]),
+            Parameter("disturbance.upper", value=[0.3]),
+        ]
+        node = session.add(VerifierNode(context=session.context, parameter_overrides=overrides))
+        client = VerifierClient(session)
+        client.wait_connected()
+        client.wait_final(run_id=1)
+        client.wait_final(bounds_seq=client.send_bounds(["w"], [-1.0], [1.0]))
+        client.wait_final(params_seq=client.send_params(["kp"], [float("nan")]))
+        client.wait_final(params_seq=client.send_params(["kp", "kd"], [0.1, 0.1]))
+        client.wait_until(lambda: len(client.paths) >= 3, 5.0, "three witness paths")
+        assert node._log.status.startswith("ok: ")
+        path = Path(node.log_path)
+    finally:
+        session.close()
+    assert path.parent == tmp_path and path.name.startswith("rc_verifier_") and path.suffix == ".mcap"
+
+    logged = read_log(path)
+    statuses = logged["/rc_verifier/status"]
+    assert [key(m) for m in statuses] == [key(m) for m in client.statuses]
+    assert [(m.header.stamp.sec, m.header.stamp.nanosec) for m in statuses] == [
+        (m.header.stamp.sec, m.header.stamp.nanosec) for m in client.statuses
+    ]
+    falsified = next(m for m in statuses if m.verdict == VerificationStatus.FALSIFIED)
+    published = next(m for m in client.statuses if m.verdict == VerificationStatus.FALSIFIED)
+    assert list(falsified.witness.states) == list(published.witness.states) and falsified.witness.genuine
+    assert [len(p.poses) for p in logged["/rc_verifier/witness_path"]] == [len(p.poses) for p in client.paths]
+    assert [list(m.values) for m in logged["/rc_verifier/controller_params"]][1] == [0.1, 0.1]
+    assert len(logged["/rc_verifier/disturbance_bounds"]) == 1
+
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None  # finalized: summary and footer written
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+    problem = meta["rc_verifier.problem"]
+    assert json.loads(problem["config"]) == get_problem("lane-keeping").config
+    assert problem["problem"] == "lane-keeping" and float(problem["eps"]) == 0.2 and problem["mode"] == "tree"
+    assert json.loads(problem["params"]) == {"kp": 1.0, "kd": 1.2} and json.loads(problem["input_upper"]) == [0.3]
+    assert meta["rc_verifier.summary"]["input_errors"] == "1"
+
+
+def test_unfinished_log_keeps_complete_chunks(tmp_path: Path) -> None:
+    """A log never closed (the node was killed) still holds every message written, in complete chunks."""
+    log = RunLog(str(tmp_path))
+    for i in range(3):
+        assert log.write("/p", ControllerParams(names=["kp"], values=[float(i)]))
+    copy = tmp_path / "crashed.mcap"
+    shutil.copy(log.path, copy)  # what a SIGKILL would leave: no summary, no footer
+    log.close()
+    kinds, values = [], []
+    with copy.open("rb") as f:
+        with pytest.raises(EndOfFile):  # no footer: the stream just ends, after the last complete chunk
+            for record in StreamReader(f, emit_chunks=True).records:
+                kinds.append(type(record).__name__)
+        f.seek(0)
+        with pytest.raises(EndOfFile):
+            for record in StreamReader(f).records:
+                if isinstance(record, Message):
+                    values.append(list(deserialize_message(record.data, ControllerParams).values))
+    assert kinds.count("Chunk") == 3  # one complete chunk per message
+    assert values == [[0.0], [1.0], [2.0]]
+
+
+def test_unwritable_log_dir_is_reported_not_raised(tmp_path: Path) -> None:
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a directory")
+    log = RunLog(str(blocker / "logs"))
+    assert not log.enabled and "failed" in log.error and log.status.startswith("error: ")
+    assert log.write("/p", ControllerParams(names=["kp"], values=[1.0])) is False
+    log.close()
+
+
+class _FullDisk(io.RawIOBase):
+    """A file that accepts ``room`` bytes, then fails like a full disk."""
+
+    def __init__(self, room: int) -> None:
+        self.room = room
+        self.pos = 0
+
+    def writable(self) -> bool:
+        return True
+
+    def write(self, b: bytes) -> int:  # type: ignore[override]
+        if self.pos + len(b) > self.room:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        self.pos += len(b)
+        return len(b)
+
+    def tell(self) -> int:
+        return self.pos
+
+
+def test_disk_full_disables_the_log(tmp_path: Path) -> None:
+    log = RunLog(str(tmp_path), opener=lambda _p: io.BufferedWriter(_FullDisk(3000), buffer_size=16))  # type: ignore[type-var]
+    assert log.enabled, log.error
+    assert log.write("/p", ControllerParams(names=["kp"], values=[1.0]))
+    big = VerificationStatus(detail=os.urandom(4000).hex())  # incompressible
+    assert log.write("/s", big) is False
+    assert "No space left" in log.error and not log.enabled
+    assert log.write("/p", ControllerParams(names=["kp"], values=[2.0])) is False
+    log.close()  # no exception
+
+
+def test_node_with_broken_log_runs_and_reports(tmp_path: Path) -> None:
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    session = Session(next_domain_id())
+    try:
+        overrides = [
+            Parameter("log_dir", value=str(blocker / "logs")),
+            Parameter("disturbance.lower", value=[-0.3]),
+            Parameter("disturbance.upper", value=[0.3]),
+        ]
+        session.add(VerifierNode(context=session.context, parameter_overrides=overrides))
+        client = VerifierClient(session)
+        client.wait_connected()
+        msg = client.wait_final(run_id=1)
+        assert msg.verdict == VerificationStatus.VERIFIED and "[run log error: opening the run log" in msg.detail
+        diag = client.wait_until(lambda: [a for a in client.diagnostics if a.status[1].level == b"\x02"], 5.0, "log diagnostics")
+        assert "error" in diag[-1].status[1].message
+    finally:
+        session.close()
+
+
+@pytest.mark.parametrize("msgtype", ["nav_msgs/msg/Path", "rc_verifier_msgs/msg/DisturbanceBounds"])
+def test_definitions_of_logged_types(msgtype: str) -> None:
+    text = full_definition(msgtype)
+    assert text.count("MSG: std_msgs/msg/Header") == 1  # each dependency once
