@@ -152,7 +152,10 @@ def cmd_bounds(args: argparse.Namespace) -> int:
     budget = _number(args.budget, "--budget") or 2e7
     if budget <= 0:
         raise CLIError("--budget must be > 0")
-    report = bounds_report(problem, _number(args.eps, "--eps"), _transform(args, problem), args.mode, budget)
+    import numpy as np
+
+    with np.errstate(all="ignore"):
+        report = bounds_report(problem, _number(args.eps, "--eps"), _transform(args, problem), args.mode, budget)
     print(json.dumps(report, indent=2))
     return 0
 
@@ -196,6 +199,12 @@ def cmd_verify(args: argparse.Namespace) -> int:
     if budget is not None and budget <= 0:
         raise CLIError("--budget must be > 0")
     transform = _transform(args, problem)
+    if args.out:  # fail before the run, not after it
+        try:
+            with open(args.out, "a", encoding="utf-8"):
+                pass
+        except OSError as exc:
+            raise CLIError(f"--out {args.out}: cannot write: {exc.strerror}") from None
     result = verify(
         problem,
         _number(args.eps, "--eps"),

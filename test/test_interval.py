@@ -57,6 +57,19 @@ BINARY = [
 ]
 
 
+def _is_real(e: sympy.Expr) -> bool:
+    # sympy folds e.g. 1/0 to zoo, log(-3) to a complex number and Abs(exp(asin(u))) to
+    # exp(re(asin(u))): outside the (deliberately) supported real grammar
+    return not (e.has(sympy.zoo, sympy.nan, sympy.oo, -sympy.oo, sympy.I) or e.atoms(sympy.re, sympy.im))
+
+
+def _apply(f, *args: sympy.Expr) -> sympy.Expr:
+    try:
+        return f(*args)
+    except (TypeError, ValueError):  # sympy refusing a construction, e.g. a relational on a non-real
+        return args[0]
+
+
 def _exprs(depth: int) -> st.SearchStrategy[sympy.Expr]:
     leaves = st.sampled_from(LEAVES)
     if depth == 0:
@@ -64,13 +77,12 @@ def _exprs(depth: int) -> st.SearchStrategy[sympy.Expr]:
     sub = _exprs(depth - 1)
     return st.one_of(
         leaves,
-        st.builds(lambda f, e: f(e), st.sampled_from(UNARY), sub),
-        st.builds(lambda f, a, b: f(a, b), st.sampled_from(BINARY), sub, sub),
-    )
+        st.builds(_apply, st.sampled_from(UNARY), sub),
+        st.builds(_apply, st.sampled_from(BINARY), sub, sub),
+    ).filter(_is_real)
 
 
-# sympy folds e.g. 1/0 to zoo or log(-3) to a complex number: outside the real grammar
-EXPRS = _exprs(3).filter(lambda e: not e.has(sympy.zoo, sympy.nan, sympy.oo, -sympy.oo, sympy.I))
+EXPRS = _exprs(3)
 
 _SPECIAL_LO = [k * math.pi / 2 for k in range(-4, 5)] + [0.0, 1.0, -1.0, 2.5]
 _WIDTHS = [0.0, 0.0, 1e-12, 1e-6, 0.01, 0.5, 1.0, math.pi, 7.0, 20.0]
@@ -147,10 +159,29 @@ def _lambdify_mp(expr: sympy.Expr):
     return sympy.lambdify([X, Y], e, modules=[_MP_MODULE, "mpmath"])
 
 
+# --------------------------------------------------------------- numpy reference value
+
+_NP_MODULE = {"heaviside_": lambda v, h0: np.heaviside(v, float(h0))}
+
+
+def _numpy_values(expr: sympy.Expr, px: np.ndarray, py: np.ndarray) -> np.ndarray:
+    """The simulator's view: the numpy-lambdified expression (NaN where it cannot be had)."""
+    # sympy's numpy printer rewrites nested Heaviside via solveset, which can fail: call np.heaviside
+    e = expr.replace(lambda n: isinstance(n, sympy.Heaviside), lambda n: sympy.Function("heaviside_")(*n.args))
+    try:
+        f_np = sympy.lambdify([X, Y], e, modules=[_NP_MODULE, "numpy"])
+        with np.errstate(all="ignore"):
+            return np.broadcast_to(np.asarray(f_np(px, py), dtype=np.float64), px.shape)
+    except (OverflowError, ZeroDivisionError, TypeError, ValueError):
+        # constant subtrees go through Python's math; some printer output (numpy.select
+        # with plain bools for Max of constants) is rejected by numpy
+        return np.full(px.shape, np.nan)
+
+
 # ------------------------------------------------------------------ property test
 
 
-@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow,
+@settings(max_examples=800, deadline=None, suppress_health_check=[HealthCheck.too_slow,
                                                                  HealthCheck.filter_too_much])
 @given(expr=EXPRS, bx=_interval(), by=_interval(), seed=st.integers(0, 2**32 - 1))
 def test_enclosure_contains_values(expr: sympy.Expr, bx: tuple[float, float], by: tuple[float, float],
@@ -173,12 +204,7 @@ def test_enclosure_contains_values(expr: sympy.Expr, bx: tuple[float, float], by
     py = np.concatenate([corners_y, by[0] + (by[1] - by[0]) * rng.random(59)])
     px, py = np.clip(px, bx[0], bx[1]), np.clip(py, by[0], by[1])
 
-    f_np = sympy.lambdify([X, Y], expr, modules="numpy")
-    try:
-        with np.errstate(all="ignore"):
-            vals = np.broadcast_to(np.asarray(f_np(px, py), dtype=np.float64), px.shape)
-    except (OverflowError, ZeroDivisionError):  # constant subtrees are evaluated by Python's math
-        vals = np.full(px.shape, np.nan)
+    vals = _numpy_values(expr, px, py)
     ok = np.isfinite(vals)
     bad = ok & ((vals < e_lo) | (vals > e_hi))
     assert not bad.any(), (
@@ -186,7 +212,10 @@ def test_enclosure_contains_values(expr: sympy.Expr, bx: tuple[float, float], by
         f"{vals[bad][0]!r} at x={px[bad][0]!r}, y={py[bad][0]!r}"
     )
 
-    f_mp = _lambdify_mp(expr)
+    try:
+        f_mp = _lambdify_mp(expr)
+    except (TypeError, ValueError):  # a printer limitation, not ours
+        return
     for i in range(12):
         v = _mp_value(f_mp, float(px[i]), float(py[i]))
         if v is not None:
@@ -328,6 +357,13 @@ def test_constants_are_enclosed() -> None:
         v = mpmath.pi + mpmath.e + mpmath.mpf(1) / 3
     assert lo < v < hi and hi - lo < 1e-14
     assert enclose(sympy.Integer(3) + 0 * X, {X: (0.0, 0.0)}) == (3.0, 3.0)
+    # a Float's 15-digit text (what lambdify prints) is covered, also for big integral values
+    for c in [sympy.Float(-2.68811714181610e43), sympy.Float(0.432305991231080, 15)]:
+        lo, hi = enclose(c + 0 * X, {X: (0.0, 0.0)})
+        assert lo <= float(str(c)) <= hi and lo <= float(c) <= hi
+    # beyond the double range: unbounded on the right side, never NaN
+    assert enclose(sympy.Float("9.4e9565") + 0 * X, {X: (0.0, 0.0)}) == (np.finfo(float).max, math.inf)
+    assert enclose(sympy.Integer(10) ** 400 + 0 * X, {X: (0.0, 0.0)}) == (np.finfo(float).max, math.inf)
 
 
 def test_piecewise_is_hull_of_branches() -> None:

@@ -60,7 +60,8 @@ def _counts(widths: np.ndarray, alpha_bar: float) -> list[float]:
         elif alpha_bar <= 0:
             out.append(math.inf)
         else:
-            out.append(math.floor(w / (2.0 * alpha_bar)) + 1.0)
+            ratio = w / (2.0 * alpha_bar)
+            out.append(math.floor(ratio) + 1.0 if math.isfinite(ratio) else math.inf)
     return out
 
 

@@ -17,5 +17,9 @@ class UnknownProblemError(RCVerifierError):
     """A problem name is not registered."""
 
 
+class NumericalError(RCVerifierError):
+    """The dynamics blow up or the integration fails: the problem, not the engine, needs a change."""
+
+
 class Cancelled(Exception):
     """A run was cancelled through its cancel hook (newer input arrived)."""

@@ -85,7 +85,10 @@ def parse_expression(text: str | float | int, symbols: Mapping[str, sympy.Symbol
                 raise ProblemError(f"{where}: keyword arguments are not allowed in {text!r}")
         if isinstance(node, ast.Name) and node.id not in symbols and node.id not in FUNCTIONS and node.id not in CONSTANTS:
             raise ProblemError(f"{where}: unknown name {node.id!r} in {text!r}; known: {sorted(symbols)}")
-    return _build(tree.body, symbols)
+    try:
+        return _build(tree.body, symbols)
+    except ProblemError as exc:
+        raise ProblemError(f"{where}: {exc}") from None
 
 
 def _build(node: ast.AST, symbols: Mapping[str, sympy.Symbol]) -> sympy.Expr:

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .dynamics import BatchRHS
+from .errors import NumericalError
 
 # Dormand–Prince coefficients
 _A = (
@@ -57,7 +58,8 @@ class _Workspace:
         self.tmp = np.empty((n, width))
         self.local = np.empty((n, width))
         self.local_err = np.empty(width)
-        self.scale = scale
+        # identity transformation: multiplying by 1.0 is exact, so the pass can be skipped
+        self.scale: np.ndarray | None = None if bool(np.all(scale == 1.0)) else scale
         self.a = [[(j, h * a) for j, a in enumerate(row) if a != 0.0] for row in _A]
         self.b = [(j, h * b) for j, b in enumerate(_B) if b != 0.0]
         self.e = [(j, h * e) for j, e in enumerate(_E) if e != 0.0]
@@ -99,7 +101,8 @@ def _step(
     k.append(f(x_new, u))
     _combine(w.local, None, w.e, k, w.tmp)
     np.abs(w.local, out=w.local)
-    np.multiply(w.local, w.scale, out=w.local)
+    if w.scale is not None:
+        np.multiply(w.local, w.scale, out=w.local)
     np.max(w.local, axis=0, out=w.local_err)
     np.multiply(err, factor, out=err)
     err += w.local_err
@@ -180,5 +183,5 @@ def integrate_segments(
             hook(x, (step + 1) * h)
     if not np.all(np.isfinite(x)):
         bad = int(np.count_nonzero(~np.all(np.isfinite(x), axis=0)))
-        raise FloatingPointError(f"{bad} trajectories became non-finite (the dynamics blow up within a segment)")
+        raise NumericalError(f"{bad} trajectories became non-finite (the dynamics blow up within a segment)")
     return SegmentResult(x, err, err_max, lo, hi)

@@ -15,6 +15,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from .dynamics import BatchRHS
+from .errors import NumericalError
 from .result import Witness
 from .spec import PredicateFn, Spec
 
@@ -46,7 +47,7 @@ def simulate(
         t_eval = k * dt + np.linspace(0.0, dt, SAMPLES_PER_SEGMENT + 1)[1:]
         sol = solve_ivp(rhs, (k * dt, (k + 1) * dt), x, method="DOP853", rtol=RTOL, atol=ATOL, t_eval=t_eval)
         if not sol.success:
-            raise FloatingPointError(f"reference integration failed on segment {k}: {sol.message}")
+            raise NumericalError(f"reference integration failed on segment {k}: {sol.message}")
         times.append(sol.t)
         states.append(sol.y.T)
         applied.append(np.repeat(u[None, :], sol.t.size, axis=0))

@@ -177,7 +177,7 @@ class VerificationResult:
             "suggested_eps": _num(self.suggested_eps),
             "min_eps_for_budget": _num(self.min_eps_for_budget),
             "budget": _num(self.budget),
-            "counts": self.counts,
+            "counts": {k: _num(v) if isinstance(v, float) else v for k, v in self.counts.items()},
             "wall_time": self.wall_time,
             "witness": self.witness.to_dict() if self.witness else None,
             "params": self.params,

@@ -352,7 +352,8 @@ class Search:
                 stop = min(x.shape[1], start + s.chunk_nodes)
                 cx, crun, u_idx = self._expand(x[:, start:stop], run[:, start:stop], depth)
                 parent = np.repeat(index[start:stop], self.m_count)
-                self.out.nodes += cx.shape[1]
+                if final:
+                    self.out.nodes += cx.shape[1]  # leaves are not merged
                 keep = self._classify(crun, final, chain_at(depth + 1, parent, u_idx))
                 if final or not np.any(keep):
                     continue
@@ -364,6 +365,7 @@ class Search:
             lx, lrun, lpar, lu = level
             levels.append((lpar, lu))
             self.out.cells += lx.shape[1]
+            self.out.nodes += lx.shape[1]  # one node per occupied cell and depth
             x, run = lx, lrun
             index = np.arange(x.shape[1])
 

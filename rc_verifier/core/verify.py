@@ -244,7 +244,29 @@ def verify(
     cancel: Callable[[], bool] | None = None,
     progress: Callable[[float, int], None] | None = None,
 ) -> VerificationResult:
-    """Decide the ε-relaxed problem; raise InputError/ProblemError on bad input, Cancelled if cancelled."""
+    """Decide the ε-relaxed problem; raise InputError/ProblemError on bad input, Cancelled if cancelled.
+
+    Floating-point warnings are silenced: every place where an overflow matters checks for
+    non-finite values itself and raises an error that names the problem.
+    """
+    with np.errstate(all="ignore"):
+        return _verify(problem, eps, mode, alpha_x, alpha_u, transform, budget, reserve, stop_at_first, bound, cancel, progress)
+
+
+def _verify(
+    problem: Problem,
+    eps: float | None,
+    mode: str | None,
+    alpha_x: float | None,
+    alpha_u: float | None,
+    transform: Transform | str | None,
+    budget: float,
+    reserve: float,
+    stop_at_first: bool,
+    bound: GrowthBound | None,
+    cancel: Callable[[], bool] | None,
+    progress: Callable[[float, int], None] | None,
+) -> VerificationResult:
     started = time.perf_counter()
     if not (isinstance(budget, (int, float)) and budget > 0 and not math.isnan(budget)):
         raise InputError(f"budget must be a positive number of segments, got {budget}")
@@ -370,7 +392,10 @@ def _search_and_check(
     constants, rc, rates = prep.constants, prep.rc, prep.atom_rates
     scale = 1.0
     if outcome.hull_lo is not None and outcome.hull_hi is not None:
-        reached = Box(outcome.hull_lo, outcome.hull_hi).inflate(prep.rc.sigma)
+        with np.errstate(over="ignore", invalid="ignore"):
+            reached = Box(outcome.hull_lo, outcome.hull_hi).inflate(prep.rc.sigma)
+        if not np.all(np.isfinite(reached.widths)):
+            raise InputError(f"ε = {prep.eps:g} is too large: the region it lets trajectories reach (σ = {prep.rc.sigma:g}) overflows")
         if not p.state_box.contains(reached):
             box = p.state_box.union(reached)
             names = [n for i, n in enumerate(p.state_names) if reached.lower[i] < p.state_box.lower[i] or reached.upper[i] > p.state_box.upper[i]]

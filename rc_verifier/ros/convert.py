@@ -1,8 +1,8 @@
 """Pure conversions between the engine's data and the ROS messages, and validation of incoming messages.
 
 Kept apart from the node so that every rule (which field a number comes from, what a bad message is
-called) can be unit-tested without a context, a node or DDS. Validation errors name the message field
-(``ControllerParams.values[1] (kd)``) because that is what the sender must fix.
+called) can be unit-tested without a context, a node or DDS. The validation of incoming messages lives
+in ``rc_verifier.inputs`` (no ROS imports: the offline replay shares it) and is re-exported here.
 """
 
 from __future__ import annotations
@@ -17,7 +17,23 @@ from nav_msgs.msg import Path
 from rc_verifier_msgs.msg import VerificationStatus, WitnessTrajectory
 from std_msgs.msg import Header
 
-from rc_verifier.core.errors import InputError
+from rc_verifier.inputs import NAN, InputFieldError, bounds_from_msg, params_from_msg, to_float
+
+__all__ = [
+    "NAN",
+    "VERDICT_CODES",
+    "VERDICT_LABELS",
+    "InputFieldError",
+    "blank_status",
+    "bounds_from_msg",
+    "params_from_msg",
+    "plot_columns",
+    "status_from_result",
+    "to_count",
+    "to_float",
+    "witness_msg",
+    "witness_path",
+]
 
 #: engine verdict (Verdict.value) -> VerificationStatus constant
 VERDICT_CODES: dict[str, int] = {
@@ -30,33 +46,8 @@ VERDICT_CODES: dict[str, int] = {
 }
 VERDICT_LABELS: dict[int, str] = {code: name.upper() for name, code in VERDICT_CODES.items()}
 
-NAN = math.nan
-
-
-class InputFieldError(InputError):
-    """A received message is unusable; ``field`` names the offending field, e.g. ``ControllerParams.values[0]``."""
-
-    def __init__(self, field: str, text: str) -> None:
-        super().__init__(f"{field}: {text}")
-        self.field = field
-
 
 # ------------------------------------------------------------------------------------------ numbers
-
-
-def to_float(value: Any) -> float:
-    """A number from ``VerificationResult.to_dict()``: it writes NaN/inf as strings and absent ones as None."""
-    if value is None:
-        return NAN
-    if isinstance(value, str):
-        try:
-            return float(value)  # 'nan', 'inf', '-inf'
-        except ValueError:
-            return NAN
-    try:
-        return float(value)
-    except (TypeError, ValueError):
-        return NAN
 
 
 def to_count(value: Any) -> int:
@@ -188,87 +179,3 @@ def witness_path(witness: Mapping[str, Any] | None, plot_xy: tuple[str, str] | N
         poses.append(PoseStamped(header=Header(stamp=stamp_from_ns(base + int(float(t) * 1e9)), frame_id=frame_id), pose=pose))
     path.poses = poses
     return path
-
-
-# ----------------------------------------------------------------------------------------- messages
-
-
-def _finite(field: str, value: Any) -> float:
-    number = to_float(value)
-    if not math.isfinite(number):
-        raise InputFieldError(field, f"{value!r} is not a finite number")
-    return number
-
-
-def _check_names(field: str, names: Sequence[str], known: Sequence[str], kind: str, problem: str) -> None:
-    seen: set[str] = set()
-    for i, name in enumerate(names):
-        where = f"{field}[{i}]"
-        if not name:
-            raise InputFieldError(where, "empty name")
-        if name not in known:
-            raise InputFieldError(where, f"unknown {kind} {name!r} for problem {problem!r}; known: {', '.join(known)}")
-        if name in seen:
-            raise InputFieldError(where, f"{kind} {name!r} appears twice")
-        seen.add(name)
-
-
-def params_from_msg(
-    names: Sequence[str],
-    values: Sequence[float],
-    known: Sequence[str],
-    problem: str,
-    *,
-    what: str = "ControllerParams",
-    fields: tuple[str, str] = ("names", "values"),
-) -> dict[str, float]:
-    """ControllerParams (or a goal's param_names/param_values) -> {name: value}; raises InputFieldError."""
-    nf, vf = (f"{what}.{f}" for f in fields)
-    names, values = list(names), list(values)
-    if not names and not values:
-        raise InputFieldError(what, f"empty message (no {fields[0]}, no {fields[1]}): nothing to verify")
-    if len(names) != len(values):
-        raise InputFieldError(vf, f"{len(values)} values for {len(names)} names; they must have the same length")
-    _check_names(nf, names, known, "parameter", problem)
-    return {name: _finite(f"{vf}[{i}] ({name})", v) for i, (name, v) in enumerate(zip(names, values))}
-
-
-def bounds_from_msg(
-    names: Sequence[str],
-    lower: Sequence[float],
-    upper: Sequence[float],
-    known: Sequence[str],
-    declared: Sequence[tuple[float, float]],
-    problem: str,
-    *,
-    what: str = "DisturbanceBounds",
-    fields: tuple[str, str, str] = ("names", "lower", "upper"),
-) -> dict[str, tuple[float, float]]:
-    """DisturbanceBounds -> {input: (lower, upper)}, each inside the problem's declared box ``declared``."""
-    nf, lf, uf = (f"{what}.{f}" for f in fields)
-    names, lower, upper = list(names), list(lower), list(upper)
-    if not names and not lower and not upper:
-        raise InputFieldError(what, f"empty message (no {fields[0]}, no bounds): nothing to verify")
-    if not (len(names) == len(lower) == len(upper)):
-        field = lf if len(lower) != len(names) else uf
-        raise InputFieldError(
-            field, f"{len(names)} names but {len(lower)} lower and {len(upper)} upper bounds; they must have the same length"
-        )
-    _check_names(nf, names, known, "input", problem)
-    out: dict[str, tuple[float, float]] = {}
-    for i, name in enumerate(names):
-        lo = _finite(f"{lf}[{i}] ({name})", lower[i])
-        hi = _finite(f"{uf}[{i}] ({name})", upper[i])
-        if lo > hi:
-            raise InputFieldError(f"{lf}[{i}] ({name})", f"lower {lo:g} > upper {hi:g}")
-        dlo, dhi = declared[list(known).index(name)]
-        if lo < dlo:
-            raise InputFieldError(
-                f"{lf}[{i}] ({name})", f"{lo:g} leaves the declared box [{dlo:g}, {dhi:g}] of problem {problem!r}"
-            )
-        if hi > dhi:
-            raise InputFieldError(
-                f"{uf}[{i}] ({name})", f"{hi:g} leaves the declared box [{dlo:g}, {dhi:g}] of problem {problem!r}"
-            )
-        out[name] = (lo, hi)
-    return out

@@ -8,7 +8,9 @@ input wins: an older run still going is cancelled and its result is never publis
 
 Outputs (latched: RELIABLE + TRANSIENT_LOCAL, depth 1): ``~/status`` (VerificationStatus: RUNNING when
 a run starts, then its verdict with every number and the witness), ``~/witness_path`` (nav_msgs/Path
-of the witness in the problem's plot plane; empty when there is none), and ``/diagnostics``. A bad
+of the witness in the problem's plot plane; empty when there is none), ``~/config`` (std_msgs/String,
+JSON of the run configuration, see :func:`config_json`; at start-up and on every parameter change,
+so that a recorded bag can be replayed offline), and ``/diagnostics``. A bad
 message yields an ERROR status naming the field and changes nothing else. Runs go to a worker
 process (``worker.py``) so the executor stays responsive; ``~/verify`` (Verify action) runs one-off
 goals there too, queued behind the topic run in progress. One MCAP file per node run goes to
@@ -22,6 +24,7 @@ Changing ``problem`` alone resets eps and the defaults to the new problem's (pre
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import os
 import sys
@@ -47,6 +50,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
+from std_msgs.msg import String
 
 from rc_verifier import __version__
 from rc_verifier.core.errors import RCVerifierError
@@ -192,6 +196,42 @@ def settings_from(values: dict[str, Any]) -> Settings:
     return Settings(problem, eps, mode, budget, params, bounds)
 
 
+#: version of the ~/config JSON
+CONFIG_SCHEMA = 1
+
+
+def config_json(settings: Settings, *, next_run_id: int, reason: str, starts_run: bool, node: str = "") -> str:
+    """The ``~/config`` JSON: problem, eps, mode, budget, the controller/disturbance defaults and the problem file.
+
+    ``next_run_id`` is the run id of the first run under this configuration (its statuses carry it),
+    ``starts_run`` whether a run follows at once (start-up with run_on_start, every parameter change).
+    """
+    s = settings
+    names = list(s.bounds)
+    return json.dumps(
+        {
+            "schema_version": CONFIG_SCHEMA,
+            "node": node,
+            "problem": s.problem.name,
+            "eps": s.eps,
+            "mode": s.mode or s.problem.default_mode,
+            "budget": s.budget,
+            "controller": {"names": list(s.params), "values": [float(v) for v in s.params.values()]},
+            "disturbance": {
+                "names": names,
+                "lower": [float(s.bounds[n][0]) for n in names],
+                "upper": [float(s.bounds[n][1]) for n in names],
+            },
+            "problem_config": s.problem.config,
+            "next_run_id": next_run_id,
+            "reason": reason,
+            "starts_run": starts_run,
+        },
+        sort_keys=True,
+        default=str,
+    )
+
+
 def effective(settings: Settings, inputs: Inputs) -> tuple[dict[str, float], list[str], list[float], list[float]]:
     """Parameters and input box of a run: the problem's, overridden by the defaults, then by the last message."""
     p = settings.problem
@@ -237,6 +277,7 @@ class VerifierNode(Node):
         self._goal_group = ReentrantCallbackGroup()  # goals wait on the worker, concurrently
         self._status_pub = self.create_publisher(VerificationStatus, self._param("status_topic"), LATCHED)
         self._path_pub = self.create_publisher(Path, "~/witness_path", LATCHED)
+        self._config_pub = self.create_publisher(String, "~/config", LATCHED)
         self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self._params_sub = self.create_subscription(
             ControllerParams, self._param("params_topic"), self._on_params, INPUTS, callback_group=self._group
@@ -268,7 +309,7 @@ class VerifierNode(Node):
                 "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             },
         )
-        self._log_config()
+        self._log_config("start-up", starts_run=bool(self._param("run_on_start")))
         if self._log.error:
             self.get_logger().error(self._log.error)
         elif self._log.path:
@@ -412,11 +453,17 @@ class VerifierNode(Node):
             if self._settings.problem.name != old:
                 # messages for the old problem do not apply to the new one; their seqs go on counting
                 self._inputs = Inputs()
-            self._log_config()
-            self._start_run(f"parameters {', '.join(changed)} changed")
+            reason = f"parameters {', '.join(changed)} changed"
+            self._log_config(reason, starts_run=True)
+            self._start_run(reason)
 
-    def _log_config(self) -> None:
+    def _log_config(self, reason: str, *, starts_run: bool) -> None:
+        """Publish (latched) and log the configuration of the runs that follow: ~/config and the MCAP metadata."""
         s = self._settings
+        text = config_json(s, next_run_id=self._next_run + 1, reason=reason, starts_run=starts_run, node=self.get_fully_qualified_name())
+        msg = String(data=text)
+        self._publish(self._config_pub, msg)
+        self._log.write(self._config_pub.topic_name, msg)
         params, names, lower, upper = effective(s, self._inputs)
         self._log.metadata(
             "rc_verifier.problem",
