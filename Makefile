@@ -40,7 +40,13 @@ demo: setup
 	$(VENV)/bin/rc-verifier demo
 	$(PY) scripts/demo.py
 
-bench: setup
+STAMP_BENCH := $(VENV)/.stamp-bench
+
+$(STAMP_BENCH): $(STAMP_PY)
+	$(PY) -m pip install --quiet -e '.[ros,dev,bench]'
+	touch $@
+
+bench: setup $(STAMP_BENCH)
 	$(PY) bench/run.py
 
 clean:

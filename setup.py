@@ -60,6 +60,11 @@ DEV_REQUIRES = [
     "ruff>=0.4,<1",
 ]
 
+BENCH_REQUIRES = [
+    # numba: the compiled reference kernel that the benchmark measures the engine against
+    "numba>=0.59,<1",
+]
+
 setup(
     name=PACKAGE,
     version="0.1.0",
@@ -72,7 +77,7 @@ setup(
     ],
     python_requires=">=3.10",
     install_requires=ENGINE_REQUIRES,
-    extras_require={"ros": ROS_REQUIRES, "dev": DEV_REQUIRES},
+    extras_require={"ros": ROS_REQUIRES, "dev": DEV_REQUIRES, "bench": BENCH_REQUIRES},
     zip_safe=True,
     maintainer="rc_verifier developers",
     maintainer_email="dev@rc-verifier.example.com",

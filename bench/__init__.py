@@ -1,0 +1,1 @@
+"""Benchmark suite of the engine: ``python bench/run.py`` (``make bench``)."""

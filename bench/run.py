@@ -1,0 +1,569 @@
+"""The benchmark suite (``make bench``): prints tables and writes bench/results.json.
+
+Sections:
+
+1. ``paper``     the four paper problems (and lane-keeping) at the engine's own dispersions for
+                 their default ε.
+2. ``scaling``   three series: horizon K, smaller ε, and frontier size of a 6-state system. Each
+                 series gets a fitted growth rate.
+3. ``baseline``  the same tree search as scipy ``solve_ivp`` calls in a Python loop, on the same
+                 sample sets, timed side by side with the engine in this process.
+4. ``limit``     a fused numba DP5 kernel on ≥ 100k-column frontiers, which is what the engine's
+                 integration could reach. Task B's before/after of integrate_segments is also timed here.
+5. ``node_latency``  bench/node_latency*.json, if bench/node_latency.py has written one.
+
+``--quick`` runs the smallest sizes (the smoke test uses it). Timings are wall clock, taken
+while whatever else the machine runs keeps running. Engine rows that take under 1 s are
+best of 2 (one run with --quick). The limit rows are best of 3, interleaved so that load
+hits every implementation alike. All of the engine's work is single-threaded numpy; the
+kernel is timed with 1 thread and with every numba thread.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np
+import scipy
+import sympy
+
+from bench import baseline, cases
+from bench.legacy_integrate import integrate_segments_before
+from bench.measure import RSS_SOURCE, Meter, peak_rss_mb, reset_peak
+from rc_verifier.core import integrate
+from rc_verifier.core.problem import Problem
+from rc_verifier.core.registry import get_problem
+from rc_verifier.core.result import VerificationResult
+from rc_verifier.core.sampling import grid
+from rc_verifier.core.verify import prepare, verify
+
+HERE = Path(__file__).resolve().parent
+#: columns per integrate_segments call in the search: chunks of 32768 // M nodes × M inputs
+SEARCH_CHUNK = 32768
+MIN_FIT_WALL = 0.1  # s: growth fits use only rows at least this long (if three are)
+THROUGHPUT_NOTE = "explicit α (throughput row): the RC inequality need not hold, so the verdict may be inconclusive"
+
+FULL: dict[str, Any] = {
+    "horizon_inputs": 6,
+    "horizons": (7, 8, 9),
+    "eps_horizon": 2,
+    "eps_values": (0.05, 0.025, 0.0125, 0.00625),
+    "quad_counts": (3, 4, 5, 6),
+    "paper3_alpha_u": 4.5e-4,  # input grid 2×3 under the engine's transformation: 9330 segments
+    "baseline_eps": 0.05,  # the first row of the ε series
+    "baseline_quad": 3,  # the first row of the 6-state series
+    "limit_columns": 262144,
+    "limit_problems": ("lane-keeping", "paper-3", "quadrotor6"),
+    "layouts": ("lockstep", "serial"),
+    "limit_repeats": 3,
+    "e2e": (8, 6),
+    "runs": 2,
+}
+QUICK: dict[str, Any] = {
+    "horizon_inputs": 6,
+    "horizons": (2, 3, 4),
+    "eps_horizon": 2,
+    "eps_values": (0.2, 0.1, 0.05),
+    "quad_counts": (1, 2, 3),
+    "paper3_alpha_u": 8.6e-4,  # input grid 1×2: 62 segments
+    "baseline_eps": 0.2,
+    "baseline_quad": 1,
+    "limit_columns": 16384,
+    "limit_problems": ("lane-keeping",),
+    "layouts": ("serial",),
+    "limit_repeats": 1,
+    "e2e": (3, 6),
+    "runs": 1,
+}
+
+
+# ---------------------------------------------------------------------------- engine rows
+
+
+def _counts(r: VerificationResult) -> tuple[int, int, int]:
+    c = r.counts
+    return int(c.get("segments", 0) or 0), int(c.get("probe_segments", 0) or 0), int(c.get("rk_steps", 0) or 0)
+
+
+#: best of this many runs for rows that take under a second (set from the configuration)
+RUNS = {"max": 2}
+
+
+def engine_row(section: str, label: str, problem: Problem, size: float | None = None, note: str = "", **kwargs: Any) -> dict[str, Any]:
+    """One table row: see run_engine."""
+    return run_engine(section, label, problem, size, note, **kwargs)[0]
+
+
+def run_engine(
+    section: str, label: str, problem: Problem, size: float | None = None, note: str = "", **kwargs: Any
+) -> tuple[dict[str, Any], VerificationResult]:
+    """verify() once (best of RUNS if it took < 1 s), with peak RSS and the meter's counts."""
+    reset_peak()
+    best: tuple[VerificationResult, Meter] | None = None
+    runs = 0
+    while runs < RUNS["max"]:
+        with Meter() as meter:
+            r = verify(problem, **kwargs)
+        runs += 1
+        if best is None or r.wall_time < best[0].wall_time:
+            best = (r, meter)
+        if r.wall_time > 1.0:
+            break
+    assert best is not None
+    r, meter = best
+    segs, probe, rk = _counts(r)
+    total = segs + probe
+    notes = [note] if note else []
+    if meter.columns != total:
+        notes.append(f"{meter.columns} columns integrated over all passes (verify refined the RK steps)")
+    wall = r.wall_time
+    row = {
+        "section": section,
+        "label": label,
+        "problem": r.problem,
+        "size": size,
+        "eps": r.eps,
+        "alpha_x": r.alpha_x,
+        "alpha_u": r.alpha_u,
+        "mode": r.mode,
+        "verdict": r.verdict.value,
+        "robustness": None if not math.isfinite(r.robustness) else r.robustness,
+        "segments": segs,
+        "probe_segments": probe,
+        "segments_total": total,
+        "rk_steps": rk,
+        "steps_per_segment": r.margin.substeps if r.margin else None,
+        "initial_samples": r.counts.get("initial_samples"),
+        "input_samples": r.counts.get("input_samples"),
+        "integrated_columns": meter.columns,
+        "integrated_column_steps": meter.column_steps,
+        "integrate_s": meter.seconds,
+        "wall_s": wall,
+        "segments_per_s": meter.columns / wall if wall > 0 else None,  # every pass verify() made
+        "column_steps_per_s": meter.column_steps / wall if wall > 0 else None,
+        "peak_rss_mb": peak_rss_mb(),
+        "runs": runs,
+        "note": "; ".join(notes),
+    }
+    return row, r
+
+
+def paper_rows() -> list[dict[str, Any]]:
+    """Section 1: each built-in paper problem at its default ε, dispersions chosen by the engine."""
+    rows = []
+    for name in ("paper-1", "paper-2", "paper-3", "paper-4", "lane-keeping"):
+        note = "" if name.startswith("paper") else "built-in example (not from the paper)"
+        rows.append(engine_row("paper", name, get_problem(name), note=note))
+    return rows
+
+
+def fit(xs: Sequence[float], ys: Sequence[float], loglog: bool) -> float:
+    """Least-squares slope of log y against log x (power law) or against x (exponential)."""
+    x = np.log(np.asarray(xs, dtype=float)) if loglog else np.asarray(xs, dtype=float)
+    y = np.log(np.maximum(np.asarray(ys, dtype=float), 1e-12))
+    return float(np.polyfit(x, y, 1)[0])
+
+
+def scaling_rows(cfg: dict[str, Any]) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """Section 2: the three series and their fitted growth."""
+    rows: list[dict[str, Any]] = []
+    m = cfg["horizon_inputs"]
+    au = cases.alpha_for_count(0.6, m)
+    for k in cfg["horizons"]:
+        rows.append(engine_row("scaling:horizon", f"lin2 K={k}, M={m}", cases.lin2(k), size=k, note=THROUGHPUT_NOTE,
+                               alpha_u=au, transform="identity"))
+    kh = cfg["eps_horizon"]
+    problem = cases.lin2(kh)
+    for eps in cfg["eps_values"]:
+        rows.append(engine_row("scaling:eps", f"lin2 K={kh}, ε={eps:g}", problem, size=eps, eps=eps,
+                               note="dispersions and RK steps chosen by the engine for this ε"))
+    quad = cases.quadrotor()
+    for c in cfg["quad_counts"]:
+        rows.append(engine_row("scaling:dim6", f"quadrotor6 {c}^6 initial samples", quad, size=float(c**6), note=THROUGHPUT_NOTE,
+                               alpha_x=cases.alpha_for_count(0.1, c), alpha_u=cases.alpha_for_count(0.4, 2), transform="identity"))
+    fits = []
+    for series, loglog, what in (
+        ("scaling:horizon", False, "horizon K (tree, fixed M inputs)"),
+        ("scaling:eps", True, "ε (engine-chosen dispersions)"),
+        ("scaling:dim6", True, "initial samples S of a 6-state system"),
+    ):
+        sel = [r for r in rows if r["section"] == series]
+        timed = [r for r in sel if r["wall_s"] >= MIN_FIT_WALL]
+        sel = timed if len(timed) >= 3 else sel  # fixed costs (prepare, compilation) dominate shorter runs
+        sizes = [r["size"] for r in sel]
+        seg = fit(sizes, [r["segments_total"] for r in sel], loglog)
+        wall = fit(sizes, [r["wall_s"] for r in sel], loglog)
+        steps = fit(sizes, [r["rk_steps"] for r in sel], loglog)
+        fits.append({"series": series, "axis": what, "model": "log-log (power law)" if loglog else "log-linear (exponential)",
+                     "sizes": sizes, "segments_slope": seg, "rk_steps_slope": steps, "wall_slope": wall})
+    return rows, fits
+
+
+def describe_fit(f: dict[str, Any]) -> str:
+    if f["model"].startswith("log-linear"):
+        parts = [f"{name} ×{math.exp(f[key]):.3g} per +1" for name, key in
+                 (("segments", "segments_slope"), ("RK steps", "rk_steps_slope"), ("wall", "wall_slope"))]
+        return f"{f['axis']}: " + ", ".join(parts) + f" (exponents {f['segments_slope']:.3f}, {f['rk_steps_slope']:.3f}, {f['wall_slope']:.3f})"
+    parts = [f"{name} ∝ x^{f[key]:.2f}" for name, key in (("segments", "segments_slope"), ("RK steps", "rk_steps_slope"), ("wall", "wall_slope"))]
+    return f"{f['axis']}: " + ", ".join(parts)
+
+
+# ---------------------------------------------------------------------------- baseline
+
+
+def baseline_rows(cfg: dict[str, Any]) -> list[dict[str, Any]]:
+    """Section 3: engine and solve_ivp loop on the same sample sets, same process, side by side."""
+    kh, eps, c = cfg["eps_horizon"], cfg["baseline_eps"], cfg["baseline_quad"]
+    jobs: list[tuple[str, Problem, dict[str, Any], str]] = [
+        ("paper-3, tree, finer α_u", get_problem("paper-3"), {"mode": "tree", "alpha_u": cfg["paper3_alpha_u"]},
+         "explicit finer α_u at the default ε (RC holds: a verified run)"),
+        (f"lin2 K={kh}, ε={eps:g}", cases.lin2(kh), {"eps": eps}, "scaling:eps row, the engine's dispersions"),
+        (f"quadrotor6 {c}^6 initial samples", cases.quadrotor(),
+         {"alpha_x": cases.alpha_for_count(0.1, c), "alpha_u": cases.alpha_for_count(0.4, 2), "transform": "identity"},
+         "scaling:dim6 row; " + THROUGHPUT_NOTE),
+    ]
+    out = []
+    for label, problem, kwargs, note in jobs:
+        row, r = run_engine("baseline", label, problem, note=note, **kwargs)
+        # the sample sets the engine used, rebuilt from its counts
+        init_points = grid(problem.initial_box, r.counts["initial_samples_per_axis"])
+        input_points = grid(problem.input_box, r.counts["input_samples_per_axis"]) if problem.m else np.zeros((0, 1))
+        states = problem.dynamics.states  # type: ignore[attr-defined]
+        predicates = [a.predicate.compile(states) for a in problem.spec.atoms]
+        rc_holds = (r.lam * r.alpha_x if r.alpha_x > 0 else 0.0) + (r.gamma * r.alpha_u if r.alpha_u > 0 else 0.0) < r.sigma
+        steps = int(r.margin.substeps) if r.margin else 8
+        for method, tol, desc in (
+            ("DOP853", None, "DOP853 rtol=1e-10 atol=1e-12"),
+            ("RK45", {}, "RK45 default tolerances (rtol=1e-3 atol=1e-6)"),
+        ):
+            reset_peak()
+            b = baseline.tree_search(problem, predicates, init_points, input_points, steps, r.eps, rc_holds, method, tol)
+            rss = peak_rss_mb()
+            b_sps = b.segments / b.wall_time
+            out.append({
+                "label": label,
+                "problem": r.problem,
+                "baseline": desc,
+                "segments_engine": row["segments"],
+                "probe_segments_engine": row["probe_segments"],
+                "segments_baseline": b.segments,
+                "segments_match": b.segments == row["segments"],
+                "verdict_engine": row["verdict"],
+                "verdict_baseline": b.verdict,
+                "verdict_match": b.verdict == row["verdict"],
+                "robustness_engine": row["robustness"],
+                "robustness_baseline": b.min_g,
+                "robustness_diff": abs(b.min_g - row["robustness"]) if row["robustness"] is not None else None,
+                "steps_per_segment": steps,
+                "baseline_rhs_evals_per_segment": b.rhs_evals / max(1, b.segments),
+                "wall_engine_s": row["wall_s"],
+                "wall_baseline_s": b.wall_time,
+                "segments_per_s_engine": row["segments_per_s"],
+                "segments_per_s_baseline": b_sps,
+                "speedup": row["segments_per_s"] / b_sps,
+                "speedup_search_only": (row["integrated_columns"] / row["integrate_s"]) / b_sps,
+                "peak_rss_mb_engine": row["peak_rss_mb"],
+                "peak_rss_mb_baseline": rss,
+                "engine_row": row,
+                "note": note,
+            })
+    return out
+
+
+# ---------------------------------------------------------------------------- limit and Task B
+
+
+def _frontier(problem: Problem, count: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """count columns around the middle of the state box, inputs uniform over U."""
+    rng = np.random.default_rng(seed)
+    lo, hi = problem.state_box.lower, problem.state_box.upper
+    x0 = lo[:, None] + (hi - lo)[:, None] * (0.45 + 0.1 * rng.random((problem.n, count)))
+    u = problem.input_box.lower[:, None] + problem.input_box.widths[:, None] * rng.random((problem.m, count))
+    return x0, u
+
+
+def _best(fn: Callable[[], Any], repeats: int) -> tuple[float, Any]:
+    best, out = math.inf, None
+    for _ in range(repeats):
+        started = time.perf_counter()
+        out = fn()
+        best = min(best, time.perf_counter() - started)
+    return best, out
+
+
+def limit_rows(cfg: dict[str, Any], steps_of: dict[str, int]) -> tuple[list[dict[str, Any]], list[dict[str, Any]], str | None]:
+    """Section 4: engine (after/before Task B) vs the compiled kernel on the same large batch."""
+    try:
+        import numba  # noqa: F401  (the optional `bench` extra)
+    except ImportError as exc:
+        return [], [], f"limit skipped: {exc} (pip install 'numba>=0.59,<1')"
+    rows, task_b = [], []
+    for name in cfg["limit_problems"]:
+        row, before_after = _limit_one(name, cfg, steps_of.get(name, 16))
+        rows.append(row)
+        task_b.append(before_after)
+    return rows, task_b, None
+
+
+def _limit_one(name: str, cfg: dict[str, Any], steps: int) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Time every implementation on one problem's frontier, interleaved, best of the repeats."""
+    import numba
+
+    from bench import kernel
+
+    problem = cases.quadrotor() if name == "quadrotor6" else get_problem(name)
+    prep = prepare(problem, transform="identity" if name == "quadrotor6" else "auto")
+    f = problem.dynamics.batch(problem.params)
+    count = cfg["limit_columns"]
+    threads = numba.config.NUMBA_NUM_THREADS
+    growth, inv_tx = prep.constants.growth, 1.0 / prep.transform.tx
+    x0, u = _frontier(problem, count)
+    args = (f, x0, u, problem.dt, steps, growth, inv_tx)
+    kernels = [kernel.build(problem.dynamics, problem.params, layout) for layout in cfg["layouts"]]  # type: ignore[arg-type]
+
+    def hook(_x: np.ndarray, _t: float) -> None:
+        return None
+
+    def run_kernel(kr: Any, t: int) -> Any:
+        numba.set_num_threads(t)
+        return kr.run(*args[1:])
+
+    chunk = min(count, SEARCH_CHUNK)
+    chunk_args = (f, x0[:, :chunk], u[:, :chunk], problem.dt, steps, growth, inv_tx, hook)
+    jobs: dict[str, Callable[[], Any]] = {
+        "engine_chunk_hook": lambda: integrate.integrate_segments(*chunk_args),
+        "engine_before_chunk_hook": lambda: integrate_segments_before(*chunk_args),
+        "engine": lambda: integrate.integrate_segments(*args),
+        "engine_before": lambda: integrate_segments_before(*args),
+        "engine_hook": lambda: integrate.integrate_segments(*args, hook),
+        "engine_before_hook": lambda: integrate_segments_before(*args, hook),
+    }
+    for kr in kernels:
+        for t in sorted({1, threads}):
+            jobs[f"kernel_{kr.layout}_{t}t"] = lambda kr=kr, t=t: run_kernel(kr, t)
+    timings: dict[str, float] = {}
+    results: dict[str, Any] = {}
+    for _ in range(cfg["limit_repeats"]):  # interleaved, so load on the machine hits all alike
+        for key, job in jobs.items():
+            elapsed, results[key] = _best(job, 1)
+            timings[key] = min(timings.get(key, math.inf), elapsed)
+    numba.set_num_threads(threads)
+    cs = {key: (chunk if "chunk" in key else count) * steps / t for key, t in timings.items()}
+    ref, before = results["engine"], results["engine_before"]
+    bitwise = all(np.array_equal(getattr(ref, a), getattr(before, a)) for a in ("x_end", "err_end", "err_max", "lo", "hi"))
+    k1 = {key: v for key, v in cs.items() if key.startswith("kernel_") and key.endswith("_1t")}
+    kall = {key: v for key, v in cs.items() if key.startswith("kernel_")}
+    best1 = max(k1, key=lambda key: k1[key])
+    best_all = max(kall, key=lambda key: kall[key])
+    kres = results[best1]
+    row = {
+        "problem": name,
+        "states": problem.n,
+        "columns": count,
+        "steps": steps,
+        "column_steps_per_s": cs,
+        "compile_s": {kr.layout: kr.compile_time for kr in kernels},
+        "best_kernel_1thread": best1,
+        "best_kernel": best_all,
+        "threads_available": threads,
+        "fraction_of_limit_1thread": cs["engine"] / k1[best1],
+        "fraction_of_limit": cs["engine"] / kall[best_all],
+        "fraction_before_1thread": cs["engine_before"] / k1[best1],
+        "kernel_max_abs_dx": float(np.max(np.abs(kres.x_end - ref.x_end))),
+        "kernel_max_rel_derr": float(np.max(np.abs(kres.err_end - ref.err_end) / np.maximum(ref.err_end, 1e-300))),
+        # the kernel's rhs is sympy's pycode, the engine's lambdify: states may differ by an ulp, so may the hull
+        "kernel_hull_max_diff": float(max(np.max(np.abs(kres.lo - ref.lo)), np.max(np.abs(kres.hi - ref.hi)))),
+        "kernel_scope": "DP5 stages, embedded error estimate with e^{Lh} propagation, min/max hull; no spec, no hook, no search",
+    }
+    before_after = {
+        "problem": name,
+        "columns": count,
+        "steps": steps,
+        "before_s": timings["engine_before"],
+        "after_s": timings["engine"],
+        "speedup": timings["engine_before"] / timings["engine"],
+        "before_hook_s": timings["engine_before_hook"],
+        "after_hook_s": timings["engine_hook"],
+        "speedup_hook": timings["engine_before_hook"] / timings["engine_hook"],
+        "search_chunk_columns": chunk,
+        "before_chunk_hook_s": timings["engine_before_chunk_hook"],
+        "after_chunk_hook_s": timings["engine_chunk_hook"],
+        "speedup_chunk_hook": timings["engine_before_chunk_hook"] / timings["engine_chunk_hook"],
+        "bitwise_equal": bitwise,
+    }
+    return row, before_after
+
+
+def end_to_end_before_after(cfg: dict[str, Any]) -> dict[str, Any]:
+    """Task B on a whole verify(): the same search with the old and the new integrate_segments."""
+    k, m = cfg["e2e"]
+    problem = cases.lin2(k)
+    kwargs = {"alpha_u": cases.alpha_for_count(0.6, m), "transform": "identity"}
+    best: dict[str, float] = {}
+    results: dict[str, VerificationResult] = {}
+    for _ in range(2):
+        for key, impl in (("before", integrate_segments_before), ("after", None)):
+            with Meter(impl):
+                r = verify(problem, **kwargs)
+            results[key] = r
+            best[key] = min(best.get(key, math.inf), r.wall_time)
+    b, a = results["before"], results["after"]
+    return {
+        "problem": f"lin2 K={k}, M={m}",
+        "segments": _counts(a)[0] + _counts(a)[1],
+        "before_s": best["before"],
+        "after_s": best["after"],
+        "speedup": best["before"] / best["after"],
+        "same_result": bool(b.counts == a.counts and b.robustness == a.robustness and b.verdict == a.verdict),
+    }
+
+
+# ---------------------------------------------------------------------------- output
+
+
+def _fmt(value: Any, spec: str) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "-"
+    if spec == "g":
+        return f"{value:.3g}"
+    if spec == "i":
+        return f"{int(value):,}"
+    if spec == "f2":
+        return f"{value:.2f}"
+    if spec == "f3":
+        return f"{value:.3f}"
+    if spec == "e":
+        return f"{value:.2e}"
+    return str(value)
+
+
+def table(rows: list[dict[str, Any]], columns: list[tuple[str, str, str]]) -> str:
+    """Plain fixed-width table: (header, key, format) per column."""
+    cells = [[h for h, _, _ in columns]] + [[_fmt(r.get(k), spec) for _, k, spec in columns] for r in rows]
+    widths = [max(len(row[i]) for row in cells) for i in range(len(columns))]
+    lines = ["  ".join(c.ljust(w) if i < 2 else c.rjust(w) for i, (c, w) in enumerate(zip(row, widths))) for row in cells]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
+
+
+ENGINE_COLUMNS = [
+    ("section", "section", "s"), ("problem", "label", "s"), ("ε", "eps", "g"), ("α_x", "alpha_x", "g"), ("α_u", "alpha_u", "g"),
+    ("mode", "mode", "s"), ("verdict", "verdict", "s"), ("segments", "segments_total", "i"), ("(probe)", "probe_segments", "i"),
+    ("all passes", "integrated_columns", "i"),
+    ("RK steps", "rk_steps", "i"), ("wall s", "wall_s", "f3"), ("seg/s", "segments_per_s", "i"), ("col-steps/s", "column_steps_per_s", "e"),
+    ("peak RSS MB", "peak_rss_mb", "f2"),
+]
+BASELINE_COLUMNS = [
+    ("search", "label", "s"), ("baseline", "baseline", "s"), ("segments eng/base", "segs", "s"), ("verdict eng/base", "verdicts", "s"),
+    ("|Δ robustness|", "robustness_diff", "e"), ("eng s", "wall_engine_s", "f3"), ("base s", "wall_baseline_s", "f3"),
+    ("eng seg/s", "segments_per_s_engine", "i"), ("base seg/s", "segments_per_s_baseline", "i"), ("speed-up", "speedup", "f2"),
+    ("(search only)", "speedup_search_only", "f2"), ("RSS eng/base MB", "rss", "s"),
+]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="smallest sizes only (smoke test)")
+    parser.add_argument("--out", type=Path, default=HERE / "results.json")
+    parser.add_argument("--no-limit", action="store_true", help="skip the numba kernel")
+    args = parser.parse_args(argv)
+    cfg = QUICK if args.quick else FULL
+    RUNS["max"] = cfg["runs"]
+    started = time.perf_counter()
+
+    rows = paper_rows()
+    scale, fits = scaling_rows(cfg)
+    rows += scale
+    print("Engine runs: segments = search + probe (result.counts); all passes = columns integrated over every search pass verify() made;")
+    print("seg/s = all passes / wall; RK steps = result.counts['rk_steps']; peak RSS: " + RSS_SOURCE)
+    print(table(rows, ENGINE_COLUMNS))
+    for r in rows:
+        if r["note"]:
+            print(f"  note {r['label']}: {r['note']}")
+    print("\nGrowth fits:")
+    for f in fits:
+        print("  " + describe_fit(f))
+
+    base = baseline_rows(cfg)
+    for b in base:
+        b["segs"] = f"{b['segments_engine']}/{b['segments_baseline']}"
+        b["verdicts"] = f"{b['verdict_engine']}/{b['verdict_baseline']}"
+        b["rss"] = f"{b['peak_rss_mb_engine']:.0f}/{b['peak_rss_mb_baseline']:.0f}"
+    print("\nBaseline: scipy solve_ivp per segment in a Python loop, same samples, tree mode (engine segments exclude its probe)")
+    print(table(base, BASELINE_COLUMNS))
+
+    steps_of = {r["problem"]: r["steps_per_segment"] for r in rows if r["steps_per_segment"]}
+    steps_of["quadrotor6"] = next((r["steps_per_segment"] for r in rows if r["problem"] == "quadrotor6"), 16)
+    limit, task_b, skipped = ([], [], "skipped (--no-limit)") if args.no_limit else limit_rows(cfg, steps_of)
+    print("\nLimit: engine integrate_segments vs a fused numba DP5 kernel on the same batch (column-steps/s)")
+    if skipped:
+        print("  " + skipped)
+    for r in limit:
+        cs = r["column_steps_per_s"]
+        kernels = ", ".join(f"{k[7:]} {v:.3g}" for k, v in cs.items() if k.startswith("kernel_"))
+        print(f"  {r['problem']:<13} n={r['states']} {r['columns']:,} cols × {r['steps']} steps: engine {cs['engine']:.3g} "
+              f"(before Task B {cs['engine_before']:.3g}); kernel {kernels}")
+        print(f"  {'':<13} engine = {100 * r['fraction_of_limit_1thread']:.1f}% of the best 1-thread kernel ({r['best_kernel_1thread'][7:]}), "
+              f"{100 * r['fraction_of_limit']:.1f}% of the best overall ({r['best_kernel'][7:]}); before Task B "
+              f"{100 * r['fraction_before_1thread']:.1f}%; kernel vs engine |Δx| ≤ {r['kernel_max_abs_dx']:.1e}, "
+              f"hull |Δ| ≤ {r['kernel_hull_max_diff']:.1e}")
+    e2e = end_to_end_before_after(cfg)
+    print("\nTask B: integrate_segments before/after (same process, same batch, best of repeats)")
+    for t in task_b:
+        print(f"  {t['problem']:<13} {t['columns']:,} cols × {t['steps']} steps: no hook {t['before_s']:.3f} s → {t['after_s']:.3f} s "
+              f"(×{t['speedup']:.2f}); with hook {t['before_hook_s']:.3f} s → {t['after_hook_s']:.3f} s (×{t['speedup_hook']:.2f}); "
+              f"bitwise equal: {t['bitwise_equal']}")
+        print(f"  {'':<13} at the search's call size ({t['search_chunk_columns']:,} cols, with hook): {t['before_chunk_hook_s']:.3f} s → "
+              f"{t['after_chunk_hook_s']:.3f} s (×{t['speedup_chunk_hook']:.2f})")
+    print(f"  verify() end to end, {e2e['problem']} ({e2e['segments']:,} segments): {e2e['before_s']:.3f} s → {e2e['after_s']:.3f} s "
+          f"(×{e2e['speedup']:.2f}), same result: {e2e['same_result']}")
+
+    latency = None
+    for path in sorted(HERE.glob("node_latency*.json")):
+        latency = latency or {}
+        latency[path.name] = json.loads(path.read_text())
+    print("\nNode latency: " + (", ".join(latency) if latency else "no bench/node_latency*.json yet (bench/node_latency.py writes it)"))
+
+    runtime = time.perf_counter() - started
+    print(f"\nTotal runtime {runtime:.1f} s")
+    out = {
+        "schema": 1,
+        "quick": bool(args.quick),
+        "runtime_s": runtime,
+        "machine": {"python": platform.python_version(), "platform": platform.platform(), "processor": platform.processor(),
+                    "numpy": np.__version__, "scipy": scipy.__version__, "sympy": sympy.__version__,
+                    "numba": _version("numba")},
+        "rss_source": RSS_SOURCE,
+        "rows": rows,
+        "fits": fits,
+        "baseline": [{k: v for k, v in b.items() if k not in ("segs", "verdicts", "rss")} for b in base],
+        "limit": limit,
+        "limit_skipped": skipped,
+        "integrate_before_after": task_b,
+        "verify_before_after": e2e,
+        "node_latency": latency,
+    }
+    args.out.write_text(json.dumps(out, indent=1, default=float))
+    print(f"wrote {args.out}")
+    return 0
+
+
+def _version(name: str) -> str | None:
+    try:
+        return __import__(name).__version__
+    except ImportError:
+        return None
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
