@@ -1,4 +1,4 @@
-"""``rc-verifier``: the command line over the engine (problems, bounds, verify, demo, node)."""
+"""``rc-verifier``: the command line over the engine (problems, bounds, verify, demo, node, replay, plot)."""
 
 from __future__ import annotations
 
@@ -113,16 +113,18 @@ def cmd_problems(args: argparse.Namespace) -> int:
     return 0
 
 
-def bounds_report(problem: Problem, eps: float | None, transform: Transform | None, mode: str | None, budget: float) -> dict[str, Any]:
+def bounds_report(
+    problem: Problem, eps: float | None, transform: Transform | None, mode: str | None, budget: float, bound: str = "paper"
+) -> dict[str, Any]:
     """L_x, L_u, λ, γ, σ (Theorems 2–3) and the dispersions and counts they imply."""
     from .core.dispersion import min_eps_for_budget
     from .core.result import _num
     from .core.verify import DEFAULT_RESERVE, plan_for, prepare
 
-    prep = prepare(problem, eps, mode, transform if transform is not None else "identity")
+    prep = prepare(problem, eps, mode, transform if transform is not None else "identity", bound)
     plan = plan_for(prep, None, None, DEFAULT_RESERVE)
     c = prep.constants
-    smallest = min_eps_for_budget(problem, prep.transform, c.l_x, c.l_u, prep.l_b, budget, prep.mode, DEFAULT_RESERVE)
+    smallest = min_eps_for_budget(problem, prep.transform, c.l_x, c.l_u, prep.l_b, budget, prep.mode, DEFAULT_RESERVE, c.kind)
     return {
         "problem": problem.name,
         "eps": prep.eps,
@@ -132,6 +134,7 @@ def bounds_report(problem: Problem, eps: float | None, transform: Transform | No
         "gamma": _num(prep.rc.gamma),
         "sigma": _num(prep.rc.sigma),
         "L_b": prep.l_b,
+        "bound": c.kind,
         "transform": prep.transform.to_dict(),
         "transform_source": prep.transform_source,
         "lipschitz_source": c.source,
@@ -155,7 +158,7 @@ def cmd_bounds(args: argparse.Namespace) -> int:
     import numpy as np
 
     with np.errstate(all="ignore"):
-        report = bounds_report(problem, _number(args.eps, "--eps"), _transform(args, problem), args.mode, budget)
+        report = bounds_report(problem, _number(args.eps, "--eps"), _transform(args, problem), args.mode, budget, args.bound or "paper")
     print(json.dumps(report, indent=2))
     return 0
 
@@ -180,7 +183,8 @@ def format_result(r: VerificationResult) -> str:
         f"  {r.message}",
         f"  ε = {r.eps:g}, margin = {r.margin.total:.3g}" if r.margin else f"  ε = {r.eps:g}",
         f"  mode = {r.mode}, α_x = {r.alpha_x:.4g}, α_u = {r.alpha_u:.4g}, transform = {r.transform} ({r.transform_source})",
-        f"  L_x = {r.l_x:.6g}, L_u = {r.l_u:.6g}, λ = {r.lam:.6g}, γ = {r.gamma:.6g}, σ = {r.sigma:.6g}",
+        f"  {'μ_x' if r.bound == 'lognorm' else 'L_x'} = {r.l_x:.6g}, L_u = {r.l_u:.6g}, λ = {r.lam:.6g}, γ = {r.gamma:.6g}, "
+        f"σ = {r.sigma:.6g} ({'one-sided bound, docs/one_sided_bound.md' if r.bound == 'lognorm' else 'Theorems 2-3'})",
         f"  RC: λα_x + γα_u + margin/L_b = {r.rc_lhs:.6g} {'<' if r.rc_holds else '>='} σ" if math.isfinite(r.rc_lhs) else "",
         f"  Lipschitz: {r.lipschitz_source}",
         f"  counts: {r.counts}",
@@ -214,6 +218,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
         transform=transform if transform is not None else "auto",
         budget=budget or 2e7,
         stop_at_first=not args.go_on,
+        bound=args.bound or "auto",
         progress=_Progress(),
     )
     data = result.to_dict()
@@ -243,6 +248,43 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_replay(args: argparse.Namespace) -> int:
+    """Replay a recorded bag with the engine; --check: exit 1 when a verdict differs from the recorded one."""
+    from .replay import format_check, format_table, replay
+
+    topics = {"params": args.params_topic, "bounds": args.bounds_topic, "status": args.status_topic, "config": args.config_topic}
+    rep = replay(
+        args.bag,
+        topics=topics,
+        problem=args.problem,
+        eps=_number(args.eps, "--eps"),
+        all_runs=args.all,
+        out=args.out,
+        require_statuses=args.check,
+    )
+    if args.json:
+        print(json.dumps(rep.to_dict(), indent=2))
+    else:
+        print(format_table(rep))
+        if args.check:
+            print(format_check(rep))
+    if rep.truncation is not None:
+        kept = len(rep.rows) + len(rep.skipped)
+        raise CLIError(f"{rep.truncation.describe(rep.start_ns)}; replayed the {kept} runs before the cut")
+    return 1 if args.check and rep.differences else 0
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    """A picture of a result JSON (explored trajectories, unsafe set, witness) or of a bag (verdict timeline)."""
+    from .plot import plot
+
+    if (args.x is None) != (args.y is None):
+        raise CLIError("--x and --y go together")
+    info = plot(args.source, args.output, x=args.x, y=args.y, problem_file=args.problem_file)
+    print(f"wrote {args.output}: {info}")
+    return 0
+
+
 def cmd_node(args: argparse.Namespace, rest: list[str]) -> int:
     from .ros.node import main as node_main
 
@@ -261,6 +303,12 @@ def _common(p: argparse.ArgumentParser, with_eps: bool = True) -> None:
     p.add_argument("--budget", help="work budget in integrated segments (default 2e7)")
     p.add_argument("--param", action="append", metavar="NAME=VALUE", help="set a controller parameter")
     p.add_argument("--input", action="append", metavar="NAME=LO,HI", help="set a disturbance bound")
+    p.add_argument(
+        "--bound",
+        choices=["paper", "lognorm", "auto"],
+        help="growth bound: the paper's Lipschitz constant, the one-sided logarithmic norm, or the cheaper "
+        "(default: paper for bounds, auto for verify)",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -280,6 +328,24 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="verify the built-in problems and print a table")
     p.add_argument("names", nargs="*")
     sub.add_parser("node", help="run the ROS 2 node (arguments go to rclpy)", add_help=False)
+    p = sub.add_parser("replay", help="rerun the engine on a recorded bag (no ROS needed)")
+    p.add_argument("bag", help="a rosbag2 bag (directory, mcap or sqlite3 storage) or a bare .mcap file (the node's run log)")
+    p.add_argument("--params-topic", help="ControllerParams topic (default /rc_verifier/controller_params)")
+    p.add_argument("--bounds-topic", help="DisturbanceBounds topic (default /rc_verifier/disturbance_bounds)")
+    p.add_argument("--status-topic", help="VerificationStatus topic (default /rc_verifier/status)")
+    p.add_argument("--config-topic", help="the node's configuration topic (default /rc_verifier/config)")
+    p.add_argument("--problem", help="use this registered problem instead of the recorded one (needed when the bag has no configuration)")
+    p.add_argument("--eps", help="replay at this ε instead of the recorded one")
+    p.add_argument("--all", action="store_true", help="rerun every input, also those the node superseded")
+    p.add_argument("--check", action="store_true", help="exit 1 when a replayed verdict differs from the recorded one")
+    p.add_argument("--json", action="store_true", help="print the rows as JSON")
+    p.add_argument("--out", help="write the inputs and replayed statuses to this new bag (default: BAG_replay next to BAG)")
+    p = sub.add_parser("plot", help="draw a result JSON (trajectories, unsafe set, witness) or a bag (verdict timeline) as PNG")
+    p.add_argument("source", help="a result JSON (`verify --out`) or a bag")
+    p.add_argument("-o", "--output", required=True, help="the PNG file to write")
+    p.add_argument("--x", help="state on the horizontal axis (default: the problem's plot plane)")
+    p.add_argument("--y", help="state on the vertical axis")
+    p.add_argument("--problem-file", help="the problem file of a result whose problem is not registered")
     return parser
 
 
@@ -293,7 +359,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.command is None:
             parser.print_help()
             return 2
-        handler = {"problems": cmd_problems, "bounds": cmd_bounds, "verify": cmd_verify, "demo": cmd_demo}[args.command]
+        handler = {
+            "problems": cmd_problems,
+            "bounds": cmd_bounds,
+            "verify": cmd_verify,
+            "demo": cmd_demo,
+            "replay": cmd_replay,
+            "plot": cmd_plot,
+        }[args.command]
         return handler(args)
     except RCVerifierError as exc:
         print(f"rc-verifier: error: {exc}", file=sys.stderr)

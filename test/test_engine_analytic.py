@@ -28,7 +28,16 @@ import pytest
 from rc_verifier.core.problem import Problem
 from rc_verifier.core.problem_file import problem_from_config
 from rc_verifier.core.result import Verdict, VerificationResult, Witness
-from rc_verifier.core.verify import verify
+from rc_verifier.core.verify import verify as engine_verify
+
+#: the growth bounds checked against the closed forms (verify's "auto" picks one of them)
+BOUNDS = ["paper", "lognorm"]
+
+
+def verify(problem: Problem, eps: float, **options: Any) -> VerificationResult:
+    """The engine with the paper's bound unless a test asks for another."""
+    options.setdefault("bound", "paper")
+    return engine_verify(problem, eps, **options)
 
 StepFn = Callable[[np.ndarray, float, float], np.ndarray]
 
@@ -36,6 +45,21 @@ StepFn = Callable[[np.ndarray, float, float], np.ndarray]
 def geometric(c: float, count: int) -> float:
     """Σ_{j<count} e^{c j} (the limit ``count`` as c → 0)."""
     return float(count) if c == 0 else math.expm1(c * count) / math.expm1(c)
+
+
+def one_sided(mu: float, l_u: float, dt: float, horizon: int, transform: dict[str, Any]) -> tuple[float, float]:
+    """λ and γ of the one-sided inequality (docs/one_sided_bound.md), written out independently."""
+    tx, tu, tc = np.asarray(transform["tx"], float), np.asarray(transform["tu"], float), float(transform["tc"])
+    scale = max(tc, float(tx.max()))
+    dtb = dt / tc
+    a = math.exp(mu * dtb)
+    phi = dtb if mu == 0 else (a - 1.0) / mu
+    powers = [a**i for i in range(horizon + 1)]
+    if a >= 1:
+        big_lam, big_gam = sum(powers[: horizon + 1]), l_u * phi * sum(powers[:horizon])
+    else:
+        big_lam, big_gam = 1 + sum(powers[:horizon]), l_u * phi * (1 + sum(powers[: max(0, horizon - 1)]))
+    return scale / float(tx.min()) * big_lam, scale / float(tu.min()) * big_gam
 
 
 def theorem3(l_x: float, l_u: float, dt: float, horizon: int, transform: dict[str, Any]) -> tuple[float, float]:
@@ -177,12 +201,14 @@ def check_fields(result: VerificationResult, system: System) -> None:
     assert math.isfinite(result.margin.total) and result.margin.total >= 0
     for name in ("alpha_x", "alpha_u", "l_x", "l_u", "lam", "gamma", "sigma", "rc_lhs"):
         value = getattr(result, name)
-        assert math.isfinite(value) and value >= 0, f"{name} = {value}"
+        assert math.isfinite(value), f"{name} = {value}"
+        assert value >= 0 or (name == "l_x" and result.bound == "lognorm"), f"{name} = {value}"  # μ may be < 0
     assert result.lam >= 1 and result.gamma > 0 and result.alpha_u > 0
     assert result.l_b == pytest.approx(1.0)  # inside_box is 1-Lipschitz in the infinity norm
     assert result.sigma == pytest.approx(system.eps / result.l_b, rel=1e-12)
     # λ, γ from the reported constants and transformation (Theorem 3), evaluated here
-    lam, gamma = theorem3(result.l_x, result.l_u, system.dt, system.horizon, result.transform)
+    formula = one_sided if result.bound == "lognorm" else theorem3
+    lam, gamma = formula(result.l_x, result.l_u, system.dt, system.horizon, result.transform)
     assert result.lam == pytest.approx(lam, rel=1e-9)
     assert result.gamma == pytest.approx(gamma, rel=1e-9)
     lhs = result.lam * result.alpha_x + result.gamma * result.alpha_u + result.margin.total / result.l_b
@@ -225,10 +251,11 @@ def check_witness(w: Witness, system: System, kind: str, half_width: float) -> f
     return w.g
 
 
-def run(system: System, kind: str, mode: str, d: float) -> tuple[VerificationResult, float, float]:
+def run(system: System, kind: str, mode: str, d: float, bound: str = "paper") -> tuple[VerificationResult, float, float]:
     """verify with r = worst + d·ε; returns (result, r, true robustness g*)."""
     half_width = system.worst(kind) + d * system.eps
-    result = verify(system.problem(half_width, kind, mode), system.eps)
+    result = verify(system.problem(half_width, kind, mode), system.eps, bound=bound)
+    assert result.bound == ("lognorm" if bound == "lognorm" else "norm")
     return result, half_width, half_width - system.worst(kind)
 
 
@@ -249,10 +276,11 @@ def test_closed_forms_match_each_other() -> None:
 # --------------------------------------------------------------------------- verdicts
 
 
+@pytest.mark.parametrize("bound", BOUNDS)
 @pytest.mark.parametrize("mode", MODES)
 @pytest.mark.parametrize(("system", "kind"), CASES, ids=IDS)
-def test_comfortable_margin_is_verified(system: System, kind: str, mode: str) -> None:
-    result, _, true_g = run(system, kind, mode, 1.5)
+def test_comfortable_margin_is_verified(system: System, kind: str, mode: str, bound: str) -> None:
+    result, _, true_g = run(system, kind, mode, 1.5, bound)
     assert result.verdict is Verdict.VERIFIED, result.message
     check_fields(result, system)
     assert result.rc_holds and result.rc_lhs < result.sigma
@@ -266,10 +294,11 @@ def test_comfortable_margin_is_verified(system: System, kind: str, mode: str) ->
     assert result.robustness >= system.eps  # no relaxed falsifier means every chain has g ≥ ε
 
 
+@pytest.mark.parametrize("bound", BOUNDS)
 @pytest.mark.parametrize("mode", MODES)
 @pytest.mark.parametrize(("system", "kind"), CASES, ids=IDS)
-def test_violation_beyond_eps_is_falsified(system: System, kind: str, mode: str) -> None:
-    result, half_width, true_g = run(system, kind, mode, -1.5)
+def test_violation_beyond_eps_is_falsified(system: System, kind: str, mode: str, bound: str) -> None:
+    result, half_width, true_g = run(system, kind, mode, -1.5, bound)
     assert result.verdict is Verdict.FALSIFIED, result.message
     w = result.witness
     assert w is not None and w.genuine
@@ -278,11 +307,12 @@ def test_violation_beyond_eps_is_falsified(system: System, kind: str, mode: str)
     assert true_g <= result.robustness + 1e-9
 
 
+@pytest.mark.parametrize("bound", BOUNDS)
 @pytest.mark.parametrize("mode", MODES)
 @pytest.mark.parametrize(("system", "kind"), CASES, ids=IDS)
-def test_band_below_eps_is_inconclusive(system: System, kind: str, mode: str) -> None:
+def test_band_below_eps_is_inconclusive(system: System, kind: str, mode: str, bound: str) -> None:
     # g* = 0.05 ε: safe, but a chain within the RC radius (< 0.9 σ) of the worst one has g < ε
-    result, half_width, true_g = run(system, kind, mode, 0.05)
+    result, half_width, true_g = run(system, kind, mode, 0.05, bound)
     assert result.verdict is Verdict.INCONCLUSIVE, result.message
     check_fields(result, system)
     w = result.witness

@@ -3,7 +3,7 @@
 Each test gets its own rclpy Context (own domain id, discovery OFF: nothing leaves the process)
 and its own executor thread (``rc_verifier.ros.harness.Session``), shut down at the end.
 Timings: the lane-keeping runs used here take 0.05-0.6 s, except the deliberately long one
-(eps=0.05, w in [-0.3, 0.3], kp=1, kd=1.2: several seconds), which is only ever cancelled.
+(eps=0.02, w in [-0.3, 0.3], kp=1, kd=1.2: several seconds), which is only ever cancelled.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from rc_verifier.ros.node import VerifierNode
 REPO = FsPath(__file__).resolve().parents[1]
 VERIFIED_BOX = {"disturbance.lower": [-0.3], "disturbance.upper": [0.3]}
 #: several seconds of work: only used for runs that are cancelled or killed
-LONG = {"eps": 0.05, **VERIFIED_BOX, "run_on_start": False}
+LONG = {"eps": 0.02, **VERIFIED_BOX, "run_on_start": False}
 
 
 @pytest.fixture
@@ -136,7 +136,7 @@ def test_late_subscriber_gets_latched_verdict(session: Session) -> None:
 def test_stale_run_is_cancelled_by_newer_input(session: Session) -> None:
     """A long run is superseded: the final status answers the newest seq, the stale verdict never appears."""
     node, client = start(session, **LONG)
-    old = client.send_params(["kp", "kd"], [1.0, 1.2])  # several seconds at eps = 0.05
+    old = client.send_params(["kp", "kd"], [1.0, 1.2])  # several seconds at eps = 0.02
     running = client.wait_running(params_seq=old)
     client.wait_until(lambda: node._active == running.run_id, 10.0, "the worker to start the long run")
     # the executor stays responsive during the run: a bad input is answered at once, the run goes on
@@ -145,11 +145,11 @@ def test_stale_run_is_cancelled_by_newer_input(session: Session) -> None:
     assert client.wait_final(params_seq=bad, timeout=5.0).verdict == VerificationStatus.ERROR
     assert time.monotonic() - t0 < 1.0 and node._active == running.run_id
     sent = time.monotonic()
-    new = client.send_params(["kp", "kd"], [0.1, 0.1])  # about 0.5 s
+    new = client.send_params(["kp", "kd"], [0.0, -1.0])  # unstable: falsified by the probe in about 0.2 s
     final = client.wait_final(params_seq=new, timeout=15.0)
     took = time.monotonic() - sent
-    assert final.verdict == VerificationStatus.VERIFIED, final.detail
-    assert list(final.param_values) == [0.1, 0.1] and final.run_id == running.run_id + 1
+    assert final.verdict == VerificationStatus.FALSIFIED, final.detail
+    assert list(final.param_values) == [0.0, -1.0] and final.run_id == running.run_id + 1
     assert client.final(params_seq=old) is None, "the stale run's verdict must never be published"
     assert took < 5.0, f"the newer input waited {took:.1f} s behind the stale run"
     client.wait_until(lambda: node._counts["cancelled"] >= 1, 5.0, "the stale run to be counted as cancelled")

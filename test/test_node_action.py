@@ -56,8 +56,8 @@ def test_bad_goal_is_aborted_with_the_field(client: VerifierClient) -> None:
 
 
 def test_goal_cancel(client: VerifierClient) -> None:
-    """A long goal (eps = 0.05: seconds) cancelled after 0.5 s ends CANCELED, quickly."""
-    goal = Verify.Goal(eps=0.05, param_names=["kp", "kd"], param_values=[1.0, 1.2])
+    """A long goal (eps = 0.02: seconds) cancelled after 0.5 s ends CANCELED, quickly."""
+    goal = Verify.Goal(eps=0.02, param_names=["kp", "kd"], param_values=[1.0, 1.2])
     code, result, _ = client.verify_goal(goal, timeout=10.0, cancel_after=0.5)
     assert code == GoalStatus.STATUS_CANCELED, result.status.detail
     assert "cancelled" in result.status.detail

@@ -136,7 +136,7 @@ def test_worker_reports_bad_input_naming_the_problem(worker: WorkerHandle) -> No
 
 
 def test_stale_run_cancels_itself(worker: WorkerHandle) -> None:
-    worker.submit(job(3, eps=0.05))  # seconds of work
+    worker.submit(job(3, eps=0.02))  # seconds of work
     while not any(r.kind == "started" and r.run_id == 3 for r in worker.poll()):
         time.sleep(0.01)
     time.sleep(0.2)

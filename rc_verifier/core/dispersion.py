@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import minimize
 
-from .lipschitz import EntryBounds, transformed_norms
+from .lipschitz import EntryBounds, transformed_lognorm, transformed_norms
 from .problem import Problem, Transform
 from .rc import RCCoefficients, rc_coefficients
 
@@ -184,7 +184,7 @@ def choose_plan(problem: Problem, transform: Transform, rc: RCCoefficients, mode
 
 
 def search_transform(
-    problem: Problem, bounds: EntryBounds, eps: float, l_b: float, mode: str, reserve: float, seed: int = 0
+    problem: Problem, bounds: EntryBounds, eps: float, l_b: float, mode: str, reserve: float, seed: int = 0, kind: str = "norm"
 ) -> Transform:
     """The diagonal transformation (Theorem 3) with the cheapest admissible dispersions.
 
@@ -202,8 +202,11 @@ def search_transform(
 
     def objective(z: np.ndarray, smooth: bool = True) -> float:
         t = transform_of(z)
-        lx, lu, _ = transformed_norms(bounds.jx, bounds.ju, t)
-        rc = rc_coefficients(lx, lu, problem.dt, problem.horizon, t, eps, l_b, problem.m > 0)
+        if kind == "lognorm":
+            lx, lu, _ = transformed_lognorm(bounds.jx, bounds.jx_diag_hi, bounds.ju, t)
+        else:
+            lx, lu, _ = transformed_norms(bounds.jx, bounds.ju, t)
+        rc = rc_coefficients(lx, lu, problem.dt, problem.horizon, t, eps, l_b, problem.m > 0, kind)
         value, _, _ = best_log_work(problem, t, rc, target, mode, smooth=smooth)
         return value if math.isfinite(value) else 1e6 + float(rc.log_lam)
 
@@ -228,14 +231,22 @@ def search_transform(
 
 
 def min_eps_for_budget(
-    problem: Problem, transform: Transform, l_x: float, l_u: float, l_b: float, budget: float, mode: str, reserve: float
+    problem: Problem,
+    transform: Transform,
+    l_x: float,
+    l_u: float,
+    l_b: float,
+    budget: float,
+    mode: str,
+    reserve: float,
+    kind: str = "norm",
 ) -> float:
     """The smallest ε whose cheapest admissible dispersions fit ``budget`` segments (§4.2)."""
     if budget < 1:
         return math.inf
 
     def fits(eps: float) -> bool:
-        rc = rc_coefficients(l_x, l_u, problem.dt, problem.horizon, transform, eps, l_b, problem.m > 0)
+        rc = rc_coefficients(l_x, l_u, problem.dt, problem.horizon, transform, eps, l_b, problem.m > 0, kind)
         value, _, _ = best_log_work(problem, transform, rc, rc.sigma * (1.0 - reserve), mode)
         return value <= math.log(budget)
 

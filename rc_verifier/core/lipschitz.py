@@ -30,6 +30,7 @@ class EntryBounds:
     """Per-entry sups of |∂f/∂x|, |∂f/∂u| and |f| over a box, with how they were obtained."""
 
     jx: np.ndarray  # (n, n) sound upper bounds of sup |∂f_i/∂x_j|
+    jx_diag_hi: np.ndarray  # (n,) sound upper bounds of sup ∂f_i/∂x_i (signed: for the logarithmic norm)
     ju: np.ndarray  # (n, m)
     rate: np.ndarray  # (n,) sound upper bounds of sup |f_i|
     jx_sampled: np.ndarray  # sampled lower bounds of the same sups
@@ -49,6 +50,7 @@ class LipschitzConstants:
     rate: np.ndarray  # sup |f_i| per state (original coordinates)
     source: str
     sound: bool  # False when the constants are user-given
+    kind: str = "norm"  # "norm": l_x is L_x̄ (Theorems 2–3); "lognorm": l_x is μ̄, the logarithmic norm
 
 
 class GrowthBound(Protocol):
@@ -59,6 +61,22 @@ class GrowthBound(Protocol):
     def constants(self, problem: Problem, transform: Transform, box: Box) -> LipschitzConstants:
         """Constants valid over ``box`` × the problem's input box."""
         ...
+
+
+def transformed_lognorm(jx: np.ndarray, jx_diag_hi: np.ndarray, ju: np.ndarray, transform: Transform) -> tuple[float, float, float]:
+    """(μ̄, L_ū, μ̄/T_c): μ∞(A) = max_i (a_ii + Σ_{j≠i} |a_ij|), bounded entrywise over the box.
+
+    A diagonal T leaves the diagonal of T_x⁻¹ J T_x unchanged and scales the rest by a_j / a_i.
+    """
+    a = transform.tx
+    n = jx.shape[0]
+    if n == 0:
+        return 0.0, 0.0, 0.0
+    off = jx * (a[None, :] / a[:, None])
+    np.fill_diagonal(off, 0.0)
+    growth = float(np.max(jx_diag_hi + off.sum(axis=1)))
+    _, lu, _ = transformed_norms(jx, ju, transform)
+    return transform.tc * growth, lu, growth
 
 
 def transformed_norms(jx: np.ndarray, ju: np.ndarray, transform: Transform) -> tuple[float, float, float]:
@@ -164,6 +182,8 @@ class IntervalLipschitzBound:
             his = np.concatenate([his, new_hi], axis=1)
 
         jx = ent_up[: n * n].reshape(n, n)
+        diag = np.arange(n) * (n + 1)
+        jx_diag_hi = ehi[diag].max(axis=1) if n else np.zeros(0)
         ju = ent_up[n * n : n_entries].reshape(n, m)
         rate = upper[n_entries:]
         source = (
@@ -172,6 +192,7 @@ class IntervalLipschitzBound:
         )
         return EntryBounds(
             jx=jx,
+            jx_diag_hi=jx_diag_hi,
             ju=ju,
             rate=rate,
             jx_sampled=sampled[: n * n].reshape(n, n),
@@ -215,6 +236,24 @@ class IntervalLipschitzBound:
             arr = arr[np.isfinite(arr)]
             out[i] = float(arr.max()) if arr.size else 0.0
         return out
+
+
+class IntervalLogNormBound(IntervalLipschitzBound):
+    """One-sided bound: the logarithmic norm μ∞ of the transformed Jacobian, sound by interval arithmetic."""
+
+    name = "lognorm"
+
+    def __init__(self, base: IntervalLipschitzBound | None = None) -> None:
+        super().__init__()
+        if base is not None:  # share the entry bounds (and their cache) with the norm bound
+            self._cache = base._cache
+            self.rtol, self.max_boxes, self.max_rounds, self.seed = base.rtol, base.max_boxes, base.max_rounds, base.seed
+
+    def constants(self, problem: Problem, transform: Transform, box: Box) -> LipschitzConstants:
+        eb = self.entry_bounds(problem, box)
+        mu, lu, growth = transformed_lognorm(eb.jx, eb.jx_diag_hi, eb.ju, transform)
+        source = eb.source.replace("sound: interval", "sound: logarithmic norm μ∞ by interval", 1)
+        return LipschitzConstants(mu, lu, growth, eb.rate, source, True, kind="lognorm")
 
 
 class UserLipschitzBound:

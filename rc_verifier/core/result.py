@@ -117,6 +117,7 @@ class VerificationResult:
     l_b: float = math.nan
     lipschitz_source: str = ""
     lipschitz_sound: bool = True
+    bound: str = "norm"  # "norm": Theorems 2–3 with L_x; "lognorm": the one-sided bound, L_x holds μ̄
     lam: float = math.nan
     gamma: float = math.nan
     sigma: float = math.nan
@@ -145,7 +146,8 @@ class VerificationResult:
                 f"{'<' if self.rc_holds else '>='} σ = ε/L_b = {self.sigma:.6g}."
             )
         if self.lipschitz_source:
-            parts.append(f"L_x = {self.l_x:.6g}, L_u = {self.l_u:.6g} ({self.lipschitz_source}).")
+            label = "μ_x (one-sided, logarithmic norm)" if self.bound == "lognorm" else "L_x"
+            parts.append(f"{label} = {self.l_x:.6g}, L_u = {self.l_u:.6g} ({self.lipschitz_source}).")
         return " ".join(parts)
 
     def to_dict(self) -> dict[str, Any]:
@@ -168,6 +170,7 @@ class VerificationResult:
             "L_b": _num(self.l_b),
             "lipschitz_source": self.lipschitz_source,
             "lipschitz_sound": self.lipschitz_sound,
+            "bound": self.bound,
             "lambda": _num(self.lam),
             "gamma": _num(self.gamma),
             "sigma": _num(self.sigma),

@@ -26,7 +26,7 @@ from .dynamics import BatchRHS, SymbolicDynamics
 from .errors import InputError
 from .integrate import integrate_segments
 from .interval import IntervalFunction
-from .lipschitz import GrowthBound, IntervalLipschitzBound, LipschitzConstants, UserLipschitzBound
+from .lipschitz import GrowthBound, IntervalLipschitzBound, IntervalLogNormBound, LipschitzConstants, UserLipschitzBound
 from .problem import MODES, Box, Problem, Transform
 from .rc import RCCoefficients, rc_coefficients
 from .result import Margin, Verdict, VerificationResult, Witness
@@ -39,6 +39,10 @@ DEFAULT_RESERVE = 0.1
 MAX_STEPS = 8192
 
 _SHARED_BOUND = IntervalLipschitzBound()
+_SHARED_LOGNORM = IntervalLogNormBound(_SHARED_BOUND)
+
+#: names a caller may give for ``bound``; "auto" (verify's default) takes the cheaper of the two
+BOUNDS = ("paper", "lognorm", "auto")
 
 
 @dataclass
@@ -146,8 +150,15 @@ def prepare(
     if mode not in MODES:
         raise InputError(f"mode must be one of {MODES}, got {mode!r}")
     symbolic = isinstance(problem.dynamics, SymbolicDynamics)
-    if bound is None:
+    if bound is None or bound == "paper":
         bound = _SHARED_BOUND if symbolic else UserLipschitzBound()
+    elif bound == "lognorm":
+        if not symbolic:
+            raise InputError("the logarithmic-norm bound needs symbolic dynamics (black-box problems bring their own constants)")
+        bound = _SHARED_LOGNORM
+    elif isinstance(bound, str):
+        raise InputError(f"bound must be one of {BOUNDS}, got {bound!r}")
+    kind = "lognorm" if getattr(bound, "name", "") == "lognorm" else "norm"
     identity = Transform.identity(problem.n, problem.m)
     base = bound.constants(problem, identity, problem.state_box)
     spec_constants = _spec_constants(problem, problem.state_box, base.rate)
@@ -161,20 +172,20 @@ def prepare(
         chosen, source = problem.transform, "from the problem definition"
     elif symbolic and isinstance(bound, IntervalLipschitzBound):
         eb = bound.entry_bounds(problem, problem.state_box)
-        chosen = search_transform(problem, eb, eps, l_b, mode, reserve)
+        chosen = search_transform(problem, eb, eps, l_b, mode, reserve, kind=kind)
         source = "searched over diagonal T_x, T_u (Theorem 3) for the fewest predicted segments"
         if _cost(problem, identity, bound, eps, l_b, mode, reserve) <= _cost(problem, chosen, bound, eps, l_b, mode, reserve):
             chosen, source = identity, "identity (Theorem 2): no diagonal transformation predicted fewer segments"
     else:
         chosen, source = identity, "identity (user-given constants hold only without a transformation)"
     constants = bound.constants(problem, chosen, problem.state_box)
-    rc = rc_coefficients(constants.l_x, constants.l_u, problem.dt, problem.horizon, chosen, eps, l_b, problem.m > 0)
+    rc = rc_coefficients(constants.l_x, constants.l_u, problem.dt, problem.horizon, chosen, eps, l_b, problem.m > 0, constants.kind)
     return Prepared(problem, eps, mode, l_b, chosen, source, constants, rc, predicates, atom_rates, bound)
 
 
 def _cost(problem: Problem, t: Transform, bound: GrowthBound, eps: float, l_b: float, mode: str, reserve: float) -> float:
     c = bound.constants(problem, t, problem.state_box)
-    rc = rc_coefficients(c.l_x, c.l_u, problem.dt, problem.horizon, t, eps, l_b, problem.m > 0)
+    rc = rc_coefficients(c.l_x, c.l_u, problem.dt, problem.horizon, t, eps, l_b, problem.m > 0, c.kind)
     return choose_plan(problem, t, rc, mode, reserve).predicted_segments
 
 
@@ -240,7 +251,7 @@ def verify(
     budget: float = DEFAULT_BUDGET,
     reserve: float = DEFAULT_RESERVE,
     stop_at_first: bool = True,
-    bound: GrowthBound | None = None,
+    bound: GrowthBound | str | None = "auto",
     cancel: Callable[[], bool] | None = None,
     progress: Callable[[float, int], None] | None = None,
 ) -> VerificationResult:
@@ -263,7 +274,7 @@ def _verify(
     budget: float,
     reserve: float,
     stop_at_first: bool,
-    bound: GrowthBound | None,
+    bound: GrowthBound | str | None,
     cancel: Callable[[], bool] | None,
     progress: Callable[[float, int], None] | None,
 ) -> VerificationResult:
@@ -272,12 +283,15 @@ def _verify(
         raise InputError(f"budget must be a positive number of segments, got {budget}")
     if not 0 < reserve < 1:
         raise InputError(f"reserve must be in (0, 1), got {reserve}")
-    prep = prepare(problem, eps, mode, transform, bound, reserve)
-    plan = plan_for(prep, alpha_x, alpha_u, reserve)
+    if bound == "auto":
+        prep, plan = _cheapest(problem, eps, mode, transform, alpha_x, alpha_u, reserve)
+    else:
+        prep = prepare(problem, eps, mode, transform, bound, reserve)
+        plan = plan_for(prep, alpha_x, alpha_u, reserve)
     result = _base_result(prep, plan, budget)
     if plan.predicted_segments > budget:
         smallest = min_eps_for_budget(
-            problem, prep.transform, prep.constants.l_x, prep.constants.l_u, prep.l_b, budget, prep.mode, reserve
+            problem, prep.transform, prep.constants.l_x, prep.constants.l_u, prep.l_b, budget, prep.mode, reserve, prep.constants.kind
         )
         result.verdict = Verdict.OVER_BUDGET
         result.min_eps_for_budget = smallest
@@ -309,6 +323,27 @@ def _verify(
     return result
 
 
+def _cheapest(
+    problem: Problem,
+    eps: float | None,
+    mode: str | None,
+    transform: Transform | str | None,
+    alpha_x: float | None,
+    alpha_u: float | None,
+    reserve: float,
+) -> tuple[Prepared, SamplingPlan]:
+    """The paper's bound and the one-sided bound: keep the one predicting fewer segments (ties: the paper's)."""
+    best: tuple[Prepared, SamplingPlan] | None = None
+    kinds = ["paper", "lognorm"] if isinstance(problem.dynamics, SymbolicDynamics) else ["paper"]
+    for kind in kinds:
+        prep = prepare(problem, eps, mode, transform, kind, reserve)
+        plan = plan_for(prep, alpha_x, alpha_u, reserve)
+        if best is None or plan.predicted_segments < best[1].predicted_segments:
+            best = (prep, plan)
+    assert best is not None
+    return best
+
+
 def _base_result(prep: Prepared, plan: SamplingPlan, budget: float) -> VerificationResult:
     p = prep.problem
     return VerificationResult(
@@ -326,6 +361,7 @@ def _base_result(prep: Prepared, plan: SamplingPlan, budget: float) -> Verificat
         l_b=prep.l_b,
         lipschitz_source=prep.constants.source,
         lipschitz_sound=prep.constants.sound,
+        bound=prep.constants.kind,
         lam=prep.rc.lam,
         gamma=prep.rc.gamma,
         sigma=prep.rc.sigma,
@@ -411,12 +447,15 @@ def _search_and_check(
                     np.maximum(constants.rate, prep.constants.rate),
                     constants.source + f"; re-derived over the reached box {box.to_list()} (explored trajectories widened by σ leave X in {names})",
                     True,
+                    constants.kind,
                 )
                 reached_spec = _spec_constants(p, box, constants.rate)
                 rates, l_b = reached_spec.atom_rates, reached_spec.l_b
                 if l_b > prep.l_b:
                     checks.append(f"spec Lipschitz constant re-derived over the reached box: L_b = {l_b:.6g} (was {prep.l_b:.6g})")
-                rc = rc_coefficients(constants.l_x, constants.l_u, p.dt, p.horizon, t, prep.eps, max(l_b, prep.l_b), p.m > 0)
+                rc = rc_coefficients(
+                    constants.l_x, constants.l_u, p.dt, p.horizon, t, prep.eps, max(l_b, prep.l_b), p.m > 0, constants.kind
+                )
                 scale = math.exp(max(0.0, constants.growth - prep.constants.growth) * p.dt)
                 checks.append(
                     f"the explored trajectories widened by σ leave X in {names}; Lipschitz constants and rates "
@@ -511,6 +550,11 @@ def _decide(
         }
     )
     guarantee = "" if constants.sound else " The guarantee rests on the user-given Lipschitz constants."
+    theorems = (
+        "Theorem 1 with the one-sided RC inequality of docs/one_sided_bound.md"
+        if constants.kind == "lognorm"
+        else "Theorems 1–3"
+    )
     if out.falsifier is not None:
         w = out.falsifier.payload
         assert isinstance(w, Witness)
@@ -559,7 +603,7 @@ def _decide(
         result.verdict = Verdict.VERIFIED
         result.message = (
             f"verified: no chain has g < ε = {prep.eps:g} (least robust explored chain g = {out.min_g:.6g}) and the RC "
-            f"inequality holds, so no trajectory violates the spec (Theorems 1–3).{guarantee}"
+            f"inequality holds, so no trajectory violates the spec ({theorems}).{guarantee}"
         )
     else:
         result.verdict = Verdict.INCONCLUSIVE
