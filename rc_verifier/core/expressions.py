@@ -59,7 +59,7 @@ _ALLOWED_NODES = (
 )
 
 
-def parse_expression(text: str | float | int, symbols: Mapping[str, sympy.Symbol], where: str) -> sympy.Expr:
+def parse_expression(text: object, symbols: Mapping[str, sympy.Symbol], where: str) -> sympy.Expr:
     """Parse ``text`` into a sympy expression over ``symbols``; raise ProblemError naming ``where``."""
     if isinstance(text, bool):
         raise ProblemError(f"{where}: expected an expression, got a boolean")

@@ -96,8 +96,8 @@ def _build(cfg: Mapping[str, Any], source: str) -> Problem:
     declared_box, input_box = [], []
     for k, v in inputs_cfg.items():
         if isinstance(v, Mapping):
-            extra = set(v) - {"range", "default"}
-            if extra or "range" not in v:
+            unknown_keys = set(v) - {"range", "default"}
+            if unknown_keys or "range" not in v:
                 raise ProblemError(f"inputs.{k}: expected [lower, upper] or {{range: [lower, upper], default: [lower, upper]}}")
             envelope = _interval(v["range"], f"inputs.{k}.range")
             default = _interval(v.get("default", v["range"]), f"inputs.{k}.default")

@@ -292,7 +292,7 @@ class Search:
             ccodes = np.repeat(codes, m) * m + u_idx
             self.out.nodes += cx.shape[1]
             final = depth + 1 == s.horizon
-            keep = self._classify(crun, final, lambda i, d=depth + 1, c=ccodes: self._decode(int(c[i]), d))
+            keep = self._classify(crun, final, self._decoder(ccodes, depth + 1))
             if not final and np.any(keep):
                 self._push(stack, depth + 1, cx[:, keep], crun[:, keep], ccodes[keep])
 
@@ -306,6 +306,14 @@ class Search:
         for start in range(0, order.size, chunk):
             idx = order[start : start + chunk]
             stack.append((depth, x[:, idx], run[:, idx], codes[idx]))
+
+    def _decoder(self, codes: np.ndarray, depth: int) -> Callable[[int], Chain]:
+        """Chain of column i of a frontier at ``depth`` (tree path codes)."""
+
+        def chain(i: int) -> Chain:
+            return self._decode(int(codes[i]), depth)
+
+        return chain
 
     def _decode(self, code: int, depth: int) -> Chain:
         m = self.m_count

@@ -141,7 +141,7 @@ def prepare(
     eps: float | None = None,
     mode: str | None = None,
     transform: Transform | str | None = "auto",
-    bound: GrowthBound | None = None,
+    bound: GrowthBound | str | None = None,
     reserve: float = DEFAULT_RESERVE,
 ) -> Prepared:
     """Constants, transformation and RC coefficients for one run (no search yet)."""
