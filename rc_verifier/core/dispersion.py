@@ -25,6 +25,8 @@ MAX_CONDITION = 1.0e4
 
 #: θ splits the RC budget between the state term (θ) and the input term (1 − θ).
 _THETAS = 1.0 / (1.0 + np.exp(-np.linspace(-14.0, 14.0, 1201)))
+#: a coarser split for the transformation search, whose objective only needs to be smooth
+_THETAS_COARSE = 1.0 / (1.0 + np.exp(-np.linspace(-14.0, 14.0, 121)))
 
 
 @dataclass(frozen=True)
@@ -149,7 +151,9 @@ def make_plan(problem: Problem, transform: Transform, alpha_x: float, alpha_u: f
     )
 
 
-def _split(problem: Problem, rc: RCCoefficients, target: float, mode: str) -> tuple[np.ndarray, np.ndarray]:
+def _split(
+    problem: Problem, rc: RCCoefficients, target: float, mode: str, thetas: np.ndarray = _THETAS
+) -> tuple[np.ndarray, np.ndarray]:
     """Candidate (log ᾱ_x / ‖T⁻¹‖-free) pairs on the line λ α_x + γ α_u = target."""
     degenerate_init = bool(np.all(problem.initial_box.widths == 0))
     no_inputs = problem.m == 0 or rc.gamma == 0 or bool(np.all(problem.input_box.widths == 0))
@@ -160,14 +164,14 @@ def _split(problem: Problem, rc: RCCoefficients, target: float, mode: str) -> tu
         return np.array([log_t - rc.log_lam]), np.array([-math.inf])
     if degenerate_init and mode == "tree":
         return np.array([-math.inf]), np.array([log_t - rc.log_gamma])
-    return log_t + np.log(_THETAS) - rc.log_lam, log_t + np.log1p(-_THETAS) - rc.log_gamma
+    return log_t + np.log(thetas) - rc.log_lam, log_t + np.log1p(-thetas) - rc.log_gamma
 
 
 def best_log_work(
     problem: Problem, transform: Transform, rc: RCCoefficients, target: float, mode: str, smooth: bool = False
 ) -> tuple[float, float, float]:
     """(log segments, α_x, α_u) of the cheapest admissible split for one transformation."""
-    lax, lau = _split(problem, rc, target, mode)
+    lax, lau = _split(problem, rc, target, mode, _THETAS_COARSE if smooth else _THETAS)
     lax_bar = lax + math.log(transform.tx_inv_norm)
     lau_bar = lau + math.log(transform.tu_inv_norm)
     segs, _, _ = log_work(problem, transform, lax_bar, lau_bar, mode, smooth=smooth)
@@ -191,6 +195,27 @@ def search_transform(
     T_c is fixed to 1: a uniform scaling changes nothing (Corollary 1), and L_x̄ δt̄ does
     not depend on T_c, which only enters through max(T_c, ‖T_x‖).
     """
+    key = (
+        kind, mode, float(eps), float(l_b), float(reserve), seed, problem.dt, problem.horizon,
+        bounds.jx.tobytes(), bounds.jx_diag_hi.tobytes(), bounds.ju.tobytes(),
+        problem.initial_box.widths.tobytes(), problem.state_box.widths.tobytes(), problem.input_box.widths.tobytes(),
+    )
+    cached = _TRANSFORM_CACHE.get(key)
+    if cached is None:
+        cached = _search_transform(problem, bounds, eps, l_b, mode, reserve, seed, kind)
+        if len(_TRANSFORM_CACHE) >= 256:
+            _TRANSFORM_CACHE.pop(next(iter(_TRANSFORM_CACHE)))
+        _TRANSFORM_CACHE[key] = cached
+    return cached
+
+
+#: memo of search_transform: the same inputs give the same transformation, found once
+_TRANSFORM_CACHE: dict[tuple, Transform] = {}
+
+
+def _search_transform(
+    problem: Problem, bounds: EntryBounds, eps: float, l_b: float, mode: str, reserve: float, seed: int, kind: str
+) -> Transform:
     n, m = problem.n, problem.m
     target = eps / l_b * (1.0 - reserve)
     half_range = 0.5 * math.log(MAX_CONDITION)
