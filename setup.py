@@ -21,6 +21,8 @@ ENGINE_REQUIRES = [
     "mcap>=1.1,<2",
     "mcap-ros2-support>=0.5,<1",
     "rosbags>=0.10,<0.12",
+    # matplotlib (Agg): the pictures of `rc-verifier plot` (explored trajectories, unsafe set, witness, timelines)
+    "matplotlib>=3.7,<4",
 ]
 
 ROS_REQUIRES = [
@@ -68,7 +70,9 @@ BENCH_REQUIRES = [
 setup(
     name=PACKAGE,
     version="0.1.0",
-    packages=find_packages(exclude=["test", "test.*"]),
+    packages=find_packages(exclude=["test", "test.*", "bench", "bench.*"]),
+    # the built-in problem files, and a copy of the message definitions for replay without ROS
+    package_data={"rc_verifier": ["msg/*.msg"], "rc_verifier.core.problems": ["*.yaml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),

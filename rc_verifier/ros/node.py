@@ -227,8 +227,7 @@ def config_json(settings: Settings, *, next_run_id: int, reason: str, starts_run
             "reason": reason,
             "starts_run": starts_run,
         },
-        sort_keys=True,
-        default=str,
+        default=str,  # not sorted: the problem file's order of states and inputs is part of the problem
     )
 
 

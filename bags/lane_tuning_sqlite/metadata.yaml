@@ -1,0 +1,114 @@
+rosbag2_bagfile_information:
+  compression_format: ''
+  compression_mode: ''
+  custom_data: null
+  duration:
+    nanoseconds: 1563330239
+  files:
+  - duration:
+      nanoseconds: 1563330239
+    message_count: 20
+    path: lane_tuning_sqlite.db3
+    starting_time:
+      nanoseconds_since_epoch: 1797272352671490859
+  message_count: 20
+  relative_file_paths:
+  - lane_tuning_sqlite.db3
+  ros_distro: rosbags
+  starting_time:
+    nanoseconds_since_epoch: 1797272352671490859
+  storage_identifier: sqlite3
+  topics_with_message_count:
+  - message_count: 3
+    topic_metadata:
+      name: /rc_verifier/controller_params
+      offered_qos_profiles:
+      - avoid_ros_namespace_conventions: false
+        deadline:
+          nsec: 0
+          sec: 0
+        depth: 10
+        durability: volatile
+        history: keep_last
+        lifespan:
+          nsec: 0
+          sec: 0
+        liveliness: automatic
+        liveliness_lease_duration:
+          nsec: 0
+          sec: 0
+        reliability: reliable
+      serialization_format: cdr
+      type: rc_verifier_msgs/msg/ControllerParams
+      type_description_hash: 
+        RIHS01_9e86010c68dddd8dba5e75bd18d219510d92f5170a7bf5a8889e98938c153c99
+  - message_count: 3
+    topic_metadata:
+      name: /rc_verifier/disturbance_bounds
+      offered_qos_profiles:
+      - avoid_ros_namespace_conventions: false
+        deadline:
+          nsec: 0
+          sec: 0
+        depth: 10
+        durability: volatile
+        history: keep_last
+        lifespan:
+          nsec: 0
+          sec: 0
+        liveliness: automatic
+        liveliness_lease_duration:
+          nsec: 0
+          sec: 0
+        reliability: reliable
+      serialization_format: cdr
+      type: rc_verifier_msgs/msg/DisturbanceBounds
+      type_description_hash: 
+        RIHS01_80ed121670668ddb86e95df23452f30725b266714e5ff15960efa8e43b198726
+  - message_count: 13
+    topic_metadata:
+      name: /rc_verifier/status
+      offered_qos_profiles:
+      - avoid_ros_namespace_conventions: false
+        deadline:
+          nsec: 0
+          sec: 0
+        depth: 1
+        durability: transient_local
+        history: keep_last
+        lifespan:
+          nsec: 0
+          sec: 0
+        liveliness: automatic
+        liveliness_lease_duration:
+          nsec: 0
+          sec: 0
+        reliability: reliable
+      serialization_format: cdr
+      type: rc_verifier_msgs/msg/VerificationStatus
+      type_description_hash: 
+        RIHS01_2a8ab186b89db18ab12db34379fda4598c4e65237be877f71858f5e42bcc12e8
+  - message_count: 1
+    topic_metadata:
+      name: /rc_verifier/config
+      offered_qos_profiles:
+      - avoid_ros_namespace_conventions: false
+        deadline:
+          nsec: 0
+          sec: 0
+        depth: 1
+        durability: transient_local
+        history: keep_last
+        lifespan:
+          nsec: 0
+          sec: 0
+        liveliness: automatic
+        liveliness_lease_duration:
+          nsec: 0
+          sec: 0
+        reliability: reliable
+      serialization_format: cdr
+      type: std_msgs/msg/String
+      type_description_hash: 
+        RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18
+  version: 9

@@ -1,0 +1,493 @@
+"""rosbag2 bags without ROS: read any bag with rosbags, MCAP metadata and torn MCAP files with ``mcap``.
+
+Types: every bag is decoded with a typestore of ROS 2 Jazzy's standard types, our interface types
+from the copy of ``msg_defs/msg`` shipped in this package (``rc_verifier/msg``), and, overriding
+both, the definitions embedded in the bag. Embedded definitions describe the bytes that were
+actually recorded, so they win; the shipped copy is the fallback for bags that carry none (sqlite3
+bags of rosbag2 before Iron store no definitions). The shipped copy, not the installed
+``share/rc_verifier_msgs``, because the replay is meant for machines without ROS (CI), where no
+interface package is installed; a test keeps the copy identical to ``msg_defs/msg``.
+
+Torn files: rosbags refuses an MCAP file without a footer (a killed recorder or node). Then the
+file is read record by record up to the cut (``mcap.stream_reader.StreamReader``): every message
+before it is kept, and :attr:`BagReader.truncation` says where it stopped.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from collections.abc import Collection, Iterable, Sequence
+from dataclasses import dataclass, field
+from functools import lru_cache
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from rc_verifier.core.errors import RCVerifierError
+
+PARAMS_TYPE = "rc_verifier_msgs/msg/ControllerParams"
+BOUNDS_TYPE = "rc_verifier_msgs/msg/DisturbanceBounds"
+STATUS_TYPE = "rc_verifier_msgs/msg/VerificationStatus"
+WITNESS_TYPE = "rc_verifier_msgs/msg/WitnessTrajectory"
+CONFIG_TYPE = "std_msgs/msg/String"
+#: what a bag written by :func:`write_bag` says it is (metadata.yaml custom_data)
+REPLAY_MARK = "rc_verifier.replay_of"
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+class BagError(RCVerifierError):
+    """A bag cannot be read or written as asked: one line, naming the bag and what is wrong."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(" ".join(str(message).split()))  # wrapped parser messages span lines
+
+
+# ------------------------------------------------------------------------------------------ types
+
+
+def shipped_definitions() -> dict[str, str]:
+    """``rc_verifier_msgs/msg/<Name>`` -> .msg text of the copy shipped in ``rc_verifier/msg``."""
+    out: dict[str, str] = {}
+    for entry in sorted(resources.files("rc_verifier").joinpath("msg").iterdir(), key=lambda e: e.name):
+        if entry.name.endswith(".msg"):
+            out[f"rc_verifier_msgs/msg/{entry.name[:-4]}"] = entry.read_text(encoding="utf-8")
+    return out
+
+
+@lru_cache(maxsize=1)
+def _base_fielddefs() -> dict[str, Any]:
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    typs: dict[str, Any] = dict(get_typestore(Stores.ROS2_JAZZY).fielddefs)
+    for name, text in shipped_definitions().items():
+        typs.update(get_types_from_msg(text, name))
+    return typs
+
+
+def make_typestore(embedded: dict[str, Any] | None = None) -> Any:
+    """Jazzy's types + our shipped ones, overridden by ``embedded`` (type name -> rosbags field definitions)."""
+    from rosbags.typesys import Stores, get_typestore
+
+    typs = dict(_base_fielddefs())
+    typs.update(embedded or {})
+    store = get_typestore(Stores.EMPTY)
+    store.register(typs)
+    return store
+
+
+@lru_cache(maxsize=1)
+def typestore() -> Any:
+    """The typestore of our own messages (for writing): Jazzy + the shipped definitions."""
+    return make_typestore()
+
+
+def _types_from_definition(msgtype: str, encoding: str, text: str) -> dict[str, Any]:
+    from rosbags.typesys import get_types_from_idl, get_types_from_msg
+
+    if encoding == "ros2idl" or text.startswith("=" * 80 + "\nIDL: "):
+        sep = "=" * 80 + "\n"
+        if text.startswith(f"{sep}IDL: "):
+            out: dict[str, Any] = {}
+            for block in text.split(sep)[1:]:
+                out.update(get_types_from_idl(block.split("\n", 1)[1]))
+            return out
+        return dict(get_types_from_idl(text))
+    return dict(get_types_from_msg(text, msgtype))
+
+
+# ----------------------------------------------------------------------------------------- reading
+
+
+@dataclass(frozen=True)
+class Topic:
+    """One topic of a bag: its type, message count and the definition it was recorded with ('' if none)."""
+
+    name: str
+    msgtype: str
+    count: int
+    msgdef: str = ""
+    msgdef_format: str = ""  # 'ros2msg' | 'ros2idl' | ''
+    digest: str = ""
+    qos: tuple[Any, ...] = ()
+
+
+@dataclass(frozen=True)
+class Record:
+    """One recorded message: topic, type, log (receive) time and the serialized CDR bytes."""
+
+    topic: str
+    msgtype: str
+    time_ns: int
+    raw: bytes
+    index: int  # position in the bag, 0-based
+
+
+@dataclass(frozen=True)
+class Truncation:
+    """Where a torn MCAP file stopped: the complete part was read, the rest is lost."""
+
+    file: str
+    offset: int  # bytes of complete records
+    size: int
+    messages: int  # messages read from this file before the cut
+    last_time_ns: int | None
+    reason: str
+
+    def describe(self, start_ns: int | None = None) -> str:
+        """Where it stopped; with ``start_ns`` (the bag's first message) the last message's time is relative to it."""
+        if self.last_time_ns is None:
+            last = ""
+        elif start_ns is not None:
+            last = f", the last {(self.last_time_ns - start_ns) / 1e9:.3f} s into the bag"
+        else:
+            last = f", the last at log time {self.last_time_ns / 1e9:.6f} s"
+        return (
+            f"{self.file} is truncated ({self.reason}): stopped after {self.messages} complete messages, in the first "
+            f"{self.offset} of {self.size} bytes{last}"
+        )
+
+
+@dataclass
+class _Scan:
+    schemas: dict[int, tuple[str, str, str]] = field(default_factory=dict)  # id -> (name, encoding, text)
+    channels: dict[int, tuple[str, int]] = field(default_factory=dict)  # id -> (topic, schema id)
+    messages: list[tuple[int, int, bytes]] = field(default_factory=list)  # (channel, log time, data)
+    metadata: list[tuple[str, dict[str, str]]] = field(default_factory=list)
+    complete: bool = False
+    offset: int = 0
+    reason: str = ""
+
+
+def _scan_mcap(path: Path, keep_messages: bool) -> _Scan:
+    """Read an MCAP file record by record until its footer or the first incomplete record."""
+    from mcap.exceptions import EndOfFile, McapError
+    from mcap.records import Channel, Footer, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader
+
+    scan = _Scan()
+    with path.open("rb") as f:
+        if f.read(8) != MCAP_MAGIC:
+            raise BagError(f"{path}: not an MCAP file (bad magic bytes)")
+        f.seek(0)
+        try:
+            for record in StreamReader(f, skip_magic=False).records:
+                if isinstance(record, Schema):
+                    scan.schemas[record.id] = (record.name, record.encoding, record.data.decode("utf-8", "replace"))
+                elif isinstance(record, Channel):
+                    scan.channels[record.id] = (record.topic, record.schema_id)
+                elif isinstance(record, Message):
+                    if keep_messages:
+                        scan.messages.append((record.channel_id, record.log_time, bytes(record.data)))
+                elif isinstance(record, Metadata):
+                    scan.metadata.append((record.name, dict(record.metadata)))
+                elif isinstance(record, Footer):
+                    scan.complete = True
+                scan.offset = f.tell()
+        except EndOfFile:
+            scan.reason = "the file ends inside a record"
+        except McapError as exc:
+            scan.reason = str(exc) or type(exc).__name__
+        except Exception as exc:  # a torn chunk fails in decompression or struct unpacking
+            scan.reason = f"{type(exc).__name__}: {exc}"
+    if not scan.complete and not scan.reason:
+        scan.reason = "the file ends without a footer"
+    return scan
+
+
+def _mcap_files(path: Path) -> list[Path]:
+    """The MCAP files of a bag: the file itself, or those metadata.yaml lists (else every *.mcap in the dir)."""
+    if path.is_file():
+        return [path] if path.suffix == ".mcap" else []
+    meta = path / "metadata.yaml"
+    if meta.is_file():
+        try:
+            info = yaml.safe_load(meta.read_text(encoding="utf-8"))["rosbag2_bagfile_information"]
+            if info.get("storage_identifier") != "mcap":
+                return []
+            return [path / rel for rel in info.get("relative_file_paths", [])]
+        except Exception:
+            pass
+    return sorted(path.glob("*.mcap"))
+
+
+def _storage_of(path: Path) -> str:
+    if path.is_file():
+        return {".mcap": "mcap", ".db3": "sqlite3"}.get(path.suffix, path.suffix)
+    meta = path / "metadata.yaml"
+    try:
+        info = yaml.safe_load(meta.read_text(encoding="utf-8"))["rosbag2_bagfile_information"]
+        return str(info.get("storage_identifier", "?"))
+    except Exception:
+        return "mcap" if any(path.glob("*.mcap")) else "sqlite3" if any(path.glob("*.db3")) else "?"
+
+
+def _qos_of(conn: Any) -> tuple[Any, ...]:
+    ext = getattr(conn, "ext", None)
+    return tuple(getattr(ext, "offered_qos_profiles", ()) or ())
+
+
+class BagReader:
+    """A rosbag2 bag (directory with metadata.yaml, mcap or sqlite3) or a bare .mcap file, read fully on open.
+
+    ``topics``: name -> :class:`Topic`; ``metadata``: MCAP metadata records (name, mapping) in file
+    order; ``truncation``: set when an MCAP file was torn (its complete part is read).
+    """
+
+    def __init__(self, path: str | Path, topics: Collection[str] | None = None) -> None:
+        self.path = Path(path)
+        self.topics: dict[str, Topic] = {}
+        self.metadata: list[tuple[str, dict[str, str]]] = []
+        self.truncation: Truncation | None = None
+        self.storage = ""
+        self._records: list[Record] = []
+        self._embedded: dict[str, Any] = {}
+        self._store: Any = None
+        self._open(topics)
+
+    # ------------------------------------------------------------------ opening
+
+    def _open(self, wanted: Collection[str] | None) -> None:
+        path = self.path
+        if not path.exists():
+            raise BagError(f"{path}: no such file or directory")
+        if path.is_dir() and not (path / "metadata.yaml").is_file() and not any(path.glob("*.mcap")):
+            raise BagError(f"{path}: not a rosbag2 bag (no metadata.yaml and no .mcap file in it)")
+        if path.is_file() and path.suffix not in (".mcap", ".db3"):
+            raise BagError(f"{path}: not a bag (expected a rosbag2 directory, a .mcap or a .db3 file)")
+        self.storage = _storage_of(path)
+        try:
+            self._open_rosbags(wanted)
+        except BagError:
+            raise
+        except Exception as exc:
+            first = f"{type(exc).__name__}: {exc}".strip()
+            files = _mcap_files(path)
+            if not files:
+                raise BagError(f"{path}: cannot read the bag: {first}") from None
+            self._open_torn(files, wanted, first)
+        files = _mcap_files(path) if self.truncation is None else []
+        for file in files:  # MCAP metadata records (rosbags does not expose them)
+            if file.is_file():
+                try:
+                    self.metadata += _scan_mcap(file, keep_messages=False).metadata
+                except BagError:
+                    pass
+        try:
+            self._store = make_typestore(self._embedded)
+        except Exception as exc:
+            raise BagError(f"{path}: the message definitions embedded in the bag do not parse: {exc}") from None
+
+    def _open_rosbags(self, wanted: Collection[str] | None) -> None:
+        from rosbags.highlevel import AnyReader
+
+        with AnyReader([self.path], default_typestore=typestore()) as reader:
+            for conn in reader.connections:
+                fmt = {1: "ros2msg", 2: "ros2idl"}.get(conn.msgdef.format.value, "")
+                old = self.topics.get(conn.topic)
+                count = conn.msgcount + (old.count if old else 0)
+                text = conn.msgdef.data if fmt else ""
+                self.topics[conn.topic] = Topic(conn.topic, conn.msgtype, count, text, fmt, conn.digest or "", _qos_of(conn))
+            self._embedded = dict(reader.typestore.fielddefs)  # from the bag's definitions (else our fallback)
+            conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
+            if conns:
+                for i, (conn, t, raw) in enumerate(reader.messages(connections=conns)):
+                    self._records.append(Record(conn.topic, conn.msgtype, int(t), bytes(raw), i))
+
+    def _open_torn(self, files: Sequence[Path], wanted: Collection[str] | None, first_error: str) -> None:
+        scans = []
+        for file in files:
+            if not file.is_file():
+                raise BagError(f"{self.path}: cannot read the bag: {first_error} (missing {file.name})")
+            scans.append((file, _scan_mcap(file, keep_messages=True)))
+        if all(scan.complete for _, scan in scans):
+            raise BagError(f"{self.path}: cannot read the bag: {first_error}")
+        records: list[tuple[int, str, str, bytes]] = []
+        for file, scan in scans:
+            for sid, (name, encoding, text) in scan.schemas.items():
+                if text:
+                    try:
+                        self._embedded.update(_types_from_definition(name, encoding, text))
+                    except Exception as exc:
+                        raise BagError(f"{file}: the definition of {name} (schema {sid}) does not parse: {exc}") from None
+            counts: dict[str, int] = {}
+            for channel, t, data in scan.messages:
+                topic, sid = scan.channels.get(channel, ("", 0))
+                name = scan.schemas.get(sid, ("", "", ""))[0]
+                if not topic:
+                    continue
+                counts[topic] = counts.get(topic, 0) + 1
+                if wanted is None or topic in wanted:
+                    records.append((t, topic, name, data))
+            for topic, sid in scan.channels.values():
+                name, encoding, text = scan.schemas.get(sid, ("", "", ""))
+                old = self.topics.get(topic)
+                self.topics[topic] = Topic(topic, name, counts.get(topic, 0) + (old.count if old else 0), text, encoding if text else "")
+            if not scan.complete and self.truncation is None:
+                last = max((t for _, t, _ in scan.messages), default=None)
+                self.truncation = Truncation(str(file), scan.offset, file.stat().st_size, len(scan.messages), last, scan.reason)
+        if not any(scan.messages for _, scan in scans) and self.truncation is not None:
+            raise BagError(f"{self.truncation.describe()}: not one complete message before the cut")
+        records.sort(key=lambda r: r[0])
+        self._records = [Record(topic, name, t, data, i) for i, (t, topic, name, data) in enumerate(records)]
+
+    # ------------------------------------------------------------------ access
+
+    @property
+    def records(self) -> list[Record]:
+        """Every message read (of the wanted topics), in log-time order."""
+        return self._records
+
+    @property
+    def start_ns(self) -> int:
+        return min((r.time_ns for r in self._records), default=0)
+
+    def has_type(self, msgtype: str) -> bool:
+        return msgtype in self._store.fielddefs
+
+    def decode(self, record: Record) -> Any:
+        """The message of ``record``; BagError names the topic, type and position when it does not decode."""
+        if not self.has_type(record.msgtype):
+            raise BagError(
+                f"{self.path}: unknown message type {record.msgtype!r} on topic {record.topic} "
+                "(no definition in the bag, and not a ROS 2 Jazzy or rc_verifier_msgs type)"
+            )
+        try:
+            return self._store.deserialize_cdr(record.raw, record.msgtype)
+        except Exception as exc:
+            raise BagError(
+                f"{self.path}: message {record.index} on {record.topic} ({record.msgtype}) does not decode: {exc}"
+            ) from None
+
+
+# ----------------------------------------------------------------------------------------- writing
+
+
+def latched_qos(depth: int = 1) -> Any:
+    """RELIABLE + TRANSIENT_LOCAL (what the node's latched outputs offer), as rosbags Qos."""
+    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
+    zero = QosTime(0, 0)
+    return Qos(QosHistory.KEEP_LAST, depth, QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL, zero, zero,
+               QosLiveliness.AUTOMATIC, zero, False)
+
+
+def volatile_qos(depth: int = 10) -> Any:
+    """RELIABLE + VOLATILE (what the node's inputs expect), as rosbags Qos."""
+    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+
+    zero = QosTime(0, 0)
+    return Qos(QosHistory.KEEP_LAST, depth, QosReliability.RELIABLE, QosDurability.VOLATILE, zero, zero,
+               QosLiveliness.AUTOMATIC, zero, False)
+
+
+def is_replay_output(path: Path) -> bool:
+    """True if ``path`` is a bag that :func:`write_bag` wrote with a replay mark (safe to replace)."""
+    meta = path / "metadata.yaml"
+    if not path.is_dir() or not meta.is_file():
+        return False
+    try:
+        info = yaml.safe_load(meta.read_text(encoding="utf-8"))["rosbag2_bagfile_information"]
+        return REPLAY_MARK in (info.get("custom_data") or {})
+    except Exception:
+        return False
+
+
+@dataclass(frozen=True)
+class OutTopic:
+    """A topic of a bag to write: type, QoS offered, and optionally the definition the bytes were recorded with."""
+
+    name: str
+    msgtype: str
+    qos: tuple[Any, ...] = ()
+    msgdef: str = ""
+    digest: str = ""
+
+
+class BagWriter:
+    """rosbag2 bag writer (rosbags ``Writer``, version 9): mcap or sqlite3 storage; our typestore for definitions."""
+
+    def __init__(self, path: str | Path, storage: str = "mcap", custom_data: dict[str, str] | None = None) -> None:
+        from rosbags.rosbag2 import StoragePlugin, Writer
+
+        plugin = {"mcap": StoragePlugin.MCAP, "sqlite3": StoragePlugin.SQLITE3}.get(storage)
+        if plugin is None:
+            raise BagError(f"storage must be mcap or sqlite3, got {storage!r}")
+        self.path = Path(path)
+        self._writer = Writer(self.path, version=9, storage_plugin=plugin)
+        for key, value in (custom_data or {}).items():
+            self._writer.set_custom_data(key, value)
+        try:
+            self._writer.open()
+        except Exception as exc:
+            raise BagError(f"{self.path}: cannot create the bag: {exc}") from None
+        self._conns: dict[str, Any] = {}
+        self.count = 0
+
+    def add_topic(self, topic: OutTopic) -> None:
+        store = typestore()
+        if topic.msgdef and topic.digest:
+            conn = self._writer.add_connection(
+                topic.name, topic.msgtype, msgdef=topic.msgdef, rihs01=topic.digest, offered_qos_profiles=list(topic.qos)
+            )
+        else:
+            if topic.msgtype not in store.fielddefs:
+                raise BagError(f"{self.path}: no definition for {topic.msgtype} (topic {topic.name})")
+            conn = self._writer.add_connection(topic.name, topic.msgtype, typestore=store, offered_qos_profiles=list(topic.qos))
+        self._conns[topic.name] = conn
+
+    def write_raw(self, topic: str, time_ns: int, raw: bytes) -> None:
+        self._writer.write(self._conns[topic], int(time_ns), raw)
+        self.count += 1
+
+    def write(self, topic: str, time_ns: int, msg: Any) -> None:
+        """Serialize ``msg`` (an object of :func:`typestore`'s classes) and write it."""
+        conn = self._conns[topic]
+        self.write_raw(topic, time_ns, bytes(typestore().serialize_cdr(msg, conn.msgtype)))
+
+    def close(self) -> None:
+        self._writer.close()
+
+
+def prepare_out(path: Path, replace: bool) -> None:
+    """Make room for an output bag at ``path``: refuse an existing path unless it is an earlier replay output."""
+    if not path.exists():
+        return
+    if replace and is_replay_output(path):
+        shutil.rmtree(path)
+        return
+    raise BagError(f"{path} exists and is not an earlier replay output; remove it or give another --out")
+
+
+# ----------------------------------------------------------------------------------------- messages
+
+
+def msg_class(msgtype: str) -> Any:
+    return typestore().types[msgtype]
+
+
+def time_msg(ns: int) -> Any:
+    return msg_class("builtin_interfaces/msg/Time")(sec=int(ns // 1_000_000_000), nanosec=int(ns % 1_000_000_000))
+
+
+def header_msg(ns: int, frame_id: str = "") -> Any:
+    return msg_class("std_msgs/msg/Header")(stamp=time_msg(ns), frame_id=frame_id)
+
+
+def ns_of(stamp: Any) -> int:
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def string_msg(text: str) -> Any:
+    return msg_class(CONFIG_TYPE)(data=text)
+
+
+def config_record_text(data: dict[str, Any]) -> str:
+    return json.dumps(data, sort_keys=True, default=str)
+
+
+def iter_topics(reader: BagReader, names: Iterable[str]) -> list[Record]:
+    wanted = set(names)
+    return [r for r in reader.records if r.topic in wanted]

@@ -1,0 +1,84 @@
+"""The node's ~/config topic and the project's recorder: a recorded session replays offline to the same verdicts.
+
+In-process (discovery OFF, a domain id of its own): the node, a BagRecorder and a client share one
+Session. The node publishes its configuration latched at start and on each parameter change, and
+logs it to its MCAP run log; the recorder writes a real rosbag2 bag that ``rc-verifier replay
+--check`` accepts.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from rc_verifier_msgs.msg import ControllerParams, DisturbanceBounds, VerificationStatus
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from std_msgs.msg import String
+
+from rc_verifier.bagio import BagReader
+from rc_verifier.cli import main
+from rc_verifier.ros.harness import COLLECT, Session, VerifierClient, next_domain_id
+from rc_verifier.ros.node import VerifierNode
+from rc_verifier.ros.recorder import BagRecorder, RecordedTopic
+
+
+def test_config_topic_recorder_and_replay(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bag = tmp_path / "session"
+    session = Session(next_domain_id())
+    try:
+        recorder = session.add(
+            BagRecorder(
+                bag,
+                [
+                    RecordedTopic("/rc_verifier/controller_params", ControllerParams),
+                    RecordedTopic("/rc_verifier/disturbance_bounds", DisturbanceBounds),
+                    RecordedTopic("/rc_verifier/status", VerificationStatus, latched=True),
+                    RecordedTopic("/rc_verifier/config", String, latched=True),
+                ],
+                context=session.context,
+            )
+        )
+        overrides = [
+            Parameter("log_dir", value=str(tmp_path / "logs")),
+            Parameter("disturbance.lower", value=[-0.3]),
+            Parameter("disturbance.upper", value=[0.3]),
+        ]
+        node = session.add(VerifierNode(context=session.context, parameter_overrides=overrides))
+        client = VerifierClient(session)
+        configs: list[String] = []
+        listener = session.add(Node("config_listener", context=session.context))
+        listener.create_subscription(String, "/rc_verifier/config", configs.append, COLLECT)
+        client.wait_connected()
+        client.wait_until(lambda: client.params_pub.get_subscription_count() >= 2, 10.0, "the recorder to subscribe")
+        assert client.wait_final(run_id=1).verdict == VerificationStatus.VERIFIED
+        client.wait_final(bounds_seq=client.send_bounds(["w"], [-1.0], [1.0]))
+        client.wait_final(params_seq=client.send_params(["kp"], [float("inf")]))
+        node.set_parameters([Parameter("eps", value=0.3)])
+        client.wait_until(lambda: len(configs) >= 2, 10.0, "the second configuration")
+        client.wait_until(lambda: client.final(run_id=3), 20.0, "the run of the parameter change")
+        log_path = Path(node.log_path)
+    finally:
+        session.close()
+
+    first, second = (json.loads(c.data) for c in configs[:2])
+    assert first["problem"] == "lane-keeping" and first["eps"] == 0.2 and first["mode"] == "tree"
+    assert first["controller"] == {"names": ["kp", "kd"], "values": [1.0, 1.2]}
+    assert first["disturbance"] == {"names": ["w"], "lower": [-0.3], "upper": [0.3]}
+    assert first["next_run_id"] == 1 and first["starts_run"] is True and first["reason"] == "start-up"
+    assert list(first["problem_config"]["states"]) == ["e", "v"]
+    assert second["eps"] == 0.3 and second["next_run_id"] == 3 and second["reason"] == "parameters eps changed"
+
+    logged = BagReader(log_path)
+    assert logged.topics["/rc_verifier/config"].count == 2
+    assert [json.loads(logged.decode(r).data)["eps"] for r in logged.records if r.topic == "/rc_verifier/config"] == [0.2, 0.3]
+
+    recorded = BagReader(bag)
+    assert recorded.storage == "mcap" and not recorder.error
+    assert recorded.topics["/rc_verifier/config"].count == 2 and recorded.topics["/rc_verifier/disturbance_bounds"].count == 1
+    code = main(["replay", str(bag), "--check", "--out", str(tmp_path / "replayed")])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert "check: all 4 replayed verdicts match the recorded ones" in out
+    assert "ControllerParams.values[0] (kp): inf is not a finite number" in out

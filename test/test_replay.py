@@ -1,0 +1,391 @@
+"""Offline replay (``rc-verifier replay``): the sample bags pass their own regression gate, and bad bags fail in one line.
+
+The sample bags in ``bags/`` were recorded from the real node (``scripts/record_sample_bags.py``);
+their recorded verdicts are the engine's at recording time, so ``--check`` on them is the gate that
+an engine change keeps every verdict. Runs go through ``rc_verifier.cli.main`` in-process; one test
+runs the replay in a subprocess with every ROS module blocked, to show that it needs none.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from rc_verifier.bagio import STATUS_TYPE, BagReader, BagWriter, OutTopic, shipped_definitions, string_msg
+from rc_verifier.cli import main
+from rc_verifier.replay import DEFAULT_TOPICS, Config, Inputs, effective
+
+REPO = Path(__file__).resolve().parents[1]
+BAGS = REPO / "bags"
+LANE = BAGS / "lane_tuning"
+SQLITE = BAGS / "lane_tuning_sqlite"
+NODE_LOG = BAGS / "node_log.mcap"
+
+
+def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
+    code = main(list(argv))
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def one_error_line(err: str) -> str:
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("rc-verifier: error: ") and "Traceback" not in err
+    return lines[0]
+
+
+def copy_bag(src: Path, dst: Path, *, drop: tuple[str, ...] = (), edit: Callable[[str, Any], Any] | None = None,
+             extra: tuple[tuple[str, str, int, Any], ...] = ()) -> Path:
+    """A copy of ``src`` as a new mcap bag without the ``drop`` topics; ``edit(topic, msg)`` may change decoded messages."""
+    reader = BagReader(src)
+    writer = BagWriter(dst)
+    for topic, info in reader.topics.items():
+        if topic not in drop:
+            writer.add_topic(OutTopic(topic, info.msgtype, info.qos))
+    for topic, msgtype, _, _ in extra:
+        writer.add_topic(OutTopic(topic, msgtype))
+    for record in reader.records:
+        if record.topic in drop:
+            continue
+        msg = reader.decode(record)
+        writer.write(record.topic, record.time_ns, edit(record.topic, msg) if edit else msg)
+    for topic, _, t, msg in extra:
+        writer.write(topic, t, msg)
+    writer.close()
+    return dst
+
+
+# ------------------------------------------------------------------------------------ sample bags
+
+
+@pytest.mark.parametrize("bag", [LANE, NODE_LOG], ids=["mcap-bag", "bare-node-log"])
+def test_sample_bags_pass_check(capsys: pytest.CaptureFixture[str], tmp_path: Path, bag: Path) -> None:
+    code, out, err = run(capsys, "replay", str(bag), "--check", "--out", str(tmp_path / "out"))
+    assert code == 0, out + err
+    assert "check: all 8 replayed verdicts match the recorded ones" in out
+    for verdict in ("VERIFIED", "FALSIFIED", "INCONCLUSIVE", "ERROR"):
+        assert f" {verdict} " in out
+    assert "ControllerParams.values[0] (kp): nan is not a finite number" in out
+    assert "skipped: ControllerParams #3" in out and "superseded" in out
+    assert "configuration change  eps=0.4" in out
+    assert err == ""
+
+
+def test_json_structure_and_output_bag(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    out_bag = tmp_path / "replayed"
+    code, out, _ = run(capsys, "replay", str(LANE), "--json", "--out", str(out_bag))
+    assert code == 0
+    data = json.loads(out)
+    assert data["schema_version"] == 1 and data["storage"] == "mcap" and data["rule"] == "recorded verdicts"
+    assert data["topics"] == DEFAULT_TOPICS and data["truncated"] is None and data["differences"] == []
+    rows = data["rows"]
+    assert [r["run_id"] for r in rows] == [1, 2, 3, 4, 0, 6, 7, 8]
+    assert [r["source"] for r in rows] == ["start-up", "bounds", "params", "bounds", "params", "params", "config", "bounds"]
+    for r in rows:
+        assert set(r) >= {"time", "changed", "verdict", "robustness", "compute_time", "recorded", "match", "params", "input_box"}
+        assert r["match"] is True and r["recorded"]["verdict"] == r["verdict"]
+        assert r["time"] >= 0
+    assert rows[1]["input_box"] == {"w": [-1.0, 1.0]} and rows[1]["params"] == {"kp": 1.0, "kd": 1.2}
+    assert rows[4]["verdict"] == "ERROR" and (rows[4]["params_seq"], rows[4]["bounds_seq"]) == (2, 2)
+    assert rows[6]["eps"] == 0.4 and rows[6]["config_index"] == 1
+    assert [s["trigger"] for s in data["skipped"]] == ["ControllerParams #3"]
+    assert rows[1]["verify_args"][:3] == ["lane-keeping", "--eps", "0.2"]
+    # the output bag carries the inputs, the configurations and the replayed statuses, and replays to the same verdicts
+    replayed = BagReader(out_bag)
+    assert replayed.storage == "mcap" and replayed.topics["/rc_verifier/status"].count == len(rows)
+    assert replayed.topics["/rc_verifier/controller_params"].count == 4 and replayed.topics["/rc_verifier/config"].count == 2
+    code, out, _ = run(capsys, "replay", str(out_bag), "--check", "--out", str(tmp_path / "again"))
+    assert code == 0 and "check: all 8 replayed verdicts match" in out
+
+
+def test_all_reruns_the_superseded_input(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    code, out, _ = run(capsys, "replay", str(LANE), "--all", "--json", "--out", str(tmp_path / "out"))
+    assert code == 0
+    data = json.loads(out)
+    assert data["rule"] == "all" and data["skipped"] == []
+    superseded = next(r for r in data["rows"] if r["trigger"] == "ControllerParams #3")
+    assert superseded["params"] == {"kp": 0.1, "kd": 0.1} and superseded["recorded"] is None and superseded["run_id"] == 5
+    assert superseded["verdict"] in ("VERIFIED", "FALSIFIED", "INCONCLUSIVE", "OVER_BUDGET")
+    assert len(data["rows"]) == 9
+
+
+def test_without_statuses_the_timing_rule_decides(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    bag = copy_bag(LANE, tmp_path / "no_status", drop=("/rc_verifier/status",))
+    code, out, _ = run(capsys, "replay", str(bag), "--out", str(tmp_path / "out"))
+    assert code == 0, out
+    assert "no statuses in the bag" in out
+    assert "skipped: ControllerParams #3" in out and "before the replayed run finished" in out
+    assert out.count("\n   ") >= 8
+    code, _, err = run(capsys, "replay", str(bag), "--check", "--out", str(tmp_path / "out"))
+    assert code == 2 and "has no final VerificationStatus" in one_error_line(err)
+
+
+def test_sqlite3_bag_replays_without_any_ros_module(tmp_path: Path) -> None:
+    """The sqlite3 bag, in a subprocess where rclpy and every ROS message package fail to import."""
+    blocked = ["rclpy", "rosidl_runtime_py", "rc_verifier_msgs", "std_msgs", "builtin_interfaces", "rpyutils", "rosidl_parser"]
+    code = (
+        "import sys\n"
+        f"for name in {blocked!r}: sys.modules[name] = None\n"
+        "from rc_verifier.cli import main\n"
+        f"code = main(['replay', {str(SQLITE)!r}, '--check', '--out', {str(tmp_path / 'out')!r}])\n"
+        f"loaded = [m for m in sys.modules if m.split('.')[0] in {blocked!r} and sys.modules[m] is not None]\n"
+        "print('LOADED', loaded)\n"
+        "sys.exit(code)\n"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "(sqlite3)" in proc.stdout and "check: all 7 replayed verdicts match" in proc.stdout
+    assert "DisturbanceBounds.lower[0] (w): -4 leaves the declared box" in proc.stdout
+    assert "LOADED []" in proc.stdout
+
+
+def test_metadata_fallback_for_a_log_without_config_topic(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    """A node log of before ~/config: the configuration comes from its rc_verifier.problem metadata."""
+    from mcap.records import Channel, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader
+    from mcap.writer import Writer
+
+    out = tmp_path / "old_log.mcap"
+    with NODE_LOG.open("rb") as src, out.open("wb") as dst:
+        writer = Writer(dst)
+        writer.start(profile="ros2", library="test")
+        config_channels: set[int] = set()
+        for record in StreamReader(src).records:
+            if isinstance(record, Schema):
+                writer.register_schema(record.name, record.encoding, record.data)
+            elif isinstance(record, Channel):
+                if record.topic == "/rc_verifier/config":
+                    config_channels.add(record.id)
+                writer.register_channel(record.topic, record.message_encoding, record.schema_id, record.metadata)
+            elif isinstance(record, Message) and record.channel_id not in config_channels:
+                writer.add_message(record.channel_id, record.log_time, record.data, record.publish_time, record.sequence)
+            elif isinstance(record, Metadata):
+                writer.add_metadata(record.name, record.metadata)
+        writer.finish()
+    code, text, err = run(capsys, "replay", str(out), "--check", "--out", str(tmp_path / "out"))
+    assert code == 0, text + err
+    assert "configuration from MCAP metadata rc_verifier.problem (2 records)" in text
+    assert "check: all 8 replayed verdicts match" in text
+
+
+def test_problem_flag_for_a_bag_without_configuration(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    bag = copy_bag(SQLITE, tmp_path / "no_config", drop=("/rc_verifier/config",))
+    code, _, err = run(capsys, "replay", str(bag), "--out", str(tmp_path / "out"))
+    assert code == 2 and "no configuration" in one_error_line(err) and "--problem NAME" in err
+    code, out, err = run(capsys, "replay", str(bag), "--problem", "lane-keeping", "--eps", "0.2", "--check", "--out", str(tmp_path / "out2"))
+    assert code == 0, out + err
+    assert "configuration from command line (--problem)" in out and "check: all 7 replayed verdicts match" in out
+
+
+# ------------------------------------------------------------------------------------ the gate
+
+
+def test_check_fails_on_a_tampered_verdict(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    def tamper(topic: str, msg: Any) -> Any:
+        if topic == "/rc_verifier/status" and msg.run_id == 2 and msg.verdict_label == "FALSIFIED":
+            return dataclasses.replace(msg, verdict=0, verdict_label="VERIFIED")
+        return msg
+
+    bag = copy_bag(LANE, tmp_path / "tampered", edit=tamper)
+    code, out, err = run(capsys, "replay", str(bag), "--check", "--out", str(tmp_path / "out"))
+    assert code == 1, out + err
+    assert "check: 1 of 8 replayed verdicts differ from the recorded ones:" in out
+    assert "differs: run 2 at" in out and "recorded VERIFIED, replayed FALSIFIED" in out
+    assert "<< differs" in out
+    code, out, _ = run(capsys, "replay", str(bag), "--out", str(tmp_path / "out"))
+    assert code == 0  # without --check a difference is shown, not fatal
+
+
+# ------------------------------------------------------------------------------------ errors
+
+
+def test_missing_path(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    code, _, err = run(capsys, "replay", str(tmp_path / "nope"))
+    assert code == 2 and "no such file or directory" in one_error_line(err)
+
+
+def make_corrupt(kind: str, d: Path) -> Path:
+    """A file or directory that is not a readable bag."""
+    if kind == "random-mcap":
+        (d / "junk.mcap").write_bytes(os.urandom(4096))
+        return d / "junk.mcap"
+    if kind == "empty-mcap":
+        (d / "empty.mcap").write_bytes(b"")
+        return d / "empty.mcap"
+    if kind == "corrupt-sqlite":
+        (d / "x.db3").write_bytes(b"SQLite format 3\x00" + os.urandom(2000))
+        return d / "x.db3"
+    if kind == "corrupt-metadata":
+        (d / "dir").mkdir()
+        (d / "dir" / "metadata.yaml").write_text("rosbag2_bagfile_information: [")
+        return d / "dir"
+    (d / "notes.txt").write_text("hello")
+    return d / "notes.txt"
+
+
+@pytest.mark.parametrize("kind", ["random-mcap", "empty-mcap", "corrupt-sqlite", "corrupt-metadata", "not-a-bag"])
+def test_corrupt_bags(capsys: pytest.CaptureFixture[str], tmp_path: Path, kind: str) -> None:
+    path = make_corrupt(kind, tmp_path)
+    code, out, err = run(capsys, "replay", str(path), "--out", str(tmp_path / "out"))
+    assert code == 2 and out == ""
+    assert str(path) in one_error_line(err)
+
+
+def test_truncated_mcap_replays_the_complete_part(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    data = NODE_LOG.read_bytes()
+    cut = tmp_path / "torn.mcap"
+    cut.write_bytes(data[: int(len(data) * 0.55)])
+    code, out, err = run(capsys, "replay", str(cut), "--check", "--out", str(tmp_path / "out"))
+    assert code == 2
+    line = one_error_line(err)
+    assert "is truncated" in line and "stopped after" in line and f"of {int(len(data) * 0.55)} bytes" in line
+    assert "replayed the" in line and "runs before the cut" in line
+    assert "check: all" in out and " VERIFIED " in out  # the complete part was replayed and agrees
+    rows = [ln for ln in out.splitlines() if ln[:8].strip().replace(".", "").isdigit()]
+    assert 1 <= len(rows) < 8
+    code, out, err = run(capsys, "replay", str(cut), "--json", "--out", str(tmp_path / "out"))
+    assert code == 2 and json.loads(out)["truncated"]["size"] == int(len(data) * 0.55)
+
+
+def test_truncated_single_chunk_bag_says_nothing_survived(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    bag = tmp_path / "torn_bag"
+    shutil.copytree(LANE, bag)
+    file = bag / "lane_tuning.mcap"
+    file.write_bytes(file.read_bytes()[: file.stat().st_size // 2])  # rosbags writes one chunk per MiB: inside it
+    code, _, err = run(capsys, "replay", str(bag), "--out", str(tmp_path / "out"))
+    assert code == 2 and "truncated" in one_error_line(err) and "not one complete message" in err
+
+
+def test_missing_topic(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    code, _, err = run(capsys, "replay", str(LANE), "--params-topic", "/tuner/gains", "--out", str(tmp_path / "out"))
+    assert code == 2 and "no topic /tuner/gains (--params-topic)" in one_error_line(err)
+    inputs = ("/rc_verifier/config", "/rc_verifier/controller_params", "/rc_verifier/disturbance_bounds")
+    bag = copy_bag(SQLITE, tmp_path / "only_status", drop=inputs)
+    code, _, err = run(capsys, "replay", str(bag), "--out", str(tmp_path / "out"))
+    assert code == 2 and "nothing to replay" in one_error_line(err)
+
+
+def test_unknown_message_type(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    params = "/rc_verifier/controller_params"
+    bag = copy_bag(SQLITE, tmp_path / "wrong_type", drop=(params,), extra=((params, "std_msgs/msg/String", 1, string_msg("kp=2")),))
+    code, _, err = run(capsys, "replay", str(bag), "--out", str(tmp_path / "out"))
+    line = one_error_line(err)
+    assert code == 2 and "unknown message type 'std_msgs/msg/String' on /rc_verifier/controller_params" in line
+    assert "expected rc_verifier_msgs/msg/ControllerParams" in line
+
+
+def test_existing_output_is_not_overwritten(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    (tmp_path / "mine").mkdir()
+    code, _, err = run(capsys, "replay", str(SQLITE), "--out", str(tmp_path / "mine"))
+    assert code == 2 and "exists and is not an earlier replay output" in one_error_line(err)
+
+
+# ------------------------------------------------------------------------------------ agreement with the node
+
+
+def test_shipped_definitions_are_the_interface_package() -> None:
+    shipped = shipped_definitions()
+    for path in sorted((REPO / "msg_defs" / "msg").glob("*.msg")):
+        assert shipped[f"rc_verifier_msgs/msg/{path.stem}"] == path.read_text(encoding="utf-8"), path.name
+    assert len(shipped) == len(list((REPO / "msg_defs" / "msg").glob("*.msg")))
+
+
+def test_effective_and_status_agree_with_the_node() -> None:
+    """The replay's copies of the node's rules: effective() and the VerificationStatus of a result."""
+    pytest.importorskip("rclpy")
+    from rc_verifier.core.registry import get_problem
+    from rc_verifier.core.verify import verify
+    from rc_verifier.replay import Row, status_msg
+    from rc_verifier.ros import convert
+    from rc_verifier.ros import node as ros_node
+
+    problem = get_problem("lane-keeping")
+    settings = ros_node.Settings(problem, 0.2, "", 1e6, {"kd": 1.5}, {"w": (-1.0, 1.0)})
+    config = Config(problem, 0.2, "tree", 1e6, {"kd": 1.5}, {"w": (-1.0, 1.0)}, 0, "test")
+    for params, bounds in (({}, {}), ({"kp": 2.0}, {}), ({"kp": 2.0, "kd": 0.5}, {"w": (-0.2, 0.1)})):
+        node_in = ros_node.Inputs(params, 1, 0, bounds, 1, 0)
+        assert effective(config, Inputs(params, 1, 0, bounds, 1, 0)) == ros_node.effective(settings, node_in)
+    result = verify(problem.with_params({"kp": 1.0, "kd": 1.2}).with_input_box([-1.0], [1.0]), 0.2).to_dict()
+    row = Row(0, "bounds", "DisturbanceBounds #1", "", 0, 0, 1, config, Inputs(bounds={"w": (-1.0, 1.0)}, bounds_seq=1), run_id=2)
+    row.result, row.verdict = result, str(result["verdict"]).upper()
+    row.robustness, row.compute_time, row.detail = float(result["robustness"]), float(result["wall_time"]), result["message"]
+    mine, theirs = status_msg(row, 0), convert.status_from_result(result)
+    for name in theirs.get_fields_and_field_types():
+        if name in ("header", "run_id", "params_seq", "params_stamp", "bounds_seq", "bounds_stamp"):
+            continue
+        a, b = getattr(mine, name), getattr(theirs, name)
+        if name == "witness":
+            assert list(a.times) == list(b.times) and list(a.states) == list(b.states) and a.g == b.g and a.genuine == b.genuine
+        elif isinstance(b, float) and math.isnan(b):
+            assert math.isnan(a), name
+        else:
+            assert (list(a) if hasattr(a, "__len__") and not isinstance(a, str) else a) == (
+                list(b) if hasattr(b, "__len__") and not isinstance(b, str) else b
+            ), name
+
+
+def test_config_json_reads_back() -> None:
+    pytest.importorskip("rclpy")
+    from rc_verifier.core.registry import get_problem
+    from rc_verifier.replay import config_from_json
+    from rc_verifier.ros import node as ros_node
+
+    problem = get_problem("paper-1")
+    settings = ros_node.Settings(problem, 0.3, "", 5e6, {}, {"u": (6.0, 7.0)})
+    text = ros_node.config_json(settings, next_run_id=4, reason="parameters eps changed", starts_run=True)
+    config = config_from_json(text, 10, "test", [])
+    assert config.problem is not None and config.problem.state_names == problem.state_names  # order kept
+    assert (config.eps, config.mode, config.budget, config.params, config.bounds) == (0.3, "tree", 5e6, {}, {"u": (6.0, 7.0)})
+    assert (config.next_run_id, config.starts_run) == (4, True)
+    assert STATUS_TYPE == "rc_verifier_msgs/msg/VerificationStatus"
+
+
+def test_problem_change_drops_the_inputs(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    """A configuration for another problem: the node's inputs are dropped, the message seqs go on counting."""
+    from rc_verifier.bagio import BOUNDS_TYPE, CONFIG_TYPE, PARAMS_TYPE, header_msg, msg_class
+    from rc_verifier.core.registry import get_problem
+    from rc_verifier.replay import config_text
+
+    def config(name: str, eps: float, next_run: int) -> Any:
+        c = Config(get_problem(name), eps, get_problem(name).default_mode, 1e6, {}, {}, 0, "test", next_run, True)
+        return string_msg(config_text(c))
+
+    params = msg_class(PARAMS_TYPE)(header=header_msg(0), names=["kp", "kd"], values=np.array([0.5, 0.5]))
+    bounds = msg_class(BOUNDS_TYPE)(header=header_msg(0), names=["u"], lower=np.array([6.0]), upper=np.array([7.0]))
+    bad = msg_class(PARAMS_TYPE)(header=header_msg(0), names=["kp"], values=np.array([1.0]))  # paper-1 has no kp
+    s = 1_000_000_000
+    writer = BagWriter(tmp_path / "switch")
+    for topic, msgtype in ((DEFAULT_TOPICS["config"], CONFIG_TYPE), (DEFAULT_TOPICS["params"], PARAMS_TYPE), (DEFAULT_TOPICS["bounds"], BOUNDS_TYPE)):
+        writer.add_topic(OutTopic(topic, msgtype))
+    writer.write(DEFAULT_TOPICS["config"], 1 * s, config("lane-keeping", 0.2, 1))
+    writer.write(DEFAULT_TOPICS["params"], 2 * s, params)
+    writer.write(DEFAULT_TOPICS["config"], 3 * s, config("paper-1", 0.2, 3))
+    writer.write(DEFAULT_TOPICS["params"], 4 * s, bad)
+    writer.write(DEFAULT_TOPICS["bounds"], 5 * s, bounds)
+    writer.close()
+    code, out, err = run(capsys, "replay", str(tmp_path / "switch"), "--json", "--out", str(tmp_path / "out"))
+    assert code == 0, err
+    rows = json.loads(out)["rows"]
+    assert [(r["problem"], r["source"], r["params_seq"], r["bounds_seq"]) for r in rows] == [
+        ("lane-keeping", "start-up", 0, 0),
+        ("lane-keeping", "params", 1, 0),
+        ("paper-1", "config", 0, 0),  # inputs dropped
+        ("paper-1", "params", 2, 0),  # a bad message: kp is no parameter of paper-1
+        ("paper-1", "bounds", 0, 1),
+    ]
+    assert [r["run_id"] for r in rows] == [1, 2, 3, 0, 4]
+    assert rows[3]["verdict"] == "ERROR" and "ControllerParams.names[0]: unknown parameter 'kp'" in rows[3]["detail"]
+    assert rows[4]["input_box"] == {"u": [6.0, 7.0]} and rows[4]["verdict"] == "VERIFIED"
+    assert rows[2]["changed"].startswith("problem=paper-1")
