@@ -2,7 +2,8 @@
 
 The realistic example (lane-keeping, crosswind |w| <= 0.3 from launch_scripts/rc_verifier.params.yaml),
 with ~20 updates alternating between the tuned PD gains (kp=1, kd=1.2: VERIFIED) and a derivative
-gain of the wrong sign (kp=0, kd=-1: FALSIFIED). Each update waits for its verdict before the next.
+gain of the wrong sign (kp=0, kd=-1: FALSIFIED), kp nudged by 0.001 per update so that every setting is
+new to the engine. Each update waits for its verdict before the next.
 The node runs as its own process (the installed executable, DDS on the loopback only) unless
 ``--in-process``. Prints p50/p95 and writes bench/node_latency.json, with the engine's own compute
 time per run so that the node's overhead (latency - compute) can be read off.
@@ -35,7 +36,8 @@ GAINS = [((1.0, 1.2), "VERIFIED"), ((0.0, -1.0), "FALSIFIED")]
 def measure(client: VerifierClient, updates: int, timeout: float) -> list[dict]:
     samples = []
     for i in range(updates):
-        (kp, kd), expected = GAINS[i % 2]
+        (kp0, kd), expected = GAINS[i % 2]
+        kp = kp0 + 0.001 * i  # a fresh setting every update: no memoised transformation search is reused
         sent = time.monotonic()
         seq = client.send_params(["kp", "kd"], [kp, kd])
         msg = client.wait_final(params_seq=seq, timeout=timeout)
