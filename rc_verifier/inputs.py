@@ -50,6 +50,11 @@ def _finite(field: str, value: Any) -> float:
     return number
 
 
+def _quote(name: str, limit: int = 64) -> str:
+    """repr of a received name, cut to ``limit`` characters: a status must not echo a megabyte back."""
+    return repr(name) if len(name) <= limit else f"{name[:limit]!r}… ({len(name)} characters)"
+
+
 def _check_names(field: str, names: Sequence[str], known: Sequence[str], kind: str, problem: str) -> None:
     seen: set[str] = set()
     for i, name in enumerate(names):
@@ -57,9 +62,9 @@ def _check_names(field: str, names: Sequence[str], known: Sequence[str], kind: s
         if not name:
             raise InputFieldError(where, "empty name")
         if name not in known:
-            raise InputFieldError(where, f"unknown {kind} {name!r} for problem {problem!r}; known: {', '.join(known)}")
+            raise InputFieldError(where, f"unknown {kind} {_quote(name)} for problem {problem!r}; known: {', '.join(known)}")
         if name in seen:
-            raise InputFieldError(where, f"{kind} {name!r} appears twice")
+            raise InputFieldError(where, f"{kind} {_quote(name)} appears twice")
         seen.add(name)
 
 

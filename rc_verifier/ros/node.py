@@ -44,7 +44,7 @@ from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.action.server import ServerGoalHandle
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.context import Context
-from rclpy.exceptions import ParameterUninitializedException
+from rclpy.exceptions import ParameterException, ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -251,7 +251,11 @@ class VerifierNode(Node):
         super().__init__(NODE_NAME, context=context, parameter_overrides=parameter_overrides, **kwargs)
         self._lock = threading.RLock()
         self._closed = False
-        self._declare_parameters()
+        try:
+            self._declare_parameters()
+        except ParameterException as exc:  # a start-up override of the wrong type or outside its range
+            text, _, name = str(exc).rpartition(": ")  # rclpy formats it as "<message>: <parameter>"
+            raise ConfigError(f"parameter {name}: {text or exc}") from None
         self._settings = settings_from(self._param_values())  # ConfigError: the caller reports it and exits
         self._inputs = Inputs()
         self._params_rx = 0  # every ControllerParams received gets the next seq (bad ones too)
@@ -805,7 +809,7 @@ class VerifierNode(Node):
                 raise InputFieldError("Verify.Goal.problem", str(exc)) from None
             s = Settings(problem, float(problem.default_eps or 0.0), "", s.budget, {}, {})
             inputs = Inputs()
-        if goal.eps > 0:
+        if not (goal.eps <= 0) or math.isnan(goal.eps):  # NaN is not "<= 0": refuse it, do not default it
             if not math.isfinite(goal.eps):
                 raise InputFieldError("Verify.Goal.eps", f"{goal.eps!r} is not a finite number")
             s = Settings(s.problem, float(goal.eps), s.mode, s.budget, s.params, s.bounds)
@@ -920,7 +924,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point (``python -m rc_verifier.ros.node``, ``ros2 run rc_verifier node``): spin until SIGINT/SIGTERM."""
     # DDS must not leave the machine unless asked to: LOCALHOST unless the range is set explicitly
     os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    rclpy.init(args=list(argv) if argv is not None else None)
+    try:
+        rclpy.init(args=list(argv) if argv is not None else None)
+    except Exception as exc:  # unparsable --ros-args, a missing --params-file: rcl says so, we say it in one line
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        print(f"rc_verifier: cannot start: {first}", file=sys.stderr)
+        return 2
     node: VerifierNode | None = None
     code = 0
     try:
