@@ -14,7 +14,7 @@ STAMP_MSGS := $(VENV)/.stamp-msgs
 MSG_SOURCES := $(wildcard msg_defs/msg/*.msg msg_defs/srv/*.srv msg_defs/action/*.action) \
 	msg_defs/CMakeLists.txt msg_defs/package.xml package.xml scripts/build_msgs.sh scripts/fix_wheel_targets.cmake
 
-.PHONY: setup test demo lint bench clean
+.PHONY: setup test demo lint bench stress clean
 
 setup: $(STAMP_MSGS)
 
@@ -48,6 +48,10 @@ $(STAMP_BENCH): $(STAMP_PY)
 
 bench: setup $(STAMP_BENCH)
 	$(PY) bench/run.py
+
+# slow load and fault tests (flood from a second process, signals, full disk): not part of make test
+stress: setup
+	$(PY) -m pytest -q -m stress test/stress
 
 clean:
 	rm -rf $(VENV) build install log

@@ -1,0 +1,591 @@
+"""Faults: a killed or hung worker, SIGINT/SIGTERM/SIGKILL to the node process mid-run, a log that cannot be written, torn bags.
+
+Node processes are the installed ``.venv/lib/rc_verifier/node`` on the loopback
+(ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, a domain id each); the four of them start together in a
+module fixture, so their start-up (about 3 s each) overlaps. "Mid-run" means the worker reports the
+run started (diagnostics ``running_for_s``) on lane-keeping at ε = 0.02, kp = 1, kd = 1.2 (about 7 s).
+Fast DDS shared-memory files left by SIGKILLed processes are removed at the end.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import glob
+import io
+import os
+import random
+import resource
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pytest
+from action_msgs.msg import GoalStatus
+from mcap.exceptions import EndOfFile
+from mcap.reader import make_reader
+from mcap.records import Chunk, Footer, Message
+from mcap.stream_reader import StreamReader
+from rc_verifier_msgs.action import Verify
+from rc_verifier_msgs.msg import VerificationStatus
+from rclpy.parameter import Parameter
+from rclpy.serialization import deserialize_message
+from rosbags.highlevel import AnyReader
+
+from rc_verifier.ros.harness import Session, VerifierClient, next_domain_id
+from rc_verifier.ros.node import VerifierNode
+
+EXE = Path(sys.prefix) / "lib" / "rc_verifier" / "node"
+LONG = ["-p", "eps:=0.02", "-p", "run_on_start:=false"]
+#: RLIMIT_FSIZE of the "file too large" node: the start-up run fits, the first witness (about 44 kB) does not
+FSIZE = 20_000
+needs_exe = pytest.mark.skipif(not EXE.exists(), reason="run `make setup` (scripts/build_msgs.sh installs the launcher)")
+
+
+def shm_files() -> set[str]:
+    return set(glob.glob("/dev/shm/fastrtps_*") + glob.glob("/dev/shm/sem.fastrtps_*"))
+
+
+def alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    with contextlib.suppress(OSError):  # a zombie is dead for our purposes
+        if Path(f"/proc/{pid}/stat").read_text().split(") ")[1].startswith("Z"):
+            return False
+    return True
+
+
+def wait_gone(pid: int, timeout: float) -> float:
+    """Seconds until ``pid`` is gone; fails after ``timeout``."""
+    start = time.monotonic()
+    while alive(pid):
+        if time.monotonic() - start > timeout:
+            pytest.fail(f"process {pid} still alive {timeout} s later")
+        time.sleep(0.02)
+    return time.monotonic() - start
+
+
+def diag_values(client: VerifierClient) -> dict[str, str]:
+    array = client.diagnostics[-1]
+    return {kv.key: kv.value for kv in array.status[0].values}
+
+
+def record_kinds(path: Path) -> list[str]:
+    """Record types of an MCAP file up to its end or the first torn record (read without the summary)."""
+    kinds: list[str] = []
+    with path.open("rb") as f, contextlib.suppress(Exception):  # a cut inside a chunk fails in decompression
+        for record in StreamReader(f).records:
+            kinds.append(type(record).__name__)
+    return kinds
+
+
+def wait_active(client: VerifierClient, timeout: float = 15.0) -> dict[str, str]:
+    """Diagnostics once the worker reports the run started (running_for_s set): the run is in flight."""
+
+    def find() -> dict[str, str] | None:
+        for array in reversed(client.diagnostics[-5:]):
+            values = {kv.key: kv.value for kv in array.status[0].values}
+            if values.get("running_for_s"):
+                return values
+        return None
+
+    try:
+        return client.wait_until(find, timeout, "the worker to start the run")
+    except TimeoutError as exc:
+        history = [(m.verdict_label, m.run_id, m.params_seq, list(m.param_values), m.eps) for m in client.statuses]
+        raise TimeoutError(f"{exc}; statuses: {history}") from None
+
+
+# ----------------------------------------------------------------------------- node processes
+
+
+@dataclass
+class NodeProc:
+    """A node process in a domain of its own, with the monitoring session once connected."""
+
+    name: str
+    domain: int
+    log_dir: Path
+    proc: subprocess.Popen
+    output: list[str] = field(default_factory=list)
+    session: Session | None = None
+    client: VerifierClient | None = None
+
+    def connect(self) -> VerifierClient:
+        self.session = Session(self.domain, discovery="LOCALHOST")
+        self.client = VerifierClient(self.session, name=f"faults_{self.name}")
+        self.client.wait_connected(timeout=30.0)
+        return self.client
+
+    def log(self) -> Path:
+        (path,) = self.log_dir.glob("rc_verifier_*.mcap")
+        return path
+
+
+def _drain(stream: Any, into: list[str]) -> None:
+    for line in iter(stream.readline, ""):
+        into.append(line)
+
+
+def launch(name: str, root: Path, *extra: str, fsize: int | None = None) -> NodeProc:
+    log_dir = root / name
+    log_dir.mkdir()
+    domain = next_domain_id()
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(domain), ROS_LOG_DIR=str(root / f"{name}_roslog"))
+
+    def limit() -> None:
+        if fsize is not None:
+            resource.setrlimit(resource.RLIMIT_FSIZE, (fsize, fsize))
+
+    cmd = [str(EXE), "--ros-args", "-p", f"log_dir:={log_dir}", *extra]
+    # a pipe, not a file: RLIMIT_FSIZE would cut a file of the node's own output too
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, preexec_fn=limit)
+    node = NodeProc(name, domain, log_dir, proc)
+    threading.Thread(target=_drain, args=(proc.stdout, node.output), daemon=True).start()
+    return node
+
+
+@pytest.fixture(scope="module")
+def procs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, NodeProc]]:
+    if not EXE.exists():
+        pytest.skip("run `make setup` (scripts/build_msgs.sh installs the launcher)")
+    root = tmp_path_factory.mktemp("faults")
+    before = shm_files()
+    nodes = {
+        "SIGINT": launch("sigint", root, *LONG),
+        "SIGTERM": launch("sigterm", root, *LONG),
+        "SIGKILL": launch("sigkill", root, *LONG),
+        "fsize": launch("fsize", root, fsize=FSIZE),
+    }
+    try:
+        yield nodes
+    finally:
+        killed = False
+        for node in nodes.values():
+            if node.proc.poll() is None:
+                node.proc.kill()
+                killed = True
+            node.proc.wait()
+            killed |= node.proc.returncode == -signal.SIGKILL
+            if node.session is not None:
+                node.session.close()
+        if killed:
+            time.sleep(0.3)
+            for path in shm_files() - before:  # a SIGKILLed participant cannot remove its own
+                with contextlib.suppress(OSError):
+                    os.unlink(path)
+
+
+def _start_long_run(node: NodeProc) -> tuple[VerifierClient, int]:
+    """Connect, start the 7 s run, wait until the worker works on it; returns the client and the worker's pid."""
+    client = node.connect()
+    seq = client.send_params(["kp", "kd"], [1.0, 1.2])
+    client.wait_running(params_seq=seq, timeout=10.0)
+    values = wait_active(client)
+    return client, int(values["worker_pid"])
+
+
+@needs_exe
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_signal_mid_run_exits_within_2s_with_a_finalized_log(procs: dict[str, NodeProc], sig: str) -> None:
+    """SIGINT/SIGTERM while the worker runs: exit within 2 s, worker gone, the MCAP log finalized and readable; exit code 0.
+
+    The exit code is checked last: about one shutdown in a hundred here hits a known race (a SIGSEGV in a native
+    thread, or RCLError out of executor.spin(); see the report and test/stress/test_stress_signals.py). That case
+    is reported as xfail, after everything else has been checked; any other exit code fails.
+    """
+    node = procs[sig]
+    _, worker = _start_long_run(node)
+    sent = time.monotonic()
+    node.proc.send_signal(getattr(signal, sig))
+    try:
+        code = node.proc.wait(timeout=5.0)
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"the node did not exit within 5 s of {sig}")
+    took = time.monotonic() - sent
+    output = "".join(node.output)
+    assert took < 2.0, (code, took, output[-2000:])
+    wait_gone(worker, 1.0)
+    path = node.log()
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None, "not finalized"
+        count = summary.statistics.message_count
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+    assert meta["rc_verifier.summary"]["runs_started"] == "1"
+    with AnyReader([path]) as bag:
+        msgs = [(c.topic, bag.deserialize(raw, c.msgtype)) for c, _, raw in bag.messages()]
+    assert len(msgs) == count
+    statuses = [m for topic, m in msgs if topic == "/rc_verifier/status"]
+    assert [(s.verdict_label, s.run_id) for s in statuses] == [("RUNNING", 1)]
+    assert [list(m.values) for topic, m in msgs if topic == "/rc_verifier/controller_params"] == [[1.0, 1.2]]
+    assert f"run log {path}" in output
+    if code != 0:
+        if code == -signal.SIGSEGV or (code == 1 and "RCLError" in output and "context is not valid" in output):
+            pytest.xfail(f"BUG (shutdown race): exit {code} after {sig}: {output[-300:]}")
+        pytest.fail(f"exit code {code} after {sig}: {output[-2000:]}")
+    assert "Traceback" not in output, output[-2000:]
+
+
+@needs_exe
+def test_sigkill_mid_run_leaves_every_complete_chunk(procs: dict[str, NodeProc]) -> None:
+    """SIGKILL: no summary, but every record written reads back without it; the worker exits by itself."""
+    node = procs["SIGKILL"]
+    client, worker = _start_long_run(node)
+    seq = client.send_params(["kp"], [float("nan")])  # one more status, answered at once
+    client.wait_final(params_seq=seq, timeout=5.0)
+    time.sleep(0.3)  # a status is published first and logged right after (latency): give the write time to finish
+    node.proc.kill()
+    node.proc.wait()
+    orphan_s = wait_gone(worker, 3.0)  # it checks its parent every 0.5 s
+    path = node.log()
+    chunks, messages, footer = 0, [], False
+    with path.open("rb") as f, contextlib.suppress(EndOfFile):
+        for record in StreamReader(f, emit_chunks=True).records:
+            chunks += isinstance(record, Chunk)
+            footer |= isinstance(record, Footer)
+        f.seek(0)
+    with path.open("rb") as f, contextlib.suppress(EndOfFile):
+        topics: dict[int, str] = {}
+        for record in StreamReader(f).records:
+            if type(record).__name__ == "Channel":
+                topics[record.id] = record.topic  # type: ignore[attr-defined]
+            if isinstance(record, Message):
+                messages.append((topics[record.channel_id], record.data))
+    assert not footer and chunks >= len(messages) >= 4
+    statuses = [deserialize_message(d, VerificationStatus) for t, d in messages if t == "/rc_verifier/status"]
+    published = [(m.verdict_label, m.run_id, m.params_seq) for m in client.statuses]
+    assert [(s.verdict_label, s.run_id, s.params_seq) for s in statuses] == published  # every status published is in the log
+    from rc_verifier.bagio import BagReader  # the project's reader of torn files
+
+    bag = BagReader(path)
+    assert len(bag.records) == len(messages) and bag.truncation is not None
+    with pytest.raises(Exception, match="magic"):  # rosbags needs the footer: documented, not our bug
+        with AnyReader([path]) as reader:
+            list(reader.messages())
+    assert orphan_s < 3.0
+
+
+@needs_exe
+def test_file_size_limit_disables_the_log_not_the_node(procs: dict[str, NodeProc]) -> None:
+    """RLIMIT_FSIZE (ulimit -f) on the node: EFBIG on the first big write; the node reports it and verifies on."""
+    node = procs["fsize"]
+    client = node.connect()
+    first = client.wait_final(run_id=1, timeout=30.0)
+    assert first.verdict == VerificationStatus.VERIFIED and "[run log error" not in first.detail, first.detail
+    seq = client.send_params(["kp", "kd"], [-1.0, 0.0])
+    assert client.wait_final(params_seq=seq).verdict == VerificationStatus.FALSIFIED  # its 44 kB witness overflows the limit
+    seq = client.send_params(["kp", "kd"], [1.0, 1.2])
+    msg = client.wait_final(params_seq=seq)
+    assert msg.verdict == VerificationStatus.VERIFIED, msg.detail
+    assert "[run log error: writing" in msg.detail and "File too large" in msg.detail, msg.detail
+
+    def log_diag() -> Any:
+        for array in reversed(client.diagnostics):
+            if array.status[1].level == b"\x02":
+                return array.status[1]
+        return None
+
+    diag = client.wait_until(log_diag, 5.0, "the run log's ERROR diagnostics")
+    assert "File too large" in diag.message
+    assert node.proc.poll() is None
+    node.proc.send_signal(signal.SIGINT)
+    assert node.proc.wait(timeout=5.0) == 0
+    assert node.log().stat().st_size <= FSIZE
+    assert record_kinds(node.log()).count("Message") >= 3  # config, the start-up RUNNING and VERIFIED before the cut
+
+
+# --------------------------------------------------------------------------------- in-process
+
+
+@pytest.fixture
+def session() -> Iterator[Session]:
+    s = Session(next_domain_id())
+    yield s
+    s.close()
+
+
+def start(session: Session, **params: Any) -> tuple[VerifierNode, VerifierClient]:
+    node = VerifierNode(context=session.context, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+    session.add(node)
+    client = VerifierClient(session)
+    client.wait_connected()
+    return node, client
+
+
+def test_worker_killed_idle_during_a_goal_and_twice_mid_run(session: Session) -> None:
+    """Idle death: restarted quietly; under a Verify goal: the goal aborts naming it; twice mid-run: ERROR each time, then verdicts."""
+    node, client = start(session)
+    client.wait_final(run_id=1)
+    n = len(client.statuses)
+    pid = node.worker.pid
+    assert pid is not None
+    os.kill(pid, signal.SIGKILL)
+    client.wait_until(lambda: node.worker.pid != pid and node.worker.ready, 10.0, "a fresh worker")
+    assert len(client.statuses) == n  # nothing was running: no ERROR status
+    seq = client.send_params(["kp", "kd"], [-1.0, 0.0])
+    assert client.wait_final(params_seq=seq).verdict == VerificationStatus.FALSIFIED
+
+    result: list[Any] = []
+    goal = Verify.Goal(eps=0.02, param_names=["kp", "kd"], param_values=[1.0, 1.2])
+    thread = threading.Thread(target=lambda: result.append(client.verify_goal(goal, timeout=20.0)))
+    thread.start()
+    client.wait_until(lambda: node._active is not None and node._runs[node._active].goal is not None, 10.0, "the goal's run")
+    os.kill(node.worker.pid, signal.SIGKILL)  # type: ignore[arg-type]
+    thread.join(timeout=20.0)
+    code, res, _ = result[0]
+    assert code == GoalStatus.STATUS_ABORTED and "worker process died" in res.status.detail, res.status.detail
+    seq = client.send_params(["kp", "kd"], [-1.0, 0.0])
+    assert client.wait_final(params_seq=seq).verdict == VerificationStatus.FALSIFIED
+    assert node.worker.restarts == 2
+
+    # twice in a row mid-run: each an ERROR naming the problem and the run, no back-off for a worker that was ready
+    node.set_parameters([Parameter("eps", value=0.02)])
+    client.wait_final(run_id=node._next_run, timeout=20.0)
+    for k in range(2):
+        seq = client.send_params(["kp", "kd"], [1.0, 1.2])
+        running = client.wait_running(params_seq=seq)
+        client.wait_until(lambda r=running: node._active == r.run_id, 10.0, "the worker to start the run")
+        os.kill(node.worker.pid, signal.SIGKILL)  # type: ignore[arg-type]
+        died = client.wait_final(params_seq=seq, timeout=10.0)
+        assert died.verdict == VerificationStatus.ERROR and f"during run {running.run_id}" in died.detail, died.detail
+        assert "problem 'lane-keeping'" in died.detail and node.worker.restarts == 3 + k
+    seq = client.send_params(["kp", "kd"], [-1.0, 0.0])
+    assert client.wait_final(params_seq=seq, timeout=10.0).verdict == VerificationStatus.FALSIFIED
+
+
+def test_hung_worker_is_replaced_when_newer_input_arrives(session: Session) -> None:
+    """SIGSTOP the worker mid-run: newer input makes the run stale; after cancel_grace the worker is replaced and the input answered."""
+    node, client = start(session, eps=0.02, run_on_start=False, cancel_grace=0.5)
+    seq = client.send_params(["kp", "kd"], [1.0, 1.2])
+    running = client.wait_running(params_seq=seq)
+    client.wait_until(lambda: node._active == running.run_id, 10.0, "the worker to start the run")
+    hung = node.worker.pid
+    assert hung is not None
+    os.kill(hung, signal.SIGSTOP)
+    try:
+        time.sleep(0.5)
+        assert client.statuses[-1].verdict == VerificationStatus.RUNNING  # no watchdog without newer input (see the report)
+        sent = time.monotonic()
+        seq = client.send_params(["kp", "kd"], [-1.0, 0.0])
+        final = client.wait_final(params_seq=seq, timeout=15.0)
+        assert final.verdict == VerificationStatus.FALSIFIED, final.detail
+        assert time.monotonic() - sent < 6.0 and node.worker.restarts == 1
+        wait_gone(hung, 2.0)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(hung, signal.SIGCONT)
+
+
+@contextlib.contextmanager
+def tmpfs(path: Path, options: str) -> Iterator[None]:
+    """A tmpfs mounted at ``path`` (root only); skips the test where mounting is not allowed."""
+    path.mkdir(exist_ok=True)
+    proc = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(path)], capture_output=True, text=True)
+    if proc.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {proc.stderr.strip()}")
+    try:
+        yield
+    finally:
+        subprocess.run(["umount", "-l", str(path)], capture_output=True)
+
+
+def test_full_disk_disables_the_log_not_the_node(session: Session, tmp_path: Path) -> None:
+    """A 16 kB tmpfs as log_dir: ENOSPC on the first witness; reported in diagnostics and every later status; verdicts go on."""
+    disk = tmp_path / "disk"
+    with tmpfs(disk, "size=16k"):
+        node, client = start(session, log_dir=str(disk))
+        assert client.wait_final(run_id=1).verdict == VerificationStatus.VERIFIED
+        seq = client.send_params(["kp", "kd"], [-1.0, 0.0])
+        assert client.wait_final(params_seq=seq).verdict == VerificationStatus.FALSIFIED
+        seq = client.send_bounds(["w"], [-0.2], [0.2])
+        msg = client.wait_final(bounds_seq=seq)
+        assert msg.verdict == VerificationStatus.INCONCLUSIVE, msg.detail
+        assert "[run log error: writing" in msg.detail and "No space left on device" in msg.detail, msg.detail
+        assert node._log.status.startswith("error: ") and "No space left" in node._log.status
+        client.wait_until(lambda: client.diagnostics and client.diagnostics[-1].status[1].level == b"\x02", 5.0, "log diagnostics")
+        node.close()  # finalizing a broken log raises nothing
+        assert record_kinds(Path(node.log_path)).count("Message") >= 3
+
+
+def test_read_only_log_dir_is_reported_and_verification_goes_on(session: Session, tmp_path: Path) -> None:
+    """A read-only file system (EROFS; root ignores file modes) as log_dir: ERROR diagnostics, the reason in each status."""
+    ro = tmp_path / "ro"
+    with tmpfs(ro, "ro,size=64k"):
+        _, client = start(session, log_dir=str(ro / "logs"))
+        msg = client.wait_final(run_id=1)
+        assert msg.verdict == VerificationStatus.VERIFIED
+        assert "[run log error: opening the run log in" in msg.detail and "Read-only file system" in msg.detail, msg.detail
+        seq = client.send_params(["kp", "kd"], [-1.0, 0.0])
+        msg = client.wait_final(params_seq=seq)
+        assert msg.verdict == VerificationStatus.FALSIFIED and "Read-only file system" in msg.detail
+        diag = client.wait_until(lambda: [a for a in client.diagnostics if a.status[1].level == b"\x02"], 5.0, "log diagnostics")
+        assert "Read-only file system" in diag[-1].status[1].message
+
+
+# ------------------------------------------------------------------------------- torn bags
+
+
+@pytest.fixture(scope="module")
+def sample_log(tmp_path_factory: pytest.TempPathFactory) -> bytes:
+    """A short node log: start-up VERIFIED, a FALSIFIED, a refused message (4 statuses that replay in about 0.3 s)."""
+    root = tmp_path_factory.mktemp("replay")
+    s = Session(next_domain_id())
+    try:
+        node, client = start(s, log_dir=str(root))
+        client.wait_final(run_id=1)
+        client.wait_final(params_seq=client.send_params(["kp", "kd"], [-1.0, 0.0]))
+        client.wait_final(params_seq=client.send_params(["kp"], [float("nan")]))
+        path = Path(node.log_path)
+    finally:
+        s.close()
+    return path.read_bytes()
+
+
+def _replay(tmp_path: Path, name: str, data: bytes | None = None) -> tuple[int, str, list[str]]:
+    """``rc-verifier replay`` in-process on ``data`` (written as ``name``): (exit code, stdout, stderr lines)."""
+    from rc_verifier.cli import main
+
+    path = tmp_path / name
+    if data is not None:
+        path.write_bytes(data)
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = main(["replay", str(path), "--out", str(tmp_path / f"{name}.replay")])
+    return code, out.getvalue(), err.getvalue().splitlines()
+
+
+def test_corrupted_bags_given_to_replay(sample_log: bytes, tmp_path: Path) -> None:
+    """Torn, empty, garbage and bit-flipped logs: exit 2 with one line naming the file (or a normal replay), never a traceback."""
+    pytest.importorskip("rc_verifier.replay", reason="replay not available yet")
+    code, out, err = _replay(tmp_path, "intact.mcap", sample_log)
+    assert code == 0 and err == [] and "FALSIFIED" in out, (out, err)
+
+    code, out, err = _replay(tmp_path, "torn.mcap", sample_log[: len(sample_log) * 2 // 3])
+    assert code == 2 and len(err) == 1 and "torn.mcap is truncated" in err[0] and "runs before the cut" in err[0], err
+    assert "VERIFIED" in out  # what came before the cut was replayed
+
+    cases = {
+        "empty.mcap": b"",
+        "ten-bytes.mcap": sample_log[:10],
+        "garbage.mcap": random.Random(1).randbytes(4096),
+        "magic-then-garbage.mcap": sample_log[:8] + random.Random(2).randbytes(4096),
+        "huge-length.mcap": sample_log[:8] + b"\x01" + b"\xff" * 8 + sample_log[17:],
+    }
+    for name, data in cases.items():
+        code, _, err = _replay(tmp_path, name, data)
+        assert code == 2 and len(err) == 1 and err[0].startswith("rc-verifier: error: ") and name in err[0], (name, err)
+    (tmp_path / "notabag").mkdir()
+    (tmp_path / "notabag" / "metadata.yaml").write_text("rosbag2_bagfile_information: [unclosed\n")
+    code, _, err = _replay(tmp_path, "notabag")
+    assert code == 2 and len(err) == 1 and "notabag" in err[0], err
+
+    rng = random.Random(3)
+    for k in range(12):
+        flipped = bytearray(sample_log)
+        offset = rng.randrange(8, len(flipped))
+        flipped[offset] ^= 1 << rng.randrange(8)
+        code, _, err = _replay(tmp_path, f"flip{k}.mcap", bytes(flipped))
+        assert code in (0, 1, 2) and not any("Traceback" in line for line in err), (offset, err)
+        if code == 2:
+            assert len(err) == 1 and err[0].startswith("rc-verifier: error: "), (offset, err)
+
+
+def test_replay_output_is_not_overwritten_by_a_torn_rerun(sample_log: bytes, tmp_path: Path) -> None:
+    """A foreign file where the replay would write: refused with exit 2, the file untouched."""
+    pytest.importorskip("rc_verifier.replay", reason="replay not available yet")
+    (tmp_path / "log.mcap").write_bytes(sample_log)
+    victim = tmp_path / "log.mcap.replay"
+    victim.mkdir()
+    (victim / "precious.txt").write_text("keep me")
+    code, _, err = _replay(tmp_path, "log.mcap")
+    assert code == 2 and len(err) == 1, err
+    assert (victim / "precious.txt").read_text() == "keep me"
+    shutil.rmtree(victim)
+
+
+# --------------------------------------------------------------------- signals during start-up
+
+#: run in a subprocess: the node's own main(), with SIGINT/SIGTERM sent to itself at a fixed point of start-up
+START_UP_SIGNAL = """
+import os, signal, sys, time
+import rclpy
+import rc_verifier.ros.node as n
+where, sig, log_dir = sys.argv[1], getattr(signal, sys.argv[2]), sys.argv[3]
+
+def signal_and_wait():
+    # rclpy shuts the context down from its own signal thread: wait for it, so that the case is deterministic
+    os.kill(os.getpid(), sig)
+    deadline = time.monotonic() + 5.0
+    while rclpy.ok() and time.monotonic() < deadline:
+        time.sleep(0.001)
+
+class Node(n.VerifierNode):
+    def create_publisher(self, msg_type, topic, *args, **kwargs):
+        if where == "during construction" and topic == "~/witness_path":
+            signal_and_wait()
+        return super().create_publisher(msg_type, topic, *args, **kwargs)
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        if where == "after construction":
+            signal_and_wait()
+
+n.VerifierNode = Node
+sys.exit(n.main(["--ros-args", "-p", "log_dir:=" + log_dir]))
+"""
+#: the two ways it goes wrong: RCLError out of the constructor (SIGTERM), KeyboardInterrupt before `node` is bound (SIGINT);
+#: the other two combinations fail the same ways (SIGTERM after construction: RCLError from MultiThreadedExecutor())
+START_UP_CASES = [("during construction", "SIGTERM"), ("after construction", "SIGINT")]
+
+
+@pytest.fixture(scope="module")
+def start_up_signals(tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str, str], tuple[int, str, Path]]:
+    """The cases at once (about 3 s): (exit code, output, log dir) for each."""
+    root = tmp_path_factory.mktemp("startup")
+    runs = {}
+    for k, (where, sig) in enumerate(START_UP_CASES):
+        log_dir = root / f"case{k}"
+        log_dir.mkdir()
+        env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="OFF", ROS_DOMAIN_ID=str(next_domain_id()))
+        cmd = [sys.executable, "-c", START_UP_SIGNAL, where, sig, str(log_dir)]
+        runs[(where, sig)] = (subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True), log_dir)
+    out = {}
+    for key, (proc, log_dir) in runs.items():
+        text, _ = proc.communicate(timeout=60)
+        out[key] = (proc.returncode, text, log_dir)
+    return out
+
+
+def finalized(log_dir: Path) -> bool:
+    (path,) = log_dir.glob("rc_verifier_*.mcap")
+    with path.open("rb") as f:
+        try:
+            return make_reader(f).get_summary() is not None
+        except Exception:
+            return False
+
+
+@pytest.mark.parametrize(("where", "sig"), START_UP_CASES)
+@pytest.mark.xfail(
+    strict=True,
+    reason="BUG: node.main: a SIGINT/SIGTERM during start-up (rclpy's handlers are live from rclpy.init on) raises RCLError "
+    "('context is not valid') or KeyboardInterrupt inside VerifierNode() or MultiThreadedExecutor(): SIGTERM exits 1 with a "
+    "traceback, and when the exception leaves the constructor `node` is never bound, so the MCAP log is not finalized",
+)
+def test_signal_during_start_up_exits_cleanly_with_a_finalized_log(
+    start_up_signals: dict[tuple[str, str], tuple[int, str, Path]], where: str, sig: str
+) -> None:
+    code, text, log_dir = start_up_signals[(where, sig)]
+    assert "Traceback" not in text, text[-1500:]
+    assert code == 0, text[-1500:]
+    assert finalized(log_dir), "the MCAP log was not finalized"
