@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Iterator
+from functools import partial
 from typing import Any
 
 import pytest
@@ -124,7 +125,7 @@ def test_burst_and_spaced_inputs_end_in_the_same_verdict(session: Session) -> No
     for i, (kp, kd, lo, hi) in enumerate(inputs):
         client.send_bounds(["w"], [lo], [hi], when=stamp(100 + i))
         client.send_params(["kp", "kd"], [kp, kd], when=stamp(100 + i))
-        spaced.append(client.wait_until(lambda i=i: _answer(client, 100 + i), 20.0, f"the answer to input {i}"))
+        spaced.append(client.wait_until(partial(_answer, client, 100 + i), 20.0, f"the answer to input {i}"))
     for msg, expected in zip(spaced, engine):
         assert msg.verdict_label == expected["verdict"].upper(), msg.detail
         assert msg.robustness == to_float(expected["robustness"])  # bit for bit

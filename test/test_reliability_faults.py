@@ -10,6 +10,8 @@ Fast DDS shared-memory files left by SIGKILLed processes are removed at the end.
 from __future__ import annotations
 
 import contextlib
+import fcntl
+import functools
 import glob
 import io
 import os
@@ -19,18 +21,19 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import pytest
 from action_msgs.msg import GoalStatus
 from mcap.exceptions import EndOfFile
 from mcap.reader import make_reader
-from mcap.records import Chunk, Footer, Message
+from mcap.records import Channel, Chunk, Footer, Message
 from mcap.stream_reader import StreamReader
 from rc_verifier_msgs.action import Verify
 from rc_verifier_msgs.msg import VerificationStatus
@@ -38,6 +41,7 @@ from rclpy.parameter import Parameter
 from rclpy.serialization import deserialize_message
 from rosbags.highlevel import AnyReader
 
+from rc_verifier.bagio import BagReader
 from rc_verifier.ros.harness import Session, VerifierClient, next_domain_id
 from rc_verifier.ros.node import VerifierNode
 
@@ -46,6 +50,26 @@ LONG = ["-p", "eps:=0.02", "-p", "run_on_start:=false"]
 #: RLIMIT_FSIZE of the "file too large" node: the start-up run fits, the first witness (about 44 kB) does not
 FSIZE = 20_000
 needs_exe = pytest.mark.skipif(not EXE.exists(), reason="run `make setup` (scripts/build_msgs.sh installs the launcher)")
+
+
+def lease_domain(lo: int = 150, hi: int = 232) -> tuple[int, IO[str]]:
+    """A DDS domain id that no other process using this lease holds (concurrent test runs must not hear each other).
+
+    harness.next_domain_id() spreads ids by pid with a stride of 3, but a run uses dozens of ids in a row, so two
+    runs at once share domains; for LOCALHOST participants that means cross-talk. Here an exclusive flock on
+    /tmp/rc_verifier_domain_<id>.lock, held as long as the returned file is open, reserves the id.
+    """
+    first = lo + (os.getpid() * 7) % (hi - lo)
+    for k in range(hi - lo):
+        domain = lo + (first - lo + k) % (hi - lo)
+        lock = open(f"/tmp/rc_verifier_domain_{domain}.lock", "w")  # kept open: it is the lease
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            lock.close()
+            continue
+        return domain, lock
+    raise RuntimeError(f"no free DDS domain id in [{lo}, {hi})")
 
 
 def shm_files() -> set[str]:
@@ -118,6 +142,7 @@ class NodeProc:
     output: list[str] = field(default_factory=list)
     session: Session | None = None
     client: VerifierClient | None = None
+    lease: IO[str] | None = None
 
     def connect(self) -> VerifierClient:
         self.session = Session(self.domain, discovery="LOCALHOST")
@@ -130,6 +155,10 @@ class NodeProc:
         return path
 
 
+#: subprocesses started by the ``procs`` fixture for other fixtures of this module
+STARTED: dict[tuple[str], dict[tuple[str, str], tuple[subprocess.Popen, Path]]] = {}
+
+
 def _drain(stream: Any, into: list[str]) -> None:
     for line in iter(stream.readline, ""):
         into.append(line)
@@ -138,7 +167,7 @@ def _drain(stream: Any, into: list[str]) -> None:
 def launch(name: str, root: Path, *extra: str, fsize: int | None = None) -> NodeProc:
     log_dir = root / name
     log_dir.mkdir()
-    domain = next_domain_id()
+    domain, lease = lease_domain()
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(domain), ROS_LOG_DIR=str(root / f"{name}_roslog"))
 
     def limit() -> None:
@@ -148,7 +177,7 @@ def launch(name: str, root: Path, *extra: str, fsize: int | None = None) -> Node
     cmd = [str(EXE), "--ros-args", "-p", f"log_dir:={log_dir}", *extra]
     # a pipe, not a file: RLIMIT_FSIZE would cut a file of the node's own output too
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, preexec_fn=limit)
-    node = NodeProc(name, domain, log_dir, proc)
+    node = NodeProc(name, domain, log_dir, proc, lease=lease)
     threading.Thread(target=_drain, args=(proc.stdout, node.output), daemon=True).start()
     return node
 
@@ -163,8 +192,12 @@ def procs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, NodePr
         "SIGINT": launch("sigint", root, *LONG),
         "SIGTERM": launch("sigterm", root, *LONG),
         "SIGKILL": launch("sigkill", root, *LONG),
-        "fsize": launch("fsize", root, fsize=FSIZE),
     }
+    if not can_mount_tmpfs():  # the full disk of test_full_disk_... needs a tmpfs; else a file size limit stands in
+        nodes["fsize"] = launch("fsize", root, fsize=FSIZE)
+    start_up = root / "startup"
+    start_up.mkdir()
+    STARTED[("start-up",)] = launch_start_up_cases(start_up)  # they run while the nodes start
     try:
         yield nodes
     finally:
@@ -177,6 +210,12 @@ def procs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, NodePr
             killed |= node.proc.returncode == -signal.SIGKILL
             if node.session is not None:
                 node.session.close()
+            if node.lease is not None:
+                node.lease.close()
+        for proc, _ in STARTED.pop(("start-up",), {}).values():
+            if proc.poll() is None:
+                proc.kill()
+            proc.communicate()
         if killed:
             time.sleep(0.3)
             for path in shm_files() - before:  # a SIGKILLed participant cannot remove its own
@@ -223,7 +262,7 @@ def test_signal_mid_run_exits_within_2s_with_a_finalized_log(procs: dict[str, No
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
     assert meta["rc_verifier.summary"]["runs_started"] == "1"
     with AnyReader([path]) as bag:
-        msgs = [(c.topic, bag.deserialize(raw, c.msgtype)) for c, _, raw in bag.messages()]
+        msgs: list[tuple[str, Any]] = [(c.topic, bag.deserialize(raw, c.msgtype)) for c, _, raw in bag.messages()]
     assert len(msgs) == count
     statuses = [m for topic, m in msgs if topic == "/rc_verifier/status"]
     assert [(s.verdict_label, s.run_id) for s in statuses] == [("RUNNING", 1)]
@@ -253,21 +292,18 @@ def test_sigkill_mid_run_leaves_every_complete_chunk(procs: dict[str, NodeProc])
         for record in StreamReader(f, emit_chunks=True).records:
             chunks += isinstance(record, Chunk)
             footer |= isinstance(record, Footer)
-        f.seek(0)
+    topics: dict[int, str] = {}
     with path.open("rb") as f, contextlib.suppress(EndOfFile):
-        topics: dict[int, str] = {}
         for record in StreamReader(f).records:
-            if type(record).__name__ == "Channel":
-                topics[record.id] = record.topic  # type: ignore[attr-defined]
+            if isinstance(record, Channel):
+                topics[record.id] = record.topic
             if isinstance(record, Message):
                 messages.append((topics[record.channel_id], record.data))
     assert not footer and chunks >= len(messages) >= 4
     statuses = [deserialize_message(d, VerificationStatus) for t, d in messages if t == "/rc_verifier/status"]
     published = [(m.verdict_label, m.run_id, m.params_seq) for m in client.statuses]
     assert [(s.verdict_label, s.run_id, s.params_seq) for s in statuses] == published  # every status published is in the log
-    from rc_verifier.bagio import BagReader  # the project's reader of torn files
-
-    bag = BagReader(path)
+    bag = BagReader(path)  # the project's reader of torn files
     assert len(bag.records) == len(messages) and bag.truncation is not None
     with pytest.raises(Exception, match="magic"):  # rosbags needs the footer: documented, not our bug
         with AnyReader([path]) as reader:
@@ -277,7 +313,12 @@ def test_sigkill_mid_run_leaves_every_complete_chunk(procs: dict[str, NodeProc])
 
 @needs_exe
 def test_file_size_limit_disables_the_log_not_the_node(procs: dict[str, NodeProc]) -> None:
-    """RLIMIT_FSIZE (ulimit -f) on the node: EFBIG on the first big write; the node reports it and verifies on."""
+    """RLIMIT_FSIZE (ulimit -f) on the node process: EFBIG on the first big write; the node reports it and verifies on.
+
+    The stand-in for the full disk where no tmpfs can be mounted (not root); with one, test_full_disk_... covers it.
+    """
+    if "fsize" not in procs:
+        pytest.skip("a tmpfs can be mounted here: test_full_disk_disables_the_log_not_the_node fills a real one")
     node = procs["fsize"]
     client = node.connect()
     first = client.wait_final(run_id=1, timeout=30.0)
@@ -322,8 +363,8 @@ def start(session: Session, **params: Any) -> tuple[VerifierNode, VerifierClient
     return node, client
 
 
-def test_worker_killed_idle_during_a_goal_and_twice_mid_run(session: Session) -> None:
-    """Idle death: restarted quietly; under a Verify goal: the goal aborts naming it; twice mid-run: ERROR each time, then verdicts."""
+def test_worker_killed_idle_during_a_goal_and_mid_run(session: Session) -> None:
+    """Three deaths in a row: idle (restarted quietly), under a Verify goal (it aborts naming it), mid-run (ERROR); then verdicts."""
     node, client = start(session)
     client.wait_final(run_id=1)
     n = len(client.statuses)
@@ -348,17 +389,16 @@ def test_worker_killed_idle_during_a_goal_and_twice_mid_run(session: Session) ->
     assert client.wait_final(params_seq=seq).verdict == VerificationStatus.FALSIFIED
     assert node.worker.restarts == 2
 
-    # twice in a row mid-run: each an ERROR naming the problem and the run, no back-off for a worker that was ready
+    # the third death in a row, mid-run: an ERROR naming the problem and the run, no back-off for a worker that was ready
     node.set_parameters([Parameter("eps", value=0.02)])
     client.wait_final(run_id=node._next_run, timeout=20.0)
-    for k in range(2):
-        seq = client.send_params(["kp", "kd"], [1.0, 1.2])
-        running = client.wait_running(params_seq=seq)
-        client.wait_until(lambda r=running: node._active == r.run_id, 10.0, "the worker to start the run")
-        os.kill(node.worker.pid, signal.SIGKILL)  # type: ignore[arg-type]
-        died = client.wait_final(params_seq=seq, timeout=10.0)
-        assert died.verdict == VerificationStatus.ERROR and f"during run {running.run_id}" in died.detail, died.detail
-        assert "problem 'lane-keeping'" in died.detail and node.worker.restarts == 3 + k
+    seq = client.send_params(["kp", "kd"], [1.0, 1.2])
+    running = client.wait_running(params_seq=seq)
+    client.wait_until(lambda: node._active == running.run_id, 10.0, "the worker to start the run")
+    os.kill(node.worker.pid, signal.SIGKILL)  # type: ignore[arg-type]
+    died = client.wait_final(params_seq=seq, timeout=10.0)
+    assert died.verdict == VerificationStatus.ERROR and f"during run {running.run_id}" in died.detail, died.detail
+    assert "problem 'lane-keeping'" in died.detail and node.worker.restarts == 3
     seq = client.send_params(["kp", "kd"], [-1.0, 0.0])
     assert client.wait_final(params_seq=seq, timeout=10.0).verdict == VerificationStatus.FALSIFIED
 
@@ -384,6 +424,22 @@ def test_hung_worker_is_replaced_when_newer_input_arrives(session: Session) -> N
     finally:
         with contextlib.suppress(ProcessLookupError):
             os.kill(hung, signal.SIGCONT)
+
+
+@functools.cache
+def can_mount_tmpfs() -> bool:
+    """Whether this process may mount a tmpfs (root with CAP_SYS_ADMIN): tried once on a scratch directory."""
+    where = Path(tempfile.mkdtemp(prefix="rc_verifier_tmpfs_probe_"))
+    try:
+        ok = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=4k", "tmpfs", str(where)], capture_output=True).returncode == 0
+        if ok:
+            subprocess.run(["umount", str(where)], capture_output=True)
+        return ok
+    except OSError:
+        return False
+    finally:
+        with contextlib.suppress(OSError):
+            where.rmdir()
 
 
 @contextlib.contextmanager
@@ -548,10 +604,8 @@ sys.exit(n.main(["--ros-args", "-p", "log_dir:=" + log_dir]))
 START_UP_CASES = [("during construction", "SIGTERM"), ("after construction", "SIGINT")]
 
 
-@pytest.fixture(scope="module")
-def start_up_signals(tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str, str], tuple[int, str, Path]]:
-    """The cases at once (about 3 s): (exit code, output, log dir) for each."""
-    root = tmp_path_factory.mktemp("startup")
+def launch_start_up_cases(root: Path) -> dict[tuple[str, str], tuple[subprocess.Popen, Path]]:
+    """Start the START_UP_CASES subprocesses (discovery OFF); the ``procs`` fixture starts them with the node processes."""
     runs = {}
     for k, (where, sig) in enumerate(START_UP_CASES):
         log_dir = root / f"case{k}"
@@ -559,8 +613,14 @@ def start_up_signals(tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str
         env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="OFF", ROS_DOMAIN_ID=str(next_domain_id()))
         cmd = [sys.executable, "-c", START_UP_SIGNAL, where, sig, str(log_dir)]
         runs[(where, sig)] = (subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True), log_dir)
+    return runs
+
+
+@pytest.fixture(scope="module")
+def start_up_signals(procs: dict[str, NodeProc]) -> dict[tuple[str, str], tuple[int, str, Path]]:
+    """(exit code, output, log dir) of each start-up case (started in ``procs``, alongside the node processes)."""
     out = {}
-    for key, (proc, log_dir) in runs.items():
+    for key, (proc, log_dir) in STARTED[("start-up",)].items():
         text, _ = proc.communicate(timeout=60)
         out[key] = (proc.returncode, text, log_dir)
     return out

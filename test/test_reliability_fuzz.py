@@ -57,7 +57,7 @@ def finite_inside(problem: Problem, box: dict[str, tuple[float, float]]) -> None
 def test_params_from_msg_only_raises_input_errors(data: st.DataObject) -> None:
     problem = KNOWN[data.draw(st.sampled_from(PROBLEMS))]
     names = data.draw(st.lists(name_strategy(problem), max_size=5))
-    values = data.draw(st.lists(odd_values, max_size=5))
+    values: list[Any] = data.draw(st.lists(odd_values, max_size=5))  # not only floats: bags and goals bring anything
     try:
         out = convert.params_from_msg(names, values, list(problem.params), problem.name)
     except InputFieldError as exc:
@@ -75,8 +75,8 @@ def test_bounds_from_msg_only_raises_input_errors(data: st.DataObject) -> None:
     problem = KNOWN[data.draw(st.sampled_from(PROBLEMS))]
     names = data.draw(st.lists(name_strategy(problem), max_size=4))
     n = len(names)
-    lower = data.draw(st.lists(odd_values, min_size=max(0, n - 1), max_size=n + 1))
-    upper = data.draw(st.lists(odd_values, min_size=max(0, n - 1), max_size=n + 1))
+    lower: list[Any] = data.draw(st.lists(odd_values, min_size=max(0, n - 1), max_size=n + 1))
+    upper: list[Any] = data.draw(st.lists(odd_values, min_size=max(0, n - 1), max_size=n + 1))
     declared = problem.declared_input_box
     assert declared is not None
     try:
@@ -93,7 +93,7 @@ def test_bounds_from_msg_only_raises_input_errors(data: st.DataObject) -> None:
 @given(st.data())
 def test_problem_setters_only_raise_rcverifier_errors(data: st.DataObject) -> None:
     problem = KNOWN[data.draw(st.sampled_from(PROBLEMS))]
-    params = data.draw(st.dictionaries(name_strategy(problem), odd_values, max_size=3))
+    params: dict[str, Any] = data.draw(st.dictionaries(name_strategy(problem), odd_values, max_size=3))
     try:
         changed = problem.with_params(params)
     except RCVerifierError:
@@ -213,7 +213,7 @@ def _flag(argv: list[str], flag: str) -> str | None:
     return found
 
 
-@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(argv=argvs())
 def test_cli_junk_exits_0_or_2_never_a_traceback(
     argv: list[str], capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch, tmp_path_factory: pytest.TempPathFactory

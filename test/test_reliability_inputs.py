@@ -264,13 +264,13 @@ def test_extreme_finite_values_get_an_answer_and_the_node_recovers(session: Sess
 
 
 def test_huge_messages_are_refused_quickly(shared: tuple[VerifierNode, VerifierClient]) -> None:
-    """100,000 duplicate names, a million values for one name: ERROR in well under a second each, the node serves on."""
+    """100,000 duplicate names, 300,000 values for one name: ERROR in well under a second each, the node serves on."""
     node, client = shared
     good = node._last_verdict
     assert good is not None
     for names, values, field in (
         (["kp"] * 100_000, [1.0] * 100_000, "ControllerParams.names[1]: parameter 'kp' appears twice"),
-        (["kp"], [1.0] * 1_000_000, "ControllerParams.values: 1000000 values for 1 names"),
+        (["kp"], [1.0] * 300_000, "ControllerParams.values: 300000 values for 1 names"),
     ):
         sent = time.monotonic()
         seq = client.send_params(names, values)

@@ -102,19 +102,22 @@ def _goals(client: VerifierClient, goals: list[Verify.Goal]) -> list[tuple[int, 
 
 def _refuse_all(node: VerifierNode, client: VerifierClient, remote: AsyncParameterClient, problems: list[str], names: list[str]) -> None:
     """Send every payload through every entry point; each must be refused, naming the field."""
-    for name in problems:
-        (result,) = client._wait_future(remote.set_parameters([Parameter("problem", value=name)]), 10.0, "set problem").results
+    futures = [remote.set_parameters([Parameter("problem", value=name)]) for name in problems]  # all in flight at once
+    for name, future in zip(problems, futures):
+        (result,) = client._wait_future(future, 10.0, "set problem").results
         assert not result.successful and result.reason.startswith("parameter problem: unknown problem"), (name, result.reason)
     goal_names = names[:4]  # the goal's names go through the same check as the messages' (convert.params_from_msg)
     goals = [Verify.Goal(problem=name) for name in problems] + [Verify.Goal(param_names=[name], param_values=[1.0]) for name in goal_names]
     fields = ["Verify.Goal.problem"] * len(problems) + ["Verify.Goal.param_names[0]"] * len(goal_names)
     for (code, status), field, goal in zip(_goals(client, goals), fields, goals):
         assert code == GoalStatus.STATUS_ABORTED and field in status.detail, (goal, status.detail)
-    for i, name in enumerate(names[:3]):  # over DDS (the in-process executor hands messages over slowly: a few only)
+    for i, name in enumerate(names[:1]):  # over DDS once (in-process, the executor hands messages over slowly)
         client.send_params([name], [1.0], when=stamp(1000 + i))
-        msg = client.wait_until(
-            lambda s=1000 + i: next((m for m in client.statuses if m.params_stamp.sec == s), None), 5.0, f"the answer to {name!r}"
-        )
+
+        def answer(sec: int = 1000 + i) -> VerificationStatus | None:
+            return next((m for m in client.statuses if m.params_stamp.sec == sec), None)
+
+        msg = client.wait_until(answer, 5.0, f"the answer to {name!r}")
         assert msg.verdict == VerificationStatus.ERROR and "ControllerParams.names[0]: unknown parameter" in msg.detail, name
     for i, name in enumerate(names):  # all of them through the subscriptions' own callbacks
         params = ControllerParams(names=[name], values=[1.0])
@@ -128,7 +131,8 @@ def _refuse_all(node: VerifierNode, client: VerifierClient, remote: AsyncParamet
         assert node._last_status.bounds_stamp.sec == 3000 + i and node._last_status.verdict == VerificationStatus.ERROR
         assert "DisturbanceBounds.names[0]: unknown input" in node._last_status.detail, (name, node._last_status.detail)
     node._on_params(ControllerParams(names=["w"], values=[0.1]))  # an input's name where a parameter is expected
-    assert node._last_status is not None and "unknown parameter 'w'" in node._last_status.detail, node._last_status.detail
+    last = node._last_status
+    assert last is not None and "unknown parameter 'w'" in last.detail, last
     assert node.get_parameter("problem").value == "lane-keeping"
 
 
@@ -143,7 +147,7 @@ def test_nothing_received_is_imported_or_run(session: Session) -> None:
     time.sleep(0.2)
     assert set(sys.modules) - before == set()
     assert not SENTINEL.exists()
-    assert node._counts["runs_started"] == 1 and node._counts["input_errors"] == 2 * (len(NAMES) + 1) + min(3, len(NAMES)) + 1 + 2
+    assert node._counts["runs_started"] == 1 and node._counts["input_errors"] == 2 * (len(NAMES) + 1) + 1 + 1 + 2
     client.send_params(["kp", "kd"], [-1.0, 0.0], when=stamp(9999))
     final = client.wait_until(
         lambda: next((m for m in client.statuses if m.params_stamp.sec == 9999 and m.verdict != VerificationStatus.RUNNING), None),

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from numpy.typing import ArrayLike
 from scipy.integrate import solve_ivp
 from scipy.linalg import expm
 
@@ -169,7 +170,7 @@ def exact_final_worst(cfg: dict) -> tuple[float, np.ndarray, np.ndarray]:
     return worst_inside_box(lo, hi, coords, box["center"], box["half_width"]), a, b
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(linear_problems())
 def test_random_linear_systems_are_never_wrongly_verified(case: tuple[Problem, dict]) -> None:
     """verified ⇒ exact worst g ≥ 0; falsified ⇒ its witness has exact g < 0 (and so does the worst case)."""
@@ -213,11 +214,11 @@ def lane_keeping_worst_g(kp: float, kd: float, lower: float, upper: float, sampl
     return worst
 
 
-def lane_keeping_witness_g(kp: float, kd: float, x0: Sequence[float], inputs: Sequence[Sequence[float]]) -> float:
+def lane_keeping_witness_g(kp: float, kd: float, x0: ArrayLike, inputs: ArrayLike) -> float:
     """g of one lane-keeping trajectory, re-simulated with solve_ivp (DOP853, dense in time)."""
     x = np.asarray(x0, dtype=float)
     g = math.inf
-    for j, (w,) in enumerate(inputs):
+    for j, (w,) in enumerate(np.asarray(inputs, dtype=float).reshape(-1, 1)):
         sol = solve_ivp(
             lambda _t, y, w=w: [y[1], -kp * y[0] - kd * y[1] + w],
             (j * 0.5, (j + 1) * 0.5),

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import fcntl
 import glob
 import json
 import math
@@ -39,8 +40,9 @@ import threading
 import time
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
+from functools import partial
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 REPO = Path(__file__).resolve().parents[2]
 NODE_EXE = Path(sys.prefix) / "lib" / "rc_verifier" / "node"
@@ -58,9 +60,23 @@ def gains_for(i: int, pattern: str, n: int) -> tuple[float, float]:
     return VERIFIED_GAINS if i % 2 == 0 else FALSIFIED_GAINS
 
 
-def domain_id() -> int:
-    """A domain id for this run (spread by pid; 0..232 are valid, the harness uses 20..230 as well)."""
-    return 100 + os.getpid() % 120
+def lease_domain(lo: int = 150, hi: int = 232) -> tuple[int, IO[str]]:
+    """A DDS domain id no other process using this lease holds: an exclusive flock on /tmp/rc_verifier_domain_<id>.lock.
+
+    The lease lasts as long as the returned file is open. Concurrent runs (two `make stress`, or one next to
+    `make test`) then never share a domain, which LOCALHOST participants would otherwise hear across.
+    """
+    first = lo + (os.getpid() * 7) % (hi - lo)
+    for k in range(hi - lo):
+        domain = lo + (first - lo + k) % (hi - lo)
+        lock = open(f"/tmp/rc_verifier_domain_{domain}.lock", "w")  # kept open: it is the lease
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            lock.close()
+            continue
+        return domain, lock
+    raise RuntimeError(f"no free DDS domain id in [{lo}, {hi})")
 
 
 def shm_files() -> set[str]:
@@ -332,9 +348,7 @@ def _prober(domain: int, stop: threading.Event, probe: Probe) -> None:
                 next_late += 1.0
                 got_one: list[float] = []
                 t = time.monotonic()
-                sub = node.create_subscription(
-                    VerificationStatus, f"{TARGET}/status", lambda _m, into=got_one: into.append(time.monotonic()), LATCHED
-                )
+                sub = node.create_subscription(VerificationStatus, f"{TARGET}/status", partial(_stamp_into, got_one), LATCHED)
                 deadline = t + 5.0
                 while not got_one and time.monotonic() < deadline:
                     executor.spin_once(timeout_sec=0.05)
@@ -349,6 +363,10 @@ def _prober(domain: int, stop: threading.Event, probe: Probe) -> None:
         executor.shutdown(timeout_sec=1.0)
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
+
+
+def _stamp_into(into: list[float], _msg: Any) -> None:
+    into.append(time.monotonic())
 
 
 def _sampler(node_pid: int, t0: list[float], stop: threading.Event, samples: list[Sample]) -> None:
@@ -374,7 +392,7 @@ def run_load(
     """One load run; returns the report (see :func:`check` for what must hold). ``keep``: leave the log directory."""
     from rc_verifier.ros.harness import FINAL, Session, VerifierClient
 
-    domain = domain_id()
+    domain, lease = lease_domain()
     tmp = tempfile.mkdtemp(prefix="rc_verifier_load_")
     report: dict[str, Any] = {"rate_asked": rate, "duration": duration, "pattern": pattern, "domain": domain, "log_dir": tmp}
     with node_process(domain, tmp) as proc:
@@ -386,7 +404,7 @@ def run_load(
             flood_out = Path(tmp) / "flood.json"
             cmd = [sys.executable, __file__, "flood", "--domain", str(domain), "--rate", str(rate), "--duration", str(duration)]
             cmd += ["--out", str(flood_out), "--pattern", pattern, "--linger", "1.0" if kill_at is None else "0.2"]
-            probe, samples = Probe(), []
+            probe, samples = Probe(), list[Sample]()
             stop = threading.Event()
             t0 = [time.monotonic()]
             threads = [
@@ -490,6 +508,7 @@ def run_load(
                 "bounds": [lower, upper],
                 "verdict": expected_verdict(good[-1][1], lower, upper),
             }
+    lease.close()
     if not keep:
         shutil.rmtree(tmp, ignore_errors=True)
         report["log_dir"] = f"{tmp} (removed; --keep keeps it)"
@@ -713,8 +732,8 @@ def main(argv: list[str] | None = None) -> int:
     else:
         print(json.dumps({k: report.get(k) for k in ("log", "torn_readers", "worker_exit_after_kill_s", "exit_code")}, indent=1))
         problems = check_kill(report)
-    for p in problems:
-        print(f"FAIL: {p}")
+    for problem in problems:
+        print(f"FAIL: {problem}")
     return 1 if problems else 0
 
 

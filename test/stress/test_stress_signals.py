@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import glob
+import importlib.util
 import json
 import os
 import random
@@ -20,17 +21,30 @@ import tempfile
 import time
 from collections import Counter
 from pathlib import Path
+from types import ModuleType
 
 import pytest
 from mcap.reader import make_reader
 
-from rc_verifier.ros.harness import Session, VerifierClient, next_domain_id
+from rc_verifier.ros.harness import Session, VerifierClient
 
 REPO = Path(__file__).resolve().parents[2]
 EXE = Path(sys.prefix) / "lib" / "rc_verifier" / "node"
 ROUNDS = 8
 PER_ROUND = 4
 pytestmark = [pytest.mark.stress, pytest.mark.skipif(not EXE.exists(), reason="run `make setup` first")]
+
+
+def _load() -> ModuleType:
+    spec = importlib.util.spec_from_file_location("rc_verifier_stress_load_signals", REPO / "scripts" / "stress" / "load.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+load = _load()
 
 
 def _finalized(log_dir: str) -> bool:
@@ -62,8 +76,10 @@ def test_repeated_signals_mid_run_exit_cleanly() -> None:
     tmp = tempfile.mkdtemp(prefix="rc_verifier_signals_")
     for r in range(ROUNDS):
         nodes = []
+        leases = []
         for k in range(PER_ROUND):
-            domain = next_domain_id()
+            domain, lease = load.lease_domain()
+            leases.append(lease)
             log_dir = f"{tmp}/r{r}n{k}"
             os.makedirs(log_dir)
             env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(domain), PYTHONFAULTHANDLER="1")
@@ -100,6 +116,8 @@ def test_repeated_signals_mid_run_exit_cleanly() -> None:
                 if proc.poll() is None:
                     proc.kill()
                     proc.wait()
+            for lease in leases:
+                lease.close()
     for path in _shm() - before:  # crashed or killed participants leave theirs
         with contextlib.suppress(OSError):
             os.unlink(path)
