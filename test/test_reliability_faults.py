@@ -649,3 +649,57 @@ def test_signal_during_start_up_exits_cleanly_with_a_finalized_log(
     assert "Traceback" not in text, text[-1500:]
     assert code == 0, text[-1500:]
     assert finalized(log_dir), "the MCAP log was not finalized"
+
+
+def _crc_ok(data: bytes) -> bool:
+    try:
+        for _ in StreamReader(io.BytesIO(data), validate_crcs=True).records:
+            pass
+    except EndOfFile:
+        pass
+    except Exception:
+        return False
+    return True
+
+
+def _silent_flip(data: bytes) -> tuple[int, int] | None:
+    """(offset, end of its chunk) of a bit flip inside a chunk that decodes without error but changes a message."""
+    def decode(b: bytes) -> list[bytes]:
+        return [bytes(r.data) for r in StreamReader(io.BytesIO(b)).records if isinstance(r, Message)]
+
+    base = decode(data)
+    f = io.BytesIO(data)
+    start = 8
+    for record in StreamReader(f, emit_chunks=True).records:
+        end = f.tell()
+        if isinstance(record, Chunk) and start > 64:
+            for offset in range(end - len(record.data), end):
+                flipped = bytearray(data)
+                flipped[offset] ^= 0x80
+                try:
+                    got = decode(bytes(flipped))
+                except Exception:
+                    continue
+                if len(got) == len(base) and got != base and not _crc_ok(bytes(flipped)):
+                    return offset, end  # silent without the CRC check, caught with it: what the fix must do
+        start = end
+    return None
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="BUG: rc_verifier/bagio.py _scan_mcap (the reader of torn files) reads chunks with StreamReader(validate_crcs=False): "
+    "a chunk whose CRC fails is replayed as recorded data; it should end the readable part there (rosbags, used for intact "
+    "files, does check: 'Chunk checksum mismatch')",
+)
+def test_torn_reader_stops_at_a_corrupted_chunk(sample_log: bytes, tmp_path: Path) -> None:
+    found = _silent_flip(sample_log)
+    if found is None:
+        pytest.skip("no bit flip in this log decodes silently")
+    offset, chunk_end = found
+    flipped = bytearray(sample_log)
+    flipped[offset] ^= 0x80
+    path = tmp_path / "flipped-and-torn.mcap"
+    path.write_bytes(bytes(flipped[: len(flipped) - 2000]))  # no summary: the torn-file path
+    bag = BagReader(path)
+    assert bag.truncation is not None and bag.truncation.offset < chunk_end, bag.truncation
