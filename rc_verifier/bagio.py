@@ -9,8 +9,9 @@ bags of rosbag2 before Iron store no definitions). The shipped copy, not the ins
 interface package is installed; a test keeps the copy identical to ``msg_defs/msg``.
 
 Torn files: rosbags refuses an MCAP file without a footer (a killed recorder or node). Then the
-file is read record by record up to the cut (``mcap.stream_reader.StreamReader``): every message
-before it is kept, and :attr:`BagReader.truncation` says where it stopped.
+file is read record by record up to the cut (``mcap.stream_reader.StreamReader``, chunk CRCs
+checked): every message before it is kept, and :attr:`BagReader.truncation` says where it stopped.
+A chunk whose CRC fails counts as the cut: what follows a corrupted chunk is not trusted either.
 """
 
 from __future__ import annotations
@@ -165,7 +166,7 @@ def _scan_mcap(path: Path, keep_messages: bool) -> _Scan:
     """Read an MCAP file record by record until its footer or the first incomplete record."""
     from mcap.exceptions import EndOfFile, McapError
     from mcap.records import Channel, Footer, Message, Metadata, Schema
-    from mcap.stream_reader import StreamReader
+    from mcap.stream_reader import CRCValidationError, StreamReader
 
     scan = _Scan()
     with path.open("rb") as f:
@@ -173,7 +174,8 @@ def _scan_mcap(path: Path, keep_messages: bool) -> _Scan:
             raise BagError(f"{path}: not an MCAP file (bad magic bytes)")
         f.seek(0)
         try:
-            for record in StreamReader(f, skip_magic=False).records:
+            # CRCs checked: a chunk that fails its CRC is where the readable part ends (its records are not kept)
+            for record in StreamReader(f, skip_magic=False, validate_crcs=True).records:
                 if isinstance(record, Schema):
                     scan.schemas[record.id] = (record.name, record.encoding, record.data.decode("utf-8", "replace"))
                 elif isinstance(record, Channel):
@@ -187,7 +189,12 @@ def _scan_mcap(path: Path, keep_messages: bool) -> _Scan:
                     scan.complete = True
                 scan.offset = f.tell()
         except EndOfFile:
-            scan.reason = "the file ends inside a record"
+            at_boundary = scan.offset == path.stat().st_size
+            scan.reason = "the file ends after a complete record, without a footer" if at_boundary else "the file ends inside a record"
+        except CRCValidationError as exc:
+            what = type(exc.record).__name__ if getattr(exc, "record", None) is not None else "record"
+            where = f"the {what.lower()} at byte {scan.offset}" if what == "Chunk" else f"the data section before byte {f.tell()}"
+            scan.reason = f"{where} fails its CRC check (corrupted data)"
         except McapError as exc:
             scan.reason = str(exc) or type(exc).__name__
         except Exception as exc:  # a torn chunk fails in decompression or struct unpacking

@@ -13,7 +13,6 @@ import math
 import os
 import signal
 import time
-from collections.abc import Iterator
 from pathlib import Path as FsPath
 from typing import Any
 
@@ -23,30 +22,14 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from rc_verifier_msgs.msg import VerificationStatus
 from rclpy.parameter import Parameter
 
-from rc_verifier.ros.harness import Session, VerifierClient, next_domain_id
+from rc_verifier.ros.harness import Session, VerifierClient
+from rc_verifier.ros.harness import start_verifier as start
 from rc_verifier.ros.node import VerifierNode
 
 REPO = FsPath(__file__).resolve().parents[1]
 VERIFIED_BOX = {"disturbance.lower": [-0.3], "disturbance.upper": [0.3]}
 #: several seconds of work: only used for runs that are cancelled or killed
 LONG = {"eps": 0.02, **VERIFIED_BOX, "run_on_start": False}
-
-
-@pytest.fixture
-def session() -> Iterator[Session]:
-    s = Session(next_domain_id())
-    yield s
-    s.close()
-
-
-def start(session: Session, **params: Any) -> tuple[VerifierNode, VerifierClient]:
-    """A VerifierNode with these parameter overrides, and a connected client."""
-    overrides = [Parameter(name, value=value) for name, value in params.items()]
-    node = VerifierNode(context=session.context, parameter_overrides=overrides)
-    session.add(node)
-    client = VerifierClient(session)
-    client.wait_connected()
-    return node, client
 
 
 def index_of(client: VerifierClient, msg: VerificationStatus) -> int:

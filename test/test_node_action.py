@@ -13,13 +13,13 @@ from rc_verifier_msgs.action import Verify
 from rc_verifier_msgs.msg import VerificationStatus
 from rclpy.parameter import Parameter
 
-from rc_verifier.ros.harness import Session, VerifierClient, next_domain_id
+from rc_verifier.ros.harness import Session, VerifierClient
 from rc_verifier.ros.node import VerifierNode
 
 
 @pytest.fixture
 def client() -> Iterator[VerifierClient]:
-    session = Session(next_domain_id())
+    session = Session()
     overrides = [Parameter("disturbance.lower", value=[-0.3]), Parameter("disturbance.upper", value=[0.3])]
     session.add(VerifierNode(context=session.context, parameter_overrides=overrides))
     c = VerifierClient(session)

@@ -19,14 +19,14 @@ from std_msgs.msg import String
 
 from rc_verifier.bagio import BagReader
 from rc_verifier.cli import main
-from rc_verifier.ros.harness import COLLECT, Session, VerifierClient, next_domain_id
+from rc_verifier.ros.harness import COLLECT, Session, VerifierClient
 from rc_verifier.ros.node import VerifierNode
 from rc_verifier.ros.recorder import BagRecorder, RecordedTopic
 
 
 def test_config_topic_recorder_and_replay(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     bag = tmp_path / "session"
-    session = Session(next_domain_id())
+    session = Session()
     try:
         recorder = session.add(
             BagRecorder(

@@ -23,7 +23,7 @@ from mcap.reader import make_reader
 from rc_verifier_msgs.msg import VerificationStatus
 from rosbags.highlevel import AnyReader
 
-from rc_verifier.ros.harness import Session, VerifierClient, next_domain_id
+from rc_verifier.ros.harness import Session, VerifierClient, lease_domain
 
 REPO = Path(__file__).resolve().parents[1]
 EXE = Path(sys.prefix) / "lib" / "rc_verifier" / "node"
@@ -36,14 +36,15 @@ def _shm() -> set[str]:
 
 @pytest.mark.skipif(not EXE.exists(), reason="run `make setup` (scripts/build_msgs.sh installs the launcher)")
 def test_executable_over_dds_and_sigint(tmp_path: Path) -> None:
-    domain = next_domain_id()
+    lease = lease_domain()  # the node process and the session share it; released by session.close()
+    domain = lease.domain_id
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(domain))
     shm_before = _shm()
     out = (tmp_path / "node.log").open("w")
     cmd = [str(EXE), "--ros-args", "--params-file", str(PARAMS), "-p", f"log_dir:={tmp_path}"]
     proc = subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT, cwd=tmp_path)
     killed = False
-    session = Session(domain, discovery="LOCALHOST")
+    session = Session(lease, discovery="LOCALHOST")
     try:
         client = VerifierClient(session)
         client.wait_connected(timeout=20.0)

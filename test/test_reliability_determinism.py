@@ -11,18 +11,16 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Iterator
 from functools import partial
 from typing import Any
 
-import pytest
 from rc_verifier_msgs.msg import VerificationStatus
 from rclpy.parameter import Parameter
 
 from rc_verifier.core.registry import get_problem
 from rc_verifier.core.verify import verify
 from rc_verifier.inputs import to_float
-from rc_verifier.ros.harness import FINAL, Session, VerifierClient, next_domain_id, stamp
+from rc_verifier.ros.harness import FINAL, Session, VerifierClient, stamp
 from rc_verifier.ros.node import VerifierNode
 from rc_verifier.ros.worker import SLOT_TOPIC, Job, WorkerHandle
 
@@ -103,13 +101,6 @@ def status_key(msg: VerificationStatus) -> tuple:
     values = [getattr(msg, f) for f in STATUS_FIELDS]
     values += [list(msg.param_values), list(msg.input_lower), list(msg.input_upper), list(msg.witness.states), msg.witness.g]
     return tuple("nan" if isinstance(v, float) and math.isnan(v) else v for v in values)
-
-
-@pytest.fixture
-def session() -> Iterator[Session]:
-    s = Session(next_domain_id())
-    yield s
-    s.close()
 
 
 def test_burst_and_spaced_inputs_end_in_the_same_verdict(session: Session) -> None:

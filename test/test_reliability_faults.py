@@ -10,7 +10,6 @@ Fast DDS shared-memory files left by SIGKILLed processes are removed at the end.
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import functools
 import glob
 import io
@@ -27,7 +26,7 @@ import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import pytest
 from action_msgs.msg import GoalStatus
@@ -41,8 +40,9 @@ from rclpy.parameter import Parameter
 from rclpy.serialization import deserialize_message
 from rosbags.highlevel import AnyReader
 
-from rc_verifier.bagio import BagReader
-from rc_verifier.ros.harness import Session, VerifierClient, next_domain_id
+from rc_verifier.bagio import BagError, BagReader
+from rc_verifier.ros.harness import DomainLease, Session, VerifierClient, lease_domain
+from rc_verifier.ros.harness import start_verifier as start
 from rc_verifier.ros.node import VerifierNode
 
 EXE = Path(sys.prefix) / "lib" / "rc_verifier" / "node"
@@ -50,26 +50,6 @@ LONG = ["-p", "eps:=0.02", "-p", "run_on_start:=false"]
 #: RLIMIT_FSIZE of the "file too large" node: the start-up run fits, the first witness (about 44 kB) does not
 FSIZE = 20_000
 needs_exe = pytest.mark.skipif(not EXE.exists(), reason="run `make setup` (scripts/build_msgs.sh installs the launcher)")
-
-
-def lease_domain(lo: int = 150, hi: int = 232) -> tuple[int, IO[str]]:
-    """A DDS domain id that no other process using this lease holds (concurrent test runs must not hear each other).
-
-    harness.next_domain_id() spreads ids by pid with a stride of 3, but a run uses dozens of ids in a row, so two
-    runs at once share domains; for LOCALHOST participants that means cross-talk. Here an exclusive flock on
-    /tmp/rc_verifier_domain_<id>.lock, held as long as the returned file is open, reserves the id.
-    """
-    first = lo + (os.getpid() * 7) % (hi - lo)
-    for k in range(hi - lo):
-        domain = lo + (first - lo + k) % (hi - lo)
-        lock = open(f"/tmp/rc_verifier_domain_{domain}.lock", "w")  # kept open: it is the lease
-        try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            lock.close()
-            continue
-        return domain, lock
-    raise RuntimeError(f"no free DDS domain id in [{lo}, {hi})")
 
 
 def shm_files() -> set[str]:
@@ -142,7 +122,7 @@ class NodeProc:
     output: list[str] = field(default_factory=list)
     session: Session | None = None
     client: VerifierClient | None = None
-    lease: IO[str] | None = None
+    lease: DomainLease | None = None
 
     def connect(self) -> VerifierClient:
         self.session = Session(self.domain, discovery="LOCALHOST")
@@ -155,8 +135,9 @@ class NodeProc:
         return path
 
 
-#: subprocesses started by the ``procs`` fixture for other fixtures of this module
+#: subprocesses started by the ``procs`` fixture for other fixtures of this module, and the domain leases they hold
 STARTED: dict[tuple[str], dict[tuple[str, str], tuple[subprocess.Popen, Path]]] = {}
+LEASES: list[DomainLease] = []
 
 
 def _drain(stream: Any, into: list[str]) -> None:
@@ -167,7 +148,8 @@ def _drain(stream: Any, into: list[str]) -> None:
 def launch(name: str, root: Path, *extra: str, fsize: int | None = None) -> NodeProc:
     log_dir = root / name
     log_dir.mkdir()
-    domain, lease = lease_domain()
+    lease = lease_domain()
+    domain = lease.domain_id
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(domain), ROS_LOG_DIR=str(root / f"{name}_roslog"))
 
     def limit() -> None:
@@ -211,11 +193,13 @@ def procs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, NodePr
             if node.session is not None:
                 node.session.close()
             if node.lease is not None:
-                node.lease.close()
+                node.lease.release()
         for proc, _ in STARTED.pop(("start-up",), {}).values():
             if proc.poll() is None:
                 proc.kill()
             proc.communicate()
+        while LEASES:
+            LEASES.pop().release()
         if killed:
             time.sleep(0.3)
             for path in shm_files() - before:  # a SIGKILLed participant cannot remove its own
@@ -235,11 +219,9 @@ def _start_long_run(node: NodeProc) -> tuple[VerifierClient, int]:
 @needs_exe
 @pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
 def test_signal_mid_run_exits_within_2s_with_a_finalized_log(procs: dict[str, NodeProc], sig: str) -> None:
-    """SIGINT/SIGTERM while the worker runs: exit within 2 s, worker gone, the MCAP log finalized and readable; exit code 0.
+    """SIGINT/SIGTERM while the worker runs: exit 0 within 2 s, no traceback, worker gone, the MCAP log finalized and readable.
 
-    The exit code is checked last: about one shutdown in a hundred here hits a known race (a SIGSEGV in a native
-    thread, or RCLError out of executor.spin(); see the report and test/stress/test_stress_signals.py). That case
-    is reported as xfail, after everything else has been checked; any other exit code fails.
+    (test/stress/test_stress_signals.py repeats this 32 times per run, at random moments after RUNNING.)
     """
     node = procs[sig]
     _, worker = _start_long_run(node)
@@ -268,10 +250,7 @@ def test_signal_mid_run_exits_within_2s_with_a_finalized_log(procs: dict[str, No
     assert [(s.verdict_label, s.run_id) for s in statuses] == [("RUNNING", 1)]
     assert [list(m.values) for topic, m in msgs if topic == "/rc_verifier/controller_params"] == [[1.0, 1.2]]
     assert f"run log {path}" in output
-    if code != 0:
-        if code == -signal.SIGSEGV or (code == 1 and "RCLError" in output and "context is not valid" in output):
-            pytest.xfail(f"BUG (shutdown race): exit {code} after {sig}: {output[-300:]}")
-        pytest.fail(f"exit code {code} after {sig}: {output[-2000:]}")
+    assert code == 0, f"exit code {code} after {sig}: {output[-2000:]}"
     assert "Traceback" not in output, output[-2000:]
 
 
@@ -348,21 +327,6 @@ def test_file_size_limit_disables_the_log_not_the_node(procs: dict[str, NodeProc
 # --------------------------------------------------------------------------------- in-process
 
 
-@pytest.fixture
-def session() -> Iterator[Session]:
-    s = Session(next_domain_id())
-    yield s
-    s.close()
-
-
-def start(session: Session, **params: Any) -> tuple[VerifierNode, VerifierClient]:
-    node = VerifierNode(context=session.context, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
-    session.add(node)
-    client = VerifierClient(session)
-    client.wait_connected()
-    return node, client
-
-
 def test_worker_killed_idle_during_a_goal_and_mid_run(session: Session) -> None:
     """Three deaths in a row: idle (restarted quietly), under a Verify goal (it aborts naming it), mid-run (ERROR); then verdicts."""
     node, client = start(session)
@@ -414,7 +378,7 @@ def test_hung_worker_is_replaced_when_newer_input_arrives(session: Session) -> N
     os.kill(hung, signal.SIGSTOP)
     try:
         time.sleep(0.5)
-        assert client.statuses[-1].verdict == VerificationStatus.RUNNING  # no watchdog without newer input (see the report)
+        assert client.statuses[-1].verdict == VerificationStatus.RUNNING  # the watchdog (run_timeout, default 60 s) is not due yet
         sent = time.monotonic()
         seq = client.send_params(["kp", "kd"], [-1.0, 0.0])
         final = client.wait_final(params_seq=seq, timeout=15.0)
@@ -424,6 +388,61 @@ def test_hung_worker_is_replaced_when_newer_input_arrives(session: Session) -> N
     finally:
         with contextlib.suppress(ProcessLookupError):
             os.kill(hung, signal.SIGCONT)
+
+
+def test_watchdog_replaces_a_hung_worker_without_newer_input(session: Session) -> None:
+    """SIGSTOP the worker mid-run, send nothing: after run_timeout the node kills and restarts it, publishes ERROR naming
+    the timeout, and answers the next input; diagnostics and the summary count the timeout."""
+    node, client = start(session, eps=0.02, run_on_start=False, run_timeout=1.0)
+    seq = client.send_params(["kp", "kd"], [1.0, 1.2])  # about 7 s of work: far beyond the 1 s allowed
+    running = client.wait_running(params_seq=seq)
+    client.wait_until(lambda: node._active == running.run_id, 10.0, "the worker to start the run")
+    hung = node.worker.pid
+    assert hung is not None
+    os.kill(hung, signal.SIGSTOP)
+    try:
+        msg = client.wait_final(params_seq=seq, timeout=10.0)
+        assert msg.verdict == VerificationStatus.ERROR and msg.run_id == running.run_id, msg.detail
+        assert f"run {running.run_id} exceeded run_timeout = 1 s" in msg.detail and "restarted" in msg.detail, msg.detail
+        assert node.worker.restarts == 1 and node._counts["timeouts"] == 1 and node.worker.pid != hung
+        wait_gone(hung, 2.0)
+        seq = client.send_params(["kp", "kd"], [-1.0, 0.0])
+        assert client.wait_final(params_seq=seq, timeout=15.0).verdict == VerificationStatus.FALSIFIED
+        client.wait_until(lambda: diag_values(client).get("timeouts") == "1", 5.0, "diagnostics counting the timeout")
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(hung, signal.SIGCONT)
+
+
+def test_watchdog_off_and_quick_runs_untouched(session: Session) -> None:
+    """run_timeout = 0 is off; a limit above the run's duration changes nothing (same verdicts, no restart)."""
+    node, client = start(session, run_timeout=0.0)
+    assert client.wait_final(run_id=1).verdict == VerificationStatus.VERIFIED
+    node.set_parameters([Parameter("run_timeout", value=30.0)])  # starts no run
+    seq = client.send_params(["kp", "kd"], [-1.0, 0.0])
+    assert client.wait_final(params_seq=seq).verdict == VerificationStatus.FALSIFIED
+    assert node.worker.restarts == 0 and node._counts["timeouts"] == 0
+    result = node.set_parameters([Parameter("run_timeout", value=-1.0)])[0]
+    assert not result.successful
+
+
+def test_exception_inside_the_constructor_closes_worker_and_log(session: Session, tmp_path: Path) -> None:
+    """A BaseException inside VerifierNode() (here KeyboardInterrupt, what a signal under rclpy's own handlers raises)
+    after the worker and the log were opened: the worker is stopped, the log finalized, the exception passes through."""
+    opened: dict[str, Any] = {}
+
+    class Interrupted(VerifierNode):
+        def create_publisher(self, msg_type: Any, topic: str, *args: Any, **kwargs: Any) -> Any:
+            if topic == "~/witness_path":
+                opened.update(worker=self._worker.pid, log=self._log.path)
+                raise KeyboardInterrupt
+            return super().create_publisher(msg_type, topic, *args, **kwargs)
+
+    with pytest.raises(KeyboardInterrupt):
+        Interrupted(context=session.context, parameter_overrides=[Parameter("log_dir", value=str(tmp_path))])
+    assert opened["worker"] is not None and opened["log"]
+    wait_gone(opened["worker"], 2.0)
+    assert finalized(tmp_path), "the MCAP log was not finalized"
 
 
 @functools.cache
@@ -495,7 +514,7 @@ def test_read_only_log_dir_is_reported_and_verification_goes_on(session: Session
 def sample_log(tmp_path_factory: pytest.TempPathFactory) -> bytes:
     """A short node log: start-up VERIFIED, a FALSIFIED, a refused message (4 statuses that replay in about 0.3 s)."""
     root = tmp_path_factory.mktemp("replay")
-    s = Session(next_domain_id())
+    s = Session()
     try:
         node, client = start(s, log_dir=str(root))
         client.wait_final(run_id=1)
@@ -579,10 +598,12 @@ import rc_verifier.ros.node as n
 where, sig, log_dir = sys.argv[1], getattr(signal, sys.argv[2]), sys.argv[3]
 
 def signal_and_wait():
-    # rclpy shuts the context down from its own signal thread: wait for it, so that the case is deterministic
+    # wait until the signal has been handled, so that the case is deterministic: main()'s handler sets an Event
+    # (rclpy's handlers, before the fix, shut the context down from their own thread)
     os.kill(os.getpid(), sig)
+    stop = getattr(signal.getsignal(sig), "__self__", None)
     deadline = time.monotonic() + 5.0
-    while rclpy.ok() and time.monotonic() < deadline:
+    while rclpy.ok() and not (stop is not None and stop.event.is_set()) and time.monotonic() < deadline:
         time.sleep(0.001)
 
 class Node(n.VerifierNode):
@@ -599,9 +620,10 @@ class Node(n.VerifierNode):
 n.VerifierNode = Node
 sys.exit(n.main(["--ros-args", "-p", "log_dir:=" + log_dir]))
 """
-#: the two ways it goes wrong: RCLError out of the constructor (SIGTERM), KeyboardInterrupt before `node` is bound (SIGINT);
-#: the other two combinations fail the same ways (SIGTERM after construction: RCLError from MultiThreadedExecutor())
-START_UP_CASES = [("during construction", "SIGTERM"), ("after construction", "SIGINT")]
+#: a signal inside VerifierNode() (after the log and the worker are opened, before the publishers exist) and
+#: right after it (before the executor exists); before the fix: RCLError out of the constructor (SIGTERM) or a
+#: KeyboardInterrupt before `node` was bound (SIGINT), a traceback, and the MCAP log never finalized
+START_UP_CASES = [(where, sig) for where in ("during construction", "after construction") for sig in ("SIGINT", "SIGTERM")]
 
 
 def launch_start_up_cases(root: Path) -> dict[tuple[str, str], tuple[subprocess.Popen, Path]]:
@@ -610,7 +632,9 @@ def launch_start_up_cases(root: Path) -> dict[tuple[str, str], tuple[subprocess.
     for k, (where, sig) in enumerate(START_UP_CASES):
         log_dir = root / f"case{k}"
         log_dir.mkdir()
-        env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="OFF", ROS_DOMAIN_ID=str(next_domain_id()))
+        lease = lease_domain()  # discovery is OFF, but the id stays unique anyway; released in ``procs``
+        LEASES.append(lease)
+        env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="OFF", ROS_DOMAIN_ID=str(lease.domain_id))
         cmd = [sys.executable, "-c", START_UP_SIGNAL, where, sig, str(log_dir)]
         runs[(where, sig)] = (subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True), log_dir)
     return runs
@@ -636,19 +660,15 @@ def finalized(log_dir: Path) -> bool:
 
 
 @pytest.mark.parametrize(("where", "sig"), START_UP_CASES)
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: node.main: a SIGINT/SIGTERM during start-up (rclpy's handlers are live from rclpy.init on) raises RCLError "
-    "('context is not valid') or KeyboardInterrupt inside VerifierNode() or MultiThreadedExecutor(): SIGTERM exits 1 with a "
-    "traceback, and when the exception leaves the constructor `node` is never bound, so the MCAP log is not finalized",
-)
 def test_signal_during_start_up_exits_cleanly_with_a_finalized_log(
     start_up_signals: dict[tuple[str, str], tuple[int, str, Path]], where: str, sig: str
 ) -> None:
+    """A signal while the node starts: exit 0, no traceback, the log finalized (its summary counts the start-up run)."""
     code, text, log_dir = start_up_signals[(where, sig)]
     assert "Traceback" not in text, text[-1500:]
     assert code == 0, text[-1500:]
     assert finalized(log_dir), "the MCAP log was not finalized"
+    assert "run log" in text, text[-1500:]
 
 
 def _crc_ok(data: bytes) -> bool:
@@ -662,17 +682,23 @@ def _crc_ok(data: bytes) -> bool:
     return True
 
 
-def _silent_flip(data: bytes) -> tuple[int, int] | None:
-    """(offset, end of its chunk) of a bit flip inside a chunk that decodes without error but changes a message."""
+def _silent_flip(data: bytes, skip: int = 0) -> tuple[int, int] | None:
+    """(offset, end of its chunk) of a bit flip inside a chunk (after the first ``skip`` message chunks) that decodes
+    without error but changes a message: only the CRC check can catch it."""
+
     def decode(b: bytes) -> list[bytes]:
         return [bytes(r.data) for r in StreamReader(io.BytesIO(b)).records if isinstance(r, Message)]
 
     base = decode(data)
     f = io.BytesIO(data)
-    start = 8
+    start, chunks = 8, 0
     for record in StreamReader(f, emit_chunks=True).records:
         end = f.tell()
         if isinstance(record, Chunk) and start > 64:
+            chunks += 1
+            if chunks <= skip:
+                start = end
+                continue
             for offset in range(end - len(record.data), end):
                 flipped = bytearray(data)
                 flipped[offset] ^= 0x80
@@ -686,14 +712,10 @@ def _silent_flip(data: bytes) -> tuple[int, int] | None:
     return None
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: rc_verifier/bagio.py _scan_mcap (the reader of torn files) reads chunks with StreamReader(validate_crcs=False): "
-    "a chunk whose CRC fails is replayed as recorded data; it should end the readable part there (rosbags, used for intact "
-    "files, does check: 'Chunk checksum mismatch')",
-)
 def test_torn_reader_stops_at_a_corrupted_chunk(sample_log: bytes, tmp_path: Path) -> None:
-    found = _silent_flip(sample_log)
+    """A silent bit flip in a chunk of a torn log: the reader keeps the messages before that chunk, none after, and says
+    where and why it stopped; in the first message chunk it refuses the file naming the CRC failure."""
+    found = _silent_flip(sample_log, skip=3)
     if found is None:
         pytest.skip("no bit flip in this log decodes silently")
     offset, chunk_end = found
@@ -703,3 +725,16 @@ def test_torn_reader_stops_at_a_corrupted_chunk(sample_log: bytes, tmp_path: Pat
     path.write_bytes(bytes(flipped[: len(flipped) - 2000]))  # no summary: the torn-file path
     bag = BagReader(path)
     assert bag.truncation is not None and bag.truncation.offset < chunk_end, bag.truncation
+    assert "fails its CRC check" in bag.truncation.reason and f"byte {bag.truncation.offset}" in bag.truncation.reason
+    intact = [bytes(r.data) for r in StreamReader(io.BytesIO(sample_log)).records if isinstance(r, Message)]
+    assert len(bag.records) >= 3  # the chunks before the corrupted one
+    assert [r.raw for r in sorted(bag.records, key=lambda r: r.index)] == intact[: len(bag.records)]  # nothing corrupted kept
+    assert "fails its CRC check" in bag.truncation.describe()
+
+    first = _silent_flip(sample_log)
+    assert first is not None
+    flipped = bytearray(sample_log)
+    flipped[first[0]] ^= 0x80
+    path.write_bytes(bytes(flipped[: len(flipped) - 2000]))
+    with pytest.raises(BagError, match=r"fails its CRC check.*not one complete message before the cut"):
+        BagReader(path)

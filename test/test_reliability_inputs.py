@@ -26,7 +26,8 @@ from rclpy.parameter_client import AsyncParameterClient
 from rc_verifier.cli import main
 from rc_verifier.core.registry import get_problem
 from rc_verifier.core.verify import verify
-from rc_verifier.ros.harness import FINAL, Session, VerifierClient, next_domain_id, stamp
+from rc_verifier.ros.harness import FINAL, Session, VerifierClient, stamp
+from rc_verifier.ros.harness import start_verifier as start
 from rc_verifier.ros.node import VerifierNode
 
 REPO = Path(__file__).resolve().parents[1]
@@ -34,31 +35,16 @@ VERIFIED_GAINS = [1.0, 1.2]  # |w| <= 0.3 (the default box): VERIFIED
 FALSIFIED_GAINS = [-1.0, 0.0]  # unstable: FALSIFIED
 
 
-@pytest.fixture
-def session() -> Iterator[Session]:
-    s = Session(next_domain_id())
-    yield s
-    s.close()
-
-
 @pytest.fixture(scope="module")
 def shared() -> Iterator[tuple[VerifierNode, VerifierClient]]:
     """One node for the tests that only send bad input and check the answer (they leave its state as it was)."""
-    s = Session(next_domain_id())
+    s = Session()
     try:
         node, client = start(s)
         client.wait_final(run_id=1)
         yield node, client
     finally:
         s.close()
-
-
-def start(session: Session, **params: Any) -> tuple[VerifierNode, VerifierClient]:
-    node = VerifierNode(context=session.context, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
-    session.add(node)
-    client = VerifierClient(session)
-    client.wait_connected()
-    return node, client
 
 
 def engine_verdict(params: list[float], box: tuple[float, float] = (-0.3, 0.3), eps: float | None = None) -> int:

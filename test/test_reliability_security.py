@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +24,7 @@ from rclpy.parameter_client import AsyncParameterClient
 
 from rc_verifier.core.errors import RCVerifierError, UnknownProblemError
 from rc_verifier.core.registry import get_problem
-from rc_verifier.ros.harness import Session, VerifierClient, next_domain_id, stamp
+from rc_verifier.ros.harness import Session, VerifierClient, stamp
 from rc_verifier.ros.node import ConfigError, VerifierNode
 from rc_verifier.ros.worker import Job, run_job
 
@@ -71,13 +70,6 @@ NAMES = [
     "KP",
     "k\u0440",  # a Cyrillic 'р'
 ]
-
-
-@pytest.fixture
-def session() -> Iterator[Session]:
-    s = Session(next_domain_id())
-    yield s
-    s.close()
 
 
 def _node(session: Session) -> tuple[VerifierNode, VerifierClient, AsyncParameterClient]:

@@ -4,11 +4,13 @@
 thread, so several sessions can live in one process one after another and each shuts down cleanly.
 :class:`VerifierClient` is the other side of the node: it publishes inputs and collects statuses,
 witness paths and diagnostics, with waits that say what they were waiting for when they time out.
+:func:`lease_domain` reserves a DDS domain id machine-wide (flock), so concurrent test runs never share one.
 """
 
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import os
 import signal
 import subprocess
@@ -16,7 +18,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
-from typing import Any, TypeVar
+from typing import IO, Any, TypeVar
 
 import rclpy
 from builtin_interfaces.msg import Time
@@ -28,10 +30,11 @@ from rclpy.action import ActionClient
 from rclpy.context import Context
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-from .node import INPUTS
+from .node import INPUTS, VerifierNode
 
 #: the client keeps every status (RUNNING included), and a late joiner still gets the latched one
 COLLECT = QoSProfile(
@@ -42,7 +45,6 @@ COLLECT = QoSProfile(
 )
 NodeT = TypeVar("NodeT", bound=Node)
 _ENV_LOCK = threading.Lock()
-_DOMAINS = iter(range(0))
 FINAL = frozenset(
     {
         VerificationStatus.VERIFIED,
@@ -54,14 +56,90 @@ FINAL = frozenset(
 )
 
 
+#: leased DDS domain ids: 0..232 are valid for Fast DDS; below 20 is left to hand-run nodes and demos
+LEASE_RANGE = (20, 233)
+#: where the lease files live: the same for every user and checkout of this machine (not $TMPDIR)
+LEASE_DIR = "/tmp"
+
+
+class DomainLease:
+    """A DDS domain id reserved for this process: an exclusive flock on ``/tmp/rc_verifier_domain_<id>.lock``.
+
+    Why: LOCALHOST participants of two concurrent test runs in one domain hear each other (cross-talk,
+    wrong verdicts, discovery of the wrong node). The lock is held while the file is open, so a crashed
+    or killed process frees its ids by itself; ``release`` (or leaving the ``with`` block) frees them now.
+    """
+
+    def __init__(self, domain_id: int, lock: IO[str]) -> None:
+        self.domain_id = domain_id
+        self._lock: IO[str] | None = lock
+
+    @property
+    def held(self) -> bool:
+        return self._lock is not None
+
+    def release(self) -> None:
+        if self._lock is not None:
+            self._lock.close()
+            self._lock = None
+
+    def __enter__(self) -> DomainLease:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+    def __repr__(self) -> str:
+        return f"DomainLease({self.domain_id}, {'held' if self.held else 'released'})"
+
+
+def lease_domain(lo: int = LEASE_RANGE[0], hi: int = LEASE_RANGE[1]) -> DomainLease:
+    """A domain id in [lo, hi) that no other process (or other lease of this one) holds; RuntimeError when none is free.
+
+    The search starts at a pid-dependent id, so concurrent processes rarely try the same ids first.
+    The id in ``ROS_DOMAIN_ID`` (``make``'s default for hand-run nodes, which take no lease) is skipped.
+    """
+    avoid = os.environ.get("ROS_DOMAIN_ID", "")
+    first = (os.getpid() * 7) % (hi - lo)
+    for k in range(hi - lo):
+        domain = lo + (first + k) % (hi - lo)
+        if str(domain) == avoid:
+            continue
+        try:
+            lock = open(os.path.join(LEASE_DIR, f"rc_verifier_domain_{domain}.lock"), "a")  # kept open: it is the lease
+        except OSError:  # another user's lock file: that id is theirs
+            continue
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            lock.close()
+            continue
+        return DomainLease(domain, lock)
+    raise RuntimeError(f"no free DDS domain id in [{lo}, {hi}): {hi - lo} leases held on this machine")
+
+
+#: leases taken by next_domain_id(), released by the Session of that domain (or at exit)
+_HELD: dict[int, DomainLease] = {}
+
+
 def next_domain_id() -> int:
-    """A domain id for the next Session of this process: spread by pid, so concurrent runs differ (0..232 valid)."""
-    global _DOMAINS
-    for domain in _DOMAINS:
-        return domain
-    base = 20 + (os.getpid() % 70) * 3
-    _DOMAINS = iter([*range(base, 231), *range(20, base)])
-    return next(_DOMAINS)
+    """A leased domain id (see :func:`lease_domain`) for callers that want a bare int; kept for older scripts.
+
+    The lease is held until a :class:`Session` of that domain closes, or :func:`release_domain`, or the
+    process ends. New code: ``Session()`` leases its own id, or ``with lease_domain() as lease``.
+    """
+    lease = lease_domain()
+    with _ENV_LOCK:
+        _HELD[lease.domain_id] = lease
+    return lease.domain_id
+
+
+def release_domain(domain_id: int) -> None:
+    """Release the lease :func:`next_domain_id` took for ``domain_id`` (nothing if it took none)."""
+    with _ENV_LOCK:
+        lease = _HELD.pop(domain_id, None)
+    if lease is not None:
+        lease.release()
 
 
 def node_command(params_file: str | None = None, log_dir: str | None = None, *extra: str) -> list[str]:
@@ -98,9 +176,19 @@ def stop_node_process(proc: subprocess.Popen, timeout: float = 5.0) -> tuple[int
 class Session:
     """A private Context + MultiThreadedExecutor in a background thread; ``close`` undoes all of it."""
 
-    def __init__(self, domain_id: int, discovery: str = "OFF", *, signals: bool = False, args: list[str] | None = None) -> None:
+    def __init__(
+        self,
+        domain: int | DomainLease | None = None,
+        discovery: str = "OFF",
+        *,
+        signals: bool = False,
+        args: list[str] | None = None,
+    ) -> None:
+        """``domain``: an id, a lease (released by ``close``), or None: lease one now (released by ``close``)."""
         if discovery not in ("OFF", "LOCALHOST"):
             raise ValueError("DDS must not leave the loopback: discovery is OFF or LOCALHOST")
+        self.lease = lease_domain() if domain is None else domain if isinstance(domain, DomainLease) else None
+        domain_id = self.lease.domain_id if self.lease is not None else int(domain)  # type: ignore[arg-type]
         self.context = Context()
         with _ENV_LOCK:  # rcl reads the discovery range from the environment at init
             saved = os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE")
@@ -150,12 +238,25 @@ class Session:
                 node.destroy_node()
         self.nodes.clear()
         rclpy.try_shutdown(context=self.context)
+        if self.lease is not None:
+            self.lease.release()
+        else:
+            release_domain(self.domain_id)  # an id from next_domain_id()
 
     def __enter__(self) -> Session:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def start_verifier(session: Session, **params: Any) -> tuple[VerifierNode, VerifierClient]:
+    """A VerifierNode in ``session`` with these parameter overrides, and a client connected to it (discovery done)."""
+    node = VerifierNode(context=session.context, parameter_overrides=[Parameter(k, value=v) for k, v in params.items()])
+    session.add(node)
+    client = VerifierClient(session)
+    client.wait_connected()
+    return node, client
 
 
 def stamp(sec: int, nanosec: int = 0) -> Time:

@@ -17,8 +17,15 @@ goals there too, queued behind the topic run in progress. One MCAP file per node
 ``log_dir`` (``mcap_log.py``).
 
 Parameters (see the descriptors below): problem, eps, mode, budget, controller.names/values,
-disturbance.names/lower/upper, log_dir, frame_id, run_on_start, cancel_grace, the topic names.
+disturbance.names/lower/upper, log_dir, frame_id, run_on_start, cancel_grace, run_timeout, the topic names.
 Changing ``problem`` alone resets eps and the defaults to the new problem's (pre-set callback).
+
+Watchdog: a run still working after ``run_timeout`` seconds (default 60, 0 = off) gets the worker
+killed and restarted and an ERROR status naming the timeout; the next input is answered normally.
+
+Shutdown (:func:`main`): SIGINT/SIGTERM only set an Event (rclpy's own handlers are off); the main
+thread then stops taking input, cancels the run, stops the worker, finalizes the log, waits for the
+executor's callbacks, destroys the node and shuts the context down, and exits 0.
 """
 
 from __future__ import annotations
@@ -26,13 +33,16 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import multiprocessing.util
 import os
+import signal
 import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NoReturn
 
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -49,7 +59,9 @@ from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
+from rclpy.utilities import get_default_context
 from std_msgs.msg import String
 
 from rc_verifier import __version__
@@ -74,6 +86,14 @@ INPUTS = QoSProfile(
 )
 #: the worker's replies wake the node at once (guard condition); this timer only catches stale runs
 CHECK_PERIOD_S = 0.1
+#: default of the ``run_timeout`` watchdog (s): far above any run the default budget allows here, so it only catches a hung worker
+DEFAULT_RUN_TIMEOUT_S = 60.0
+#: how long the main loop's spin_once waits for work: also the latency with which main() notices SIGINT/SIGTERM
+SPIN_PERIOD_S = 0.05
+#: at shutdown the worker gets this long to quit by itself before it is killed (s)
+WORKER_STOP_S = 0.15
+#: after SIGINT/SIGTERM the ordered shutdown must be done by then, else the process exits at once (exit code 1)
+SHUTDOWN_DEADLINE_S = 5.0
 #: parameters whose change starts a new run
 RUN_PARAMS = (
     "problem",
@@ -252,6 +272,16 @@ class VerifierNode(Node):
         self._lock = threading.RLock()
         self._closed = False
         try:
+            self._setup()
+        except BaseException:
+            # a ConfigError, or a signal/shutdown raised into the constructor (a handler other than main()'s):
+            # the worker process and the MCAP log may be open already; close them, then let the caller report it
+            self._abandon()
+            raise
+
+    def _setup(self) -> None:
+        """The constructor's body: parameters, settings, the log, the worker, the ROS entities, the first run."""
+        try:
             self._declare_parameters()
         except ParameterException as exc:  # a start-up override of the wrong type or outside its range
             text, _, name = str(exc).rpartition(": ")  # rclpy formats it as "<message>: <parameter>"
@@ -266,7 +296,7 @@ class VerifierNode(Node):
         self._last_status: VerificationStatus | None = None
         self._last_verdict: VerificationStatus | None = None  # last run that ended in a verdict
         self._last_duration = math.nan
-        self._counts = {"runs_started": 0, "verdicts": 0, "cancelled": 0, "input_errors": 0, "run_errors": 0, "goals": 0}
+        self._counts = {"runs_started": 0, "verdicts": 0, "cancelled": 0, "input_errors": 0, "run_errors": 0, "goals": 0, "timeouts": 0}
         self._progress = (0.0, 0)
         self._failed_starts = 0  # worker deaths in a row before it was ready
         self._restart_at = 0.0
@@ -321,6 +351,19 @@ class VerifierNode(Node):
             self._start_run("start-up")
         else:
             self._publish_diagnostics()
+
+    def _abandon(self) -> None:
+        """Undo a constructor that raised: stop the worker, finalize the log, destroy the node (each if it exists)."""
+        self._closed = True
+        worker: WorkerHandle | None = getattr(self, "_worker", None)
+        log: RunLog | None = getattr(self, "_log", None)
+        if worker is not None:
+            with contextlib.suppress(Exception):
+                worker.stop(timeout=0.5)
+        if log is not None:
+            log.close()
+        with contextlib.suppress(Exception):
+            super().destroy_node()
 
     # ------------------------------------------------------------------------------ parameters
 
@@ -393,6 +436,16 @@ class VerifierNode(Node):
             2.0,
             _descriptor(
                 "seconds a stale run may take to notice its cancellation before the worker is restarted", lo=0.1, hi=3600.0
+            ),
+        )
+        self.declare_parameter(
+            "run_timeout",
+            DEFAULT_RUN_TIMEOUT_S,
+            _descriptor(
+                "watchdog: seconds the current run may take before the worker is killed and restarted and the run "
+                "answered ERROR (0 = no limit)",
+                lo=0.0,
+                hi=1.0e6,
             ),
         )
 
@@ -488,6 +541,8 @@ class VerifierNode(Node):
 
     def _on_params(self, msg: ControllerParams) -> None:
         with self._lock:
+            if self._closed:  # shutting down: the input is not taken (it would not be answered)
+                return
             self._params_rx += 1
             seq, stamp = self._params_rx, convert.ns_from_stamp(msg.header.stamp)
             self._log.write(self._params_sub.topic_name, msg, stamp)
@@ -503,6 +558,8 @@ class VerifierNode(Node):
 
     def _on_bounds(self, msg: DisturbanceBounds) -> None:
         with self._lock:
+            if self._closed:  # shutting down: the input is not taken (it would not be answered)
+                return
             self._bounds_rx += 1
             seq, stamp = self._bounds_rx, convert.ns_from_stamp(msg.header.stamp)
             self._log.write(self._bounds_sub.topic_name, msg, stamp)
@@ -611,6 +668,7 @@ class VerifierNode(Node):
                     finished += self._worker_died()
             else:
                 self._check_stale()
+                finished += self._check_deadline()
         for future, reply in finished:  # outside the lock: completing a future may run a goal's coroutine
             if not future.done():
                 future.set_result(reply)
@@ -714,6 +772,37 @@ class VerifierNode(Node):
             del self._runs[run.run_id]
             self._counts["cancelled"] += 1
             self._restart_worker()
+
+    def _check_deadline(self) -> list[tuple[Future, Reply]]:
+        """Watchdog: the wanted run in progress has worked longer than run_timeout: kill the worker, answer the run ERROR.
+
+        Why: a hung worker (a native call that never returns, a stopped process) would otherwise keep RUNNING
+        published until newer input makes the run stale. Counted from the worker's 'started' reply, so a
+        fresh worker's warm-up and a queue wait never count. Stale runs are cancel_grace's business.
+        """
+        limit = float(self._param("run_timeout") or 0.0)
+        if limit <= 0 or self._active is None:
+            return []
+        run = self._runs.get(self._active)
+        if run is None or run.started is None or self._worker.wanted(run.job.slot) != run.run_id:
+            return []
+        took = time.monotonic() - run.started
+        if took <= limit:
+            return []
+        self.get_logger().error(f"run {run.run_id} exceeded run_timeout ({limit:g} s); killing and restarting the worker")
+        self._counts["timeouts"] += 1
+        del self._runs[run.run_id]
+        wanted = self._restart_worker()
+        text = (
+            f"problem {run.job.problem!r}: run {run.run_id} exceeded run_timeout = {limit:g} s (still running after "
+            f"{took:.1f} s): the worker process was killed and restarted; the next input is verified normally"
+        )
+        reply = Reply("error", run.run_id, run.job.slot, error=text, wall_time=took)
+        if run.done is not None:
+            return [(run.done, reply)]
+        if run.run_id == wanted[SLOT_TOPIC]:
+            self._finish(run, reply)
+        return []
 
     # ---------------------------------------------------------------------------------- output
 
@@ -859,6 +948,8 @@ class VerifierNode(Node):
             self._next_run += 1
             run_id = self._next_run
             try:
+                if self._closed:
+                    raise RCVerifierError("the node is shutting down")
                 job, inputs = self._goal_job(goal_handle.request, run_id)
             except RCVerifierError as exc:
                 msg = convert.blank_status(
@@ -901,61 +992,188 @@ class VerifierNode(Node):
     def worker(self) -> WorkerHandle:
         return self._worker
 
-    def close(self) -> None:
-        """Finalize the MCAP log and stop the worker (well under 2 s); idempotent, safe after rclpy shutdown."""
+    def close(self) -> int:
+        """Ordered shutdown of what the node owns; idempotent, safe after rclpy shutdown; returns the goals it aborted.
+
+        First no callback takes input or starts a run any more, then the runs are cancelled and the worker
+        stopped (killed if it does not quit within WORKER_STOP_S), then the MCAP log gets its summary and footer.
+        Pending Verify goals are answered last (outside the lock: that resumes their coroutines).
+        """
         with self._lock:
             if self._closed:
-                return
+                return 0
             self._closed = True
             pending = [(run.done, run.run_id) for run in self._runs.values() if run.done is not None]
+            # cancels both slots and asks it to quit: an idle worker is gone in under 0.1 s; one mid-run is killed
+            # then (its work is moot now, and a graceful exit mid-run took up to 0.9 s on a loaded machine)
+            self._worker.stop(timeout=WORKER_STOP_S)
             self._log.metadata("rc_verifier.summary", {k: str(v) for k, v in self._counts.items()})
             self._log.close()
-            self._worker.stop(timeout=0.5)
+        aborted = 0
         for future, run_id in pending:
             if not future.done():
                 future.set_result(Reply("error", run_id, SLOT_GOAL, error="the node is shutting down"))
+                aborted += 1
+        return aborted
 
     def destroy_node(self) -> None:
         self.close()
+        action = getattr(self, "_action", None)
+        if action is not None:  # Node.destroy_node leaves waitables alone: an action server keeps the node's handle alive
+            with contextlib.suppress(Exception):
+                action.destroy()
         super().destroy_node()
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point (``python -m rc_verifier.ros.node``, ``ros2 run rc_verifier node``): spin until SIGINT/SIGTERM."""
-    # DDS must not leave the machine unless asked to: LOCALHOST unless the range is set explicitly
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    try:
-        rclpy.init(args=list(argv) if argv is not None else None)
-    except Exception as exc:  # unparsable --ros-args, a missing --params-file: rcl says so, we say it in one line
-        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        print(f"rc_verifier: cannot start: {first}", file=sys.stderr)
-        return 2
+class StopSignals:
+    """SIGINT/SIGTERM handlers that only record the request; :func:`main` then shuts down in order.
+
+    Why not rclpy's: those are live from ``rclpy.init`` on and shut the context down from a signal
+    thread, under whatever runs: the node's constructor (RCLError or KeyboardInterrupt, a traceback,
+    a log never finalized), or the executor mid-callback (about one shutdown in a hundred ended in
+    RCLError 'context is not valid' or a SIGSEGV). Setting an Event raises nothing into the code it
+    interrupts. Only the main thread may install handlers; elsewhere this does nothing.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self.received: int | None = None
+        self._previous: dict[int, Any] = {}
+
+    def install(self) -> StopSignals:
+        if threading.current_thread() is threading.main_thread():
+            for sig in self.SIGNALS:
+                self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum: int, _frame: Any) -> None:
+        if self.received is None:
+            self.received = signum
+        self.event.set()
+
+    def is_set(self) -> bool:
+        return self.event.is_set()
+
+    def restore(self) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous.clear()
+
+
+def _exit_deadline(seconds: float) -> threading.Timer:
+    """A timer that ends the process if the shutdown hangs (a stuck callback): exiting late beats never exiting."""
+
+    def force() -> None:
+        print(f"rc_verifier: shutdown did not finish within {seconds:g} s; exiting without waiting", file=sys.stderr, flush=True)
+        os._exit(1)
+
+    timer = threading.Timer(seconds, force)
+    timer.daemon = True
+    timer.start()
+    return timer
+
+
+def _join_callbacks(executor: MultiThreadedExecutor) -> None:
+    """Wait for the callbacks still running in the executor's threads.
+
+    rclpy 7.1's ``Executor.shutdown`` does not wait for them (its wait is skipped once ``_is_shutdown``
+    is set) and MultiThreadedExecutor never stops its thread pool: destroying the node under a running
+    callback is what must not happen.
+    """
+    pool = getattr(executor, "_executor", None)
+    if isinstance(pool, ThreadPoolExecutor):
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _shutdown(node: VerifierNode | None, executor: MultiThreadedExecutor | None) -> None:
+    """Ordered: close the node (no more input, runs cancelled, worker stopped, log finalized), stop the executor
+    and wait for its callbacks, destroy the node, then shut the context down."""
+    log = ""
+    if node is not None:
+        aborted = node.close()
+        log = node.log_path
+        if executor is not None and aborted:  # let the aborted goals send their results
+            until = time.monotonic() + 0.2
+            while time.monotonic() < until:
+                with contextlib.suppress(Exception):
+                    executor.spin_once(timeout_sec=0.02)
+    if executor is not None:
+        executor.shutdown(timeout_sec=0.5)
+        _join_callbacks(executor)
+    if node is not None:
+        with contextlib.suppress(Exception):
+            node.destroy_node()
+        if log:
+            print(f"rc_verifier: run log {log}", file=sys.stderr)
+    rclpy.try_shutdown()
+    with contextlib.suppress(Exception):  # frees the DDS participant (and its /dev/shm files) now, not at GC
+        get_default_context().destroy()
+
+
+def _serve(stop: StopSignals) -> int:
+    """Construct the node and spin it in this (the main) thread until a stop signal; then shut down in order."""
     node: VerifierNode | None = None
+    executor: MultiThreadedExecutor | None = None
     code = 0
     try:
-        node = VerifierNode()
-        executor = MultiThreadedExecutor(num_threads=4)
-        executor.add_node(node)
-        try:
-            executor.spin()
-        finally:
-            executor.shutdown(timeout_sec=0.5)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
+        if not stop.is_set():  # a signal during rclpy.init: nothing to start
+            node = VerifierNode()
+            executor = MultiThreadedExecutor(num_threads=4)
+            executor.add_node(node)
+            while not stop.is_set() and rclpy.ok():
+                executor.spin_once(timeout_sec=SPIN_PERIOD_S)
     except ConfigError as exc:
         print(f"rc_verifier: {exc}", file=sys.stderr)
         code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):  # only under handlers other than ours (embedded use)
+        pass
     finally:
-        if node is not None:
-            node.close()
-            log = node.log_path
-            with contextlib.suppress(Exception):
-                node.destroy_node()
-            if log:
-                print(f"rc_verifier: run log {log}", file=sys.stderr)
-        rclpy.try_shutdown()
+        deadline = _exit_deadline(SHUTDOWN_DEADLINE_S)
+        try:
+            _shutdown(node, executor)
+        finally:
+            deadline.cancel()
     return code
 
 
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point (``python -m rc_verifier.ros.node``, ``ros2 run rc_verifier node``): serve until SIGINT/SIGTERM, exit 0.
+
+    Exit codes: 0 after a signal (within 2 s, the MCAP log finalized), 2 for a bad configuration or
+    unparsable ROS arguments (one line on stderr), 1 if the shutdown hangs past SHUTDOWN_DEADLINE_S.
+    """
+    # DDS must not leave the machine unless asked to: LOCALHOST unless the range is set explicitly
+    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    stop = StopSignals().install()  # before rclpy.init: from here on a signal only sets stop.event
+    try:
+        try:
+            rclpy.init(args=list(argv) if argv is not None else None, signal_handler_options=SignalHandlerOptions.NO)
+        except Exception as exc:  # unparsable --ros-args, a missing --params-file: rcl says so, we say it in one line
+            first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+            print(f"rc_verifier: cannot start: {first}", file=sys.stderr)
+            return 2
+        return _serve(stop)
+    finally:
+        stop.restore()
+
+
+def exit_now(code: int) -> NoReturn:
+    """End the node process without the interpreter's teardown, once :func:`main` has shut everything down.
+
+    Why: finalizing ~1,500 modules took 0.3 s here, and 2 s with four nodes exiting at once on two
+    cores, which broke the 2 s exit promise. Nothing is lost: the log is finalized, the worker is gone,
+    the context is shut down; multiprocessing's finalizers still run (they unregister the queues'
+    semaphores, else its resource tracker reports them as leaked), the std streams are flushed.
+    """
+    with contextlib.suppress(Exception):
+        multiprocessing.util._exit_function()  # type: ignore[attr-defined]
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_now(main())

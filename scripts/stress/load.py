@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import fcntl
 import glob
 import json
 import math
@@ -42,7 +41,7 @@ from collections.abc import Iterator
 from dataclasses import asdict, dataclass, field
 from functools import partial
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 REPO = Path(__file__).resolve().parents[2]
 NODE_EXE = Path(sys.prefix) / "lib" / "rc_verifier" / "node"
@@ -58,25 +57,6 @@ def gains_for(i: int, pattern: str, n: int) -> tuple[float, float]:
     if pattern == "mixed" and i % 3 == 2 and i != n - 1:
         return (math.nan, 1.0)
     return VERIFIED_GAINS if i % 2 == 0 else FALSIFIED_GAINS
-
-
-def lease_domain(lo: int = 150, hi: int = 232) -> tuple[int, IO[str]]:
-    """A DDS domain id no other process using this lease holds: an exclusive flock on /tmp/rc_verifier_domain_<id>.lock.
-
-    The lease lasts as long as the returned file is open. Concurrent runs (two `make stress`, or one next to
-    `make test`) then never share a domain, which LOCALHOST participants would otherwise hear across.
-    """
-    first = lo + (os.getpid() * 7) % (hi - lo)
-    for k in range(hi - lo):
-        domain = lo + (first - lo + k) % (hi - lo)
-        lock = open(f"/tmp/rc_verifier_domain_{domain}.lock", "w")  # kept open: it is the lease
-        try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            lock.close()
-            continue
-        return domain, lock
-    raise RuntimeError(f"no free DDS domain id in [{lo}, {hi})")
 
 
 def shm_files() -> set[str]:
@@ -268,6 +248,29 @@ def read_log(path: Path) -> LogStats:
     return stats
 
 
+def log_caught_up(log_dir: Path, last: Any, n_sent: int) -> bool:
+    """Whether the running node's log (flushed after every message) ends with ``last`` and that answers every input logged.
+
+    That is: the last logged status is the monitor's last status, its params_seq/bounds_seq count every
+    ControllerParams/DisturbanceBounds the node logged as received, and the flooder's last message (stamp
+    ``n_sent``) is among them (keep-last queues never drop the newest sample).
+    """
+    logs = sorted(log_dir.glob("rc_verifier_*.mcap"))
+    if not logs:
+        return False
+    stats = read_log(logs[0])
+    if not stats.statuses or not stats.params:
+        return False
+    logged = stats.statuses[-1]
+    return (
+        logged["run_id"] == last.run_id
+        and logged["verdict"] == last.verdict_label
+        and logged["params_seq"] == len(stats.params)
+        and logged["bounds_seq"] == len(stats.bounds)
+        and stats.params[-1][0] == n_sent
+    )
+
+
 @contextlib.contextmanager
 def node_process(domain: int, log_dir: str, *extra: str) -> Iterator[subprocess.Popen]:
     """The installed node as its own process; killed (and its shared-memory files removed) if still running at the end."""
@@ -390,9 +393,10 @@ def run_load(
     rate: float = 1000.0, duration: float = 10.0, pattern: str = "alternate", kill_at: float | None = None, keep: bool = False
 ) -> dict[str, Any]:
     """One load run; returns the report (see :func:`check` for what must hold). ``keep``: leave the log directory."""
-    from rc_verifier.ros.harness import FINAL, Session, VerifierClient
+    from rc_verifier.ros.harness import FINAL, Session, VerifierClient, lease_domain
 
-    domain, lease = lease_domain()
+    lease = lease_domain()  # machine-wide: concurrent runs (two `make stress`, or one next to `make test`) never share it
+    domain = lease.domain_id
     tmp = tempfile.mkdtemp(prefix="rc_verifier_load_")
     report: dict[str, Any] = {"rate_asked": rate, "duration": duration, "pattern": pattern, "domain": domain, "log_dir": tmp}
     with node_process(domain, tmp) as proc:
@@ -434,15 +438,23 @@ def run_load(
             sent = json.loads(flood_out.read_text()) if flood_out.exists() else {}
             report["flood"] = sent
             if kill_at is None and sent:
-                # the final verdict: the last status, once no new one has come for a second
-                deadline = time.monotonic() + 60.0
+                # the final verdict: the last status, once no new one has come for a second and the node's log has
+                # caught up with it (the node publishes first, then logs; a backlog of inputs may still be in its
+                # queue): bounded, so that a node that never answers fails check() instead of hanging here
+                t_wait = time.monotonic()
+                deadline = t_wait + 60.0
+                caught_up = False
                 while time.monotonic() < deadline:
                     with client._cond:
                         quiet = client.received and time.monotonic() - client.received[-1] > 1.0
                         last = client.statuses[-1] if client.statuses else None
                     if quiet and last is not None and last.verdict in FINAL:
-                        break
+                        caught_up = log_caught_up(Path(tmp), last, sent["sent"])
+                        if caught_up:
+                            break
+                        time.sleep(0.2)  # reading the log costs: not every 50 ms
                     time.sleep(0.05)
+                report["log_catch_up"] = {"ok": caught_up, "waited_s": time.monotonic() - t_wait}
                 with client._cond:
                     final = client.statuses[-1]
                     final_at = client.received[-1]
@@ -508,7 +520,7 @@ def run_load(
                 "bounds": [lower, upper],
                 "verdict": expected_verdict(good[-1][1], lower, upper),
             }
-    lease.close()
+    lease.release()
     if not keep:
         shutil.rmtree(tmp, ignore_errors=True)
         report["log_dir"] = f"{tmp} (removed; --keep keeps it)"
@@ -576,6 +588,8 @@ def check(report: dict[str, Any]) -> list[str]:
     last = log.get("last_status") or {}
     if last.get("run_id") != final.get("run_id") or last.get("verdict") != final.get("verdict"):
         bad.append(f"the last logged status {last} is not the final one")
+    if not (report.get("log_catch_up") or {}).get("ok"):
+        bad.append(f"the node's log never caught up with the last status seen: {report.get('log_catch_up')}")
     if final.get("latency_after_last_message_s", math.inf) > MAX_FINAL_LATENCY_S:
         bad.append(f"final verdict {final.get('latency_after_last_message_s'):.2f} s after the last message")
     bad += probe["failures"]
@@ -670,6 +684,7 @@ def table(report: dict[str, Any]) -> str:
         ("node RSS MB: start / max / end", f"{_first(node_mb):.0f} / {max(node_mb, default=0):.0f} / {_last(node_mb):.0f}"),
         ("node RSS growth during the flood (MB)", f"{rss_growth_mb(report):+.1f}"),
         ("worker RSS MB: start / max / end", f"{_first(worker_mb):.0f} / {max(worker_mb, default=0):.0f} / {_last(worker_mb):.0f}"),
+        ("node log caught up with the final status (waited after the flood)", _catch_up(report)),
         ("SIGINT exit (code, s)", f"{report.get('exit_code')}, {report.get('exit_s', math.nan):.2f}"),
         ("MCAP log", f"{'finalized' if log.get('complete') else 'NOT finalized'}, {log.get('size', 0) / 1e6:.1f} MB, {log.get('statuses')} statuses"),
     ]
@@ -687,6 +702,11 @@ def rss_timeline(report: dict[str, Any], step: float = 1.0) -> str:
             rows.append(f"| {s['t']:.1f} | {s['node_kb'] / 1024:.1f} | {s['worker_kb'] / 1024:.1f} |")
             next_t = s["t"] + step
     return "\n".join(rows)
+
+
+def _catch_up(report: dict[str, Any]) -> str:
+    c = report.get("log_catch_up") or {}
+    return f"{'yes' if c.get('ok') else 'NO'} ({c.get('waited_s', math.nan):.2f} s)"
 
 
 def _first(v: list[float]) -> float:

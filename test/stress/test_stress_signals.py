@@ -1,15 +1,16 @@
 """SIGINT/SIGTERM to node processes mid-run, over and over: every exit must be clean, every log finalized.
 
 Rounds of four node processes at once (2 cores: the start-ups overlap and compete, as under load),
-each with a run in flight; the signal comes 0-1 s after RUNNING. One in about a hundred such
-shutdowns goes wrong here (see the xfail reason); the counts go to ``out/stress/signals.json``.
+each with a run in flight; the signal comes 0-1 s after RUNNING. Before node.main handled the
+signals itself (rclpy's handlers shut the context down under the running executor), about one such
+shutdown in a hundred ended in RCLError or a SIGSEGV. Each must exit 0 within 2 s of its signal, with no
+traceback and its log finalized; the counts and exit times go to ``out/stress/signals.json``.
 """
 
 from __future__ import annotations
 
 import contextlib
 import glob
-import importlib.util
 import json
 import os
 import random
@@ -21,30 +22,17 @@ import tempfile
 import time
 from collections import Counter
 from pathlib import Path
-from types import ModuleType
 
 import pytest
 from mcap.reader import make_reader
 
-from rc_verifier.ros.harness import Session, VerifierClient
+from rc_verifier.ros.harness import Session, VerifierClient, lease_domain
 
 REPO = Path(__file__).resolve().parents[2]
 EXE = Path(sys.prefix) / "lib" / "rc_verifier" / "node"
 ROUNDS = 8
 PER_ROUND = 4
 pytestmark = [pytest.mark.stress, pytest.mark.skipif(not EXE.exists(), reason="run `make setup` first")]
-
-
-def _load() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("rc_verifier_stress_load_signals", REPO / "scripts" / "stress" / "load.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-load = _load()
 
 
 def _finalized(log_dir: str) -> bool:
@@ -62,23 +50,19 @@ def _shm() -> set[str]:
     return set(glob.glob("/dev/shm/fastrtps_*") + glob.glob("/dev/shm/sem.fastrtps_*"))
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="BUG (race, about 1 in 100 here): rclpy's signal handler shuts the context down under the running executor; "
-    "then executor.spin() raises RCLError 'failed to initialize wait set: the given context is not valid' (wait.c:130), "
-    "which node.main does not catch (exit 1, traceback), and once a SIGSEGV in a native thread while close() stops the worker",
-)
 def test_repeated_signals_mid_run_exit_cleanly() -> None:
     rng = random.Random(int(time.time()))
     outcomes: Counter[str] = Counter()
     failures: list[str] = []
+    exit_s: list[float] = []
     before = _shm()
     tmp = tempfile.mkdtemp(prefix="rc_verifier_signals_")
     for r in range(ROUNDS):
         nodes = []
         leases = []
         for k in range(PER_ROUND):
-            domain, lease = load.lease_domain()
+            lease = lease_domain()
+            domain = lease.domain_id
             leases.append(lease)
             log_dir = f"{tmp}/r{r}n{k}"
             os.makedirs(log_dir)
@@ -94,21 +78,30 @@ def test_repeated_signals_mid_run_exit_cleanly() -> None:
                 client = VerifierClient(session, name=f"signals_{domain}")
                 client.wait_connected(timeout=30.0)
                 client.wait_running(params_seq=client.send_params(["kp", "kd"], [1.0, 1.2]), timeout=10.0)
+            sent: dict[int, float] = {}
             for _, _, proc, sig in nodes:
                 time.sleep(rng.uniform(0.0, 0.25))
                 proc.send_signal(getattr(signal, sig))
+                sent[proc.pid] = time.monotonic()
+            took: dict[int, float] = {}
+            while len(took) < len(nodes) and time.monotonic() - min(sent.values()) < 6.0:
+                for _, _, proc, _ in nodes:
+                    if proc.pid not in took and proc.poll() is not None:
+                        took[proc.pid] = time.monotonic() - sent[proc.pid]
+                time.sleep(0.01)
             for _, log_dir, proc, sig in nodes:
-                try:
-                    code: int | str = proc.wait(timeout=5.0)
-                except subprocess.TimeoutExpired:
+                code: int | str | None = proc.poll()
+                if code is None:
                     proc.kill()
                     proc.wait()
                     code = "no exit within 5 s"
                 out = proc.stdout.read() if proc.stdout else ""
-                ok = code == 0 and _finalized(log_dir) and "Traceback" not in out and "Fatal Python error" not in out
+                seconds = took.get(proc.pid, float("inf"))
+                exit_s.append(seconds)
+                ok = code == 0 and seconds < 2.0 and _finalized(log_dir) and "Traceback" not in out and "Fatal Python error" not in out
                 outcomes[f"{sig} exit {code} {'clean' if ok else 'NOT clean'}"] += 1
                 if not ok:
-                    failures.append(f"{sig}: exit {code}, finalized {_finalized(log_dir)}: {out[-1500:]}")
+                    failures.append(f"{sig}: exit {code} after {seconds:.2f} s, finalized {_finalized(log_dir)}: {out[-1500:]}")
         finally:
             for session in sessions:
                 session.close()
@@ -117,14 +110,16 @@ def test_repeated_signals_mid_run_exit_cleanly() -> None:
                     proc.kill()
                     proc.wait()
             for lease in leases:
-                lease.close()
+                lease.release()
     for path in _shm() - before:  # crashed or killed participants leave theirs
         with contextlib.suppress(OSError):
             os.unlink(path)
     out_dir = REPO / "out" / "stress"
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "signals.json").write_text(json.dumps({"outcomes": outcomes, "failures": failures}, indent=1), encoding="utf-8")
-    print(json.dumps(outcomes, indent=1))
+    timing = {"shutdowns": len(exit_s), "max_exit_s": max(exit_s, default=None), "mean_exit_s": sum(exit_s) / max(1, len(exit_s))}
+    report = {"outcomes": outcomes, "exit": timing, "failures": failures}
+    (out_dir / "signals.json").write_text(json.dumps(report, indent=1), encoding="utf-8")
+    print(json.dumps({"outcomes": outcomes, "exit": timing}, indent=1))
     if not failures:
         shutil.rmtree(tmp, ignore_errors=True)
     assert not failures, "\n\n".join(failures)
