@@ -166,18 +166,21 @@ def cmd_bounds(args: argparse.Namespace) -> int:
 class _Progress:
     """Throttled progress lines on stderr once a run takes longer than a second."""
 
-    def __init__(self) -> None:
+    def __init__(self, label: str = "of predicted work") -> None:
         self.start = time.perf_counter()
         self.last = 0.0
+        self.label = label
 
     def __call__(self, fraction: float, segments: int) -> None:
         now = time.perf_counter()
         if now - self.start > 1.0 and now - self.last > 1.0:
             self.last = now
-            print(f"rc-verifier: {fraction:6.1%} of predicted work, {segments} segments", file=sys.stderr, flush=True)
+            print(f"rc-verifier: {fraction:6.1%} {self.label}, {segments} segments", file=sys.stderr, flush=True)
 
 
 def format_result(r: VerificationResult) -> str:
+    if r.mode == "adaptive":
+        return _format_adaptive(r)
     lines = [
         f"{r.problem}: {r.verdict.value.upper()}",
         f"  {r.message}",
@@ -193,6 +196,24 @@ def format_result(r: VerificationResult) -> str:
     if r.witness is not None:
         lines.append(f"  witness: {r.witness.summary()}")
     return "\n".join(line for line in lines if line)
+
+
+def _format_adaptive(r: VerificationResult) -> str:
+    cov = r.coverage or {}
+    lines = [
+        f"{r.problem}: {r.verdict.value.upper()}",
+        f"  {r.message}",
+        f"  ε = {r.eps:g}, method = adaptive, metric: {r.transform_source}",
+        f"  largest local μ₂ = {r.l_x:.6g}, L_b = {r.l_b:.6g} ({r.lipschitz_source})",
+        f"  certified {cov.get('certified_fraction', 0):.4%} of X_init × U, at floor {cov.get('floor_fraction', 0):.4%}, "
+        f"open {cov.get('open_fraction', 0):.4%}; g ≥ {cov.get('g_lower_bound')} proven for every trajectory",
+        f"  certified by depth: {cov.get('certified_by_depth')}",
+        f"  counts: {r.counts}",
+        f"  robustness = {r.robustness:.6g}, wall time = {r.wall_time:.3f} s",
+    ]
+    if r.witness is not None:
+        lines.append(f"  witness: {r.witness.summary()}")
+    return "\n".join(lines)
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
@@ -219,7 +240,10 @@ def cmd_verify(args: argparse.Namespace) -> int:
         budget=budget or 2e7,
         stop_at_first=not args.go_on,
         bound=args.bound or "auto",
-        progress=_Progress(),
+        progress=_Progress("certified" if args.method == "adaptive" else "of predicted work"),
+        method=args.method,
+        time_limit=_number(args.time_limit, "--time-limit"),
+        metric=args.metric,
     )
     data = result.to_dict()
     if args.out:
@@ -325,6 +349,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--out", help="also save the result as JSON to this file")
     p.add_argument("--go-on", action="store_true", help="do not stop at the first genuine counterexample")
+    p.add_argument(
+        "--method",
+        choices=["uniform", "adaptive"],
+        default="uniform",
+        help="uniform: the paper's search at the RC dispersions; adaptive: local bounds, refine only where needed",
+    )
+    p.add_argument("--time-limit", help="adaptive only: stop after this many seconds and report what is certified")
+    p.add_argument(
+        "--metric",
+        choices=["auto", "identity", "scaled", "lyapunov"],
+        default="auto",
+        help="adaptive only: the norm deviations are measured in (default: the narrowest bound)",
+    )
     p = sub.add_parser("demo", help="verify the built-in problems and print a table")
     p.add_argument("names", nargs="*")
     sub.add_parser("node", help="run the ROS 2 node (arguments go to rclpy)", add_help=False)

@@ -134,6 +134,8 @@ class VerificationResult:
     input_box: list[list[float]] = field(default_factory=list)
     problem_summary: dict[str, Any] = field(default_factory=dict)
     checks: list[str] = field(default_factory=list)
+    #: adaptive search only: how much of X_init × U is certified, at which depth, and what is still open
+    coverage: dict[str, Any] | None = None
 
     @property
     def claim(self) -> str:
@@ -189,6 +191,7 @@ class VerificationResult:
             "input_box": self.input_box,
             "problem_summary": self.problem_summary,
             "checks": self.checks,
+            "coverage": self.coverage,
         }
 
 

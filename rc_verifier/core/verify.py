@@ -43,6 +43,8 @@ _SHARED_LOGNORM = IntervalLogNormBound(_SHARED_BOUND)
 
 #: names a caller may give for ``bound``; "auto" (verify's default) takes the cheaper of the two
 BOUNDS = ("paper", "lognorm", "auto")
+#: "uniform": the paper's search at the RC dispersions; "adaptive": local bounds and refinement
+METHODS = ("uniform", "adaptive")
 
 
 @dataclass
@@ -254,12 +256,35 @@ def verify(
     bound: GrowthBound | str | None = "auto",
     cancel: Callable[[], bool] | None = None,
     progress: Callable[[float, int], None] | None = None,
+    method: str = "uniform",
+    time_limit: float | None = None,
+    metric: str = "auto",
 ) -> VerificationResult:
     """Decide the ε-relaxed problem; raise InputError/ProblemError on bad input, Cancelled if cancelled.
+
+    ``method="uniform"`` is the paper's search (§3, mode tree or grid) at the dispersions the RC
+    inequality demands; ``method="adaptive"`` refines cells where their local one-sided bound is too
+    coarse (rc_verifier/core/adaptive.py, docs/adaptive.md), with an optional ``time_limit`` in seconds
+    after which it reports what is certified so far. ``metric`` picks the adaptive search's norm.
 
     Floating-point warnings are silenced: every place where an overflow matters checks for
     non-finite values itself and raises an error that names the problem.
     """
+    if method not in METHODS:
+        raise InputError(f"method must be one of {METHODS}, got {method!r}")
+    if time_limit is not None and not (isinstance(time_limit, (int, float)) and time_limit > 0 and math.isfinite(time_limit)):
+        raise InputError(f"time limit must be a finite number of seconds > 0, got {time_limit}")
+    if method == "adaptive":
+        from .adaptive import verify_adaptive
+
+        if not (isinstance(budget, (int, float)) and budget > 0 and not math.isnan(budget)):
+            raise InputError(f"budget must be a positive number of segments, got {budget}")
+        return verify_adaptive(
+            problem, _check_eps(eps, problem), time_limit=time_limit, budget=budget, metric=metric,
+            stop_at_first=stop_at_first, cancel=cancel, progress=progress,
+        )
+    if time_limit is not None:
+        raise InputError("a time limit needs method='adaptive' (the uniform search's cost is predicted up front)")
     with np.errstate(all="ignore"):
         return _verify(problem, eps, mode, alpha_x, alpha_u, transform, budget, reserve, stop_at_first, bound, cancel, progress)
 

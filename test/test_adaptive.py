@@ -1,0 +1,240 @@
+"""The adaptive search (rc_verifier/core/adaptive.py): soundness against exact reachable sets, the family, anytime results.
+
+Linear systems have exact reachable sets (test_reliability_soundness's oracle: the state is affine in x0
+and the inputs); the logistic equation has a closed form that is monotone in x0. A ``verified`` must
+never be contradicted by them, and a ``falsified`` witness must really violate the spec.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from test_reliability_soundness import TOL, exact_final_worst, exact_state, lane_keeping_worst_g, linear_problems
+
+from rc_verifier.core import adaptive
+from rc_verifier.core import metric as metrics
+from rc_verifier.core.errors import InputError
+from rc_verifier.core.problem_file import problem_from_config
+from rc_verifier.core.registry import get_problem
+from rc_verifier.core.result import Verdict
+from rc_verifier.core.verify import verify
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from bench import family  # noqa: E402
+
+# ------------------------------------------------------------------------------ the metric
+
+
+def test_growth_rates_bound_every_matrix_in_the_interval() -> None:
+    """μ₂(R J R⁻¹) ≤ the bound for random J inside random interval matrices, for every candidate metric."""
+    rng = np.random.default_rng(1)
+    for _ in range(40):
+        n = int(rng.integers(1, 5))
+        centre = rng.normal(size=(n, n))
+        radius = np.abs(rng.normal(size=(n, n))) * rng.choice([0.0, 0.3])
+        lo, hi = centre - radius, centre + radius
+        ju = rng.normal(size=(n, 1))
+        for m in metrics.candidates(centre, np.ones(n)):
+            mu, b = metrics.growth_rates(m, lo[None], hi[None], ju[None], ju[None])
+            for _ in range(20):
+                j = lo + (hi - lo) * rng.random((n, n))
+                sym = m.r @ j @ m.r_inv
+                true_mu = np.linalg.eigvalsh(0.5 * (sym + sym.T))[-1]
+                assert true_mu <= mu[0] + 1e-12
+            assert np.linalg.norm(m.r @ ju[:, 0]) <= b[0, 0] + 1e-12
+
+
+def test_lyapunov_metric_contracts_a_lightly_damped_oscillator() -> None:
+    """μ∞ is ≥ 0 for every diagonal T on an oscillator; the Lyapunov metric makes μ₂ negative."""
+    a = np.array([[0.0, 1.0], [-4.0, -0.2]])
+    lyap = [m for m in metrics.candidates(a, np.ones(2)) if m.label.startswith("Lyapunov")]
+    assert lyap
+    mus = [metrics.growth_rates(m, a[None], a[None], np.zeros((1, 2, 0)), np.zeros((1, 2, 0)))[0][0] for m in lyap]
+    assert min(mus) < -0.01
+    ident = metrics.growth_rates(metrics.identity(2), a[None], a[None], np.zeros((1, 2, 0)), np.zeros((1, 2, 0)))[0][0]
+    assert ident > 0
+
+
+# ------------------------------------------------------------------ soundness: exact reach sets
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(linear_problems())
+def test_random_linear_systems_are_never_wrongly_verified(case) -> None:
+    """verified ⇒ the exact worst g ≥ 0; falsified ⇒ the witness's exact g < 0."""
+    problem, cfg = case
+    worst, a, b = exact_final_worst(cfg)
+    result = verify(problem, method="adaptive", time_limit=5.0)
+    assert result.mode == "adaptive"
+    if result.verdict is Verdict.VERIFIED:
+        assert worst >= -TOL, f"VERIFIED but the exact worst g is {worst:.6g}: {cfg}"
+    elif result.verdict is Verdict.FALSIFIED:
+        w = result.witness
+        assert w is not None and w.genuine
+        x_t = exact_state(a, b, cfg["dt"], w.initial_state, w.input_sequence, cfg["horizon"] * cfg["dt"])
+        box = cfg["spec"]["final"]["inside_box"]
+        i = list(cfg["states"]).index(box["coords"][0])
+        assert box["half_width"] - abs(x_t[i] - box["center"][0]) < TOL
+    else:
+        # undecided only within the resolution: the exact worst g is below ε
+        assert worst < result.eps + 1e-6, (worst, result.message, cfg)
+
+
+@pytest.mark.parametrize(("kp", "kd", "w"), [(1.0, 1.2, 0.3), (1.0, 1.2, 1.0), (0.5, 0.5, 0.5), (3.0, 2.5, 0.8)])
+def test_lane_keeping_against_exact_reachability(kp: float, kd: float, w: float) -> None:
+    """An always spec: the adaptive verdict agrees with the exact worst lateral error on a time grid."""
+    worst = lane_keeping_worst_g(kp, kd, -w, w)
+    problem = get_problem("lane-keeping").with_params({"kp": kp, "kd": kd}).with_input_box([-w], [w])
+    result = verify(problem, method="adaptive", time_limit=20.0)
+    if result.verdict is Verdict.VERIFIED:
+        assert worst >= -TOL
+    if worst < -1e-3:
+        assert result.verdict is Verdict.FALSIFIED and result.witness is not None and result.witness.genuine
+    if worst > result.eps:
+        assert result.verdict is Verdict.VERIFIED, result.message
+
+
+def _logistic(c_hi: float) -> dict:
+    return {
+        "name": "logistic",
+        "states": {"x": [0.0, 1.0]},
+        "initial": {"x": [0.1, 0.3]},
+        "inputs": {},
+        "dynamics": {"x": "x*(1 - x)"},
+        "dt": 0.5,
+        "horizon": 4,
+        "spec": {"final": {"inside_box": {"coords": ["x"], "center": [0.0], "half_width": c_hi}}},
+        "eps": 0.01,
+    }
+
+
+def _logistic_exact(x0: float, t: float) -> float:
+    return x0 * math.exp(t) / (1 - x0 + x0 * math.exp(t))
+
+
+@pytest.mark.parametrize("offset", [0.03, 0.01, -0.01, -0.03])
+def test_nonlinear_remainder_against_the_logistic_closed_form(offset: float) -> None:
+    """x' = x(1 − x) is monotone in x0: the largest x(2) comes from x0 = 0.3; a box just above or below it."""
+    top = _logistic_exact(0.3, 2.0)
+    problem = problem_from_config(_logistic(top + offset), "test")
+    result = verify(problem, method="adaptive", time_limit=20.0)
+    if offset > 0.01 + 1e-9:
+        assert result.verdict is Verdict.VERIFIED, result.message
+    if offset < 0:
+        assert result.verdict is Verdict.FALSIFIED, result.message
+        assert _logistic_exact(float(result.witness.initial_state[0]), 2.0) > top + offset
+    assert result.verdict is not Verdict.VERIFIED or offset > 0
+
+
+def test_a_broken_linear_part_is_caught_by_the_oracle(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Fault injection: halving |S| h makes a violated lane-keeping instance 'verified'; the oracle says it is not."""
+    problem = get_problem("lane-keeping").with_params({"kp": 1.0, "kd": 1.2}).with_input_box([-1.0], [1.0])
+    worst = lane_keeping_worst_g(1.0, 1.2, -1.0, 1.0)
+    assert worst < 0
+    original = adaptive._SegmentAccumulator._mag
+    monkeypatch.setattr(adaptive._SegmentAccumulator, "_mag", lambda self, sens: 0.2 * original(self, sens))
+    monkeypatch.setattr(adaptive.AdaptiveSearch, "_probe", lambda self, cells, bnd, rest: None)
+    monkeypatch.setattr(adaptive.AdaptiveSearch, "_witness", lambda self, x0, uc: _never_genuine(self, x0, uc))
+    result = verify(problem, method="adaptive", time_limit=5.0)
+    assert result.verdict is Verdict.VERIFIED  # the injected fault bites ...
+    assert worst < -TOL  # ... and the exact reachable set contradicts it
+
+
+def _never_genuine(search, x0, uc):
+    w = adaptive.reference.witness(
+        search.p.spec, search.predicates, search.f, search.p.state_names, search.p.input_names, x0, list(uc), search.dt, search.atom_rates
+    )
+    w.genuine = False
+    return w
+
+
+# ----------------------------------------------------------------------------- the family
+
+
+@pytest.mark.parametrize("name", ["osc2", "lin4"])
+@pytest.mark.parametrize("margin", [0.05, -0.05])
+def test_family_linear_members(name: str, margin: float) -> None:
+    """5 % margins: verified within 60 s (in practice ≈ 1 s), falsified within 10 s with an exact witness."""
+    sys_ = family.SYSTEMS[name]
+    worst, _, _, _ = family.worst_case(sys_)
+    problem = sys_.problem(worst * (1 + margin))
+    paper = verify(problem, bound="paper")
+    assert paper.verdict is Verdict.OVER_BUDGET and max(paper.alpha_x, paper.alpha_u) < 1e-9
+    result = verify(problem, method="adaptive", time_limit=60.0 if margin > 0 else 10.0)
+    if margin > 0:
+        assert result.verdict is Verdict.VERIFIED, result.message
+        assert result.wall_time < 60
+    else:
+        assert result.verdict is Verdict.FALSIFIED, result.message
+        assert result.wall_time < 10
+        w = result.witness
+        assert w is not None and w.genuine and w.g < 0
+        i = list(sys_.states).index(sys_.output)
+        # the exact state at the witness's worst instant leaves the box
+        ts = np.linspace(0, family.SEGMENTS * family.DT, 2001)
+        xs = [exact_state(sys_.a, sys_.b, family.DT, w.initial_state, w.input_sequence, float(t))[i] for t in ts]
+        assert np.max(np.abs(xs)) > worst * (1 + margin)
+
+
+def test_family_nonlinear_member_at_twenty_percent() -> None:
+    sys_ = family.SYSTEMS["pend2"]
+    worst, _x0, _u, _ = family.worst_case(sys_)
+    safe = verify(sys_.problem(worst * 1.2), method="adaptive", time_limit=60.0)
+    assert safe.verdict is Verdict.VERIFIED, safe.message
+    unsafe = verify(sys_.problem(worst * 0.8), method="adaptive", time_limit=10.0)
+    assert unsafe.verdict is Verdict.FALSIFIED and unsafe.witness.genuine and unsafe.wall_time < 10
+
+
+# ----------------------------------------------------------------------- paper, anytime, CLI
+
+
+@pytest.mark.parametrize("name", ["paper-3", "paper-4"])
+def test_paper_problems_need_far_fewer_segments_than_the_uniform_rc_grid(name: str) -> None:
+    problem = get_problem(name)
+    uniform = verify(problem, bound="paper", transform="identity", mode="grid")
+    result = verify(problem, method="adaptive")
+    assert result.verdict is Verdict.VERIFIED, result.message
+    assert result.counts["segments"] * 10 <= uniform.counts["predicted_segments"]
+
+
+def test_time_limit_reports_what_is_certified_so_far() -> None:
+    sys_ = family.SYSTEMS["pend2"]
+    worst, _, _, _ = family.worst_case(sys_)
+    result = verify(sys_.problem(worst * 1.02), method="adaptive", time_limit=0.5)
+    assert result.verdict is Verdict.INCONCLUSIVE
+    cov = result.coverage
+    assert cov is not None and 0.0 <= cov["certified_fraction"] < 1.0
+    assert cov["open_fraction"] > 0 and cov["cells_open"] > 0
+    assert isinstance(cov["g_lower_bound"], float) and cov["g_lower_bound"] <= 0
+    assert "time limit" in result.message
+    assert json.loads(json.dumps(result.to_dict()))["coverage"]["cells_open"] == cov["cells_open"]
+
+
+def test_bad_arguments_are_refused() -> None:
+    problem = get_problem("lane-keeping")
+    with pytest.raises(InputError, match="time limit"):
+        verify(problem, method="adaptive", time_limit=-1)
+    with pytest.raises(InputError, match="method='adaptive'"):
+        verify(problem, time_limit=1.0)
+    with pytest.raises(InputError, match="method"):
+        verify(problem, method="fast")
+    with pytest.raises(InputError, match="metric"):
+        verify(problem, method="adaptive", metric="euclid")
+
+
+def test_cli_adaptive() -> None:
+    exe = [sys.executable, "-m", "rc_verifier.cli"]
+    out = subprocess.run([*exe, "verify", "lane-keeping", "--method", "adaptive", "--json"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    data = json.loads(out.stdout)
+    assert data["verdict"] == "verified" and data["mode"] == "adaptive" and data["coverage"]["certified_fraction"] == 1.0
+    bad = subprocess.run([*exe, "verify", "lane-keeping", "--time-limit", "3"], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and "adaptive" in bad.stderr
