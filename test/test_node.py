@@ -270,3 +270,14 @@ def test_launch_file_and_params_yaml(session: Session) -> None:
     for name, value in flat.items():
         if name != "run_on_start":
             assert node.get_parameter(name).value == value, name
+
+
+def test_adaptive_mode(session: Session) -> None:
+    """mode = 'adaptive': the same status topic carries the adaptive search's verified and falsified verdicts."""
+    _, client = start(session, mode="adaptive", **VERIFIED_BOX)
+    first = client.wait_final(run_id=1)
+    assert first.verdict == VerificationStatus.VERIFIED and first.mode == "adaptive", first.detail
+    assert "local one-sided bound" in first.detail
+    seq = client.send_bounds(["w"], [-1.0], [1.0])
+    falsified = client.wait_final(bounds_seq=seq)
+    assert falsified.verdict == VerificationStatus.FALSIFIED and falsified.witness.genuine and falsified.witness.g < 0

@@ -270,6 +270,8 @@ def verify(
     Floating-point warnings are silenced: every place where an overflow matters checks for
     non-finite values itself and raises an error that names the problem.
     """
+    if mode == "adaptive":  # the node's and the replay's ``mode`` parameter may name the adaptive search
+        method, mode = "adaptive", None
     if method not in METHODS:
         raise InputError(f"method must be one of {METHODS}, got {method!r}")
     if time_limit is not None and not (isinstance(time_limit, (int, float)) and time_limit > 0 and math.isfinite(time_limit)):

@@ -189,8 +189,8 @@ def settings_from(values: dict[str, Any]) -> Settings:
         raise ConfigError(f"parameter problem: {exc}") from None
     eps = _finite_positive("eps", values["eps"])
     mode = values["mode"]
-    if mode not in ("", *MODES):
-        raise ConfigError(f"parameter mode: must be '' (problem default) or one of {', '.join(MODES)}, got {mode!r}")
+    if mode not in ("", *MODES, "adaptive"):
+        raise ConfigError(f"parameter mode: must be '' (problem default) or one of {', '.join((*MODES, 'adaptive'))}, got {mode!r}")
     budget = _finite_positive("budget", values["budget"])
     names, vals = list(values["controller.names"]), list(values["controller.values"])
     params: dict[str, float] = {}
@@ -381,7 +381,7 @@ class VerifierNode(Node):
             float(base.default_eps or 0.0),
             _descriptor("resolution ε of the ε-relaxed problem (> 0); defaults to the problem's", lo=0.0, hi=1.0e6),
         )
-        self.declare_parameter("mode", "", _descriptor("search mode", constraints="'' (the problem's default), 'tree' or 'grid'"))
+        self.declare_parameter("mode", "", _descriptor("search mode", constraints="'' (the problem's default), 'tree', 'grid' or 'adaptive' (local bounds, refinement)"))
         self.declare_parameter(
             "budget",
             float(DEFAULT_BUDGET),
@@ -903,8 +903,8 @@ class VerifierNode(Node):
                 raise InputFieldError("Verify.Goal.eps", f"{goal.eps!r} is not a finite number")
             s = Settings(s.problem, float(goal.eps), s.mode, s.budget, s.params, s.bounds)
         if goal.mode:
-            if goal.mode not in MODES:
-                raise InputFieldError("Verify.Goal.mode", f"must be empty or one of {', '.join(MODES)}, got {goal.mode!r}")
+            if goal.mode not in (*MODES, "adaptive"):
+                raise InputFieldError("Verify.Goal.mode", f"must be empty or one of {', '.join((*MODES, 'adaptive'))}, got {goal.mode!r}")
             s = Settings(s.problem, s.eps, goal.mode, s.budget, s.params, s.bounds)
         p = s.problem
         params, bounds = dict(inputs.params), dict(inputs.bounds)
