@@ -281,3 +281,19 @@ def test_adaptive_mode(session: Session) -> None:
     seq = client.send_bounds(["w"], [-1.0], [1.0])
     falsified = client.wait_final(bounds_seq=seq)
     assert falsified.verdict == VerificationStatus.FALSIFIED and falsified.witness.genuine and falsified.witness.g < 0
+
+
+def test_adaptive_progress_is_published_as_running_status(session: Session) -> None:
+    """Adaptive runs report the certified fraction as it grows: RUNNING statuses, rate-limited, answering the run's inputs."""
+    from rc_verifier.ros.node import Run
+
+    node, client = start(session, mode="adaptive", run_on_start=False, **VERIFIED_BOX)
+    job = node._job_for(7, 0)
+    run = Run(job, node._inputs, "test")
+    node._publish_anytime(run, 0.42, 1234)
+    node._publish_anytime(run, 0.43, 1300)  # within 0.5 s of the last: dropped
+    msg = client.wait_until(lambda: next((m for m in client.statuses if "certified so far" in m.detail), None), 5.0, "an anytime status")
+    assert msg.verdict == VerificationStatus.RUNNING and msg.run_id == 7 and msg.mode == "adaptive"
+    assert "42.00% of X_init × U certified so far, 1234 segments" in msg.detail
+    time.sleep(0.3)
+    assert sum("certified so far" in m.detail for m in client.statuses) == 1

@@ -298,6 +298,7 @@ class VerifierNode(Node):
         self._last_duration = math.nan
         self._counts = {"runs_started": 0, "verdicts": 0, "cancelled": 0, "input_errors": 0, "run_errors": 0, "goals": 0, "timeouts": 0}
         self._progress = (0.0, 0)
+        self._anytime_last = 0.0
         self._failed_starts = 0  # worker deaths in a row before it was ready
         self._restart_at = 0.0
 
@@ -625,6 +626,22 @@ class VerifierNode(Node):
             self._fill(msg, job, run.inputs)
             self._publish_status(msg)
 
+    def _publish_anytime(self, run: Run, fraction: float, segments: int) -> None:
+        """Adaptive runs: a RUNNING status that says how much is certified so far, at most twice a second."""
+        now = time.monotonic()
+        if now - self._anytime_last < 0.5:
+            return
+        self._anytime_last = now
+        msg = convert.blank_status(
+            VerificationStatus.RUNNING,
+            run.job.problem,
+            f"running (adaptive): run {run.job.run_id}, {fraction:.2%} of X_init × U certified so far, {segments} segments",
+        )
+        msg.eps = run.job.eps if run.job.eps is not None else math.nan
+        msg.mode = "adaptive"
+        self._fill(msg, run.job, run.inputs)
+        self._publish_status(msg)
+
     def _fill(self, msg: VerificationStatus, job: Job, inputs: Inputs, run_id: int | None = None) -> None:
         """Header, run id, the inputs' seqs and stamps, and (when the result has none) the run's inputs."""
         msg.header.stamp = self.get_clock().now().to_msg()
@@ -694,6 +711,8 @@ class VerifierNode(Node):
                     run.goal.publish_feedback(feedback)
             elif run.run_id == self._worker.wanted(SLOT_TOPIC):
                 self._progress = (reply.fraction, reply.segments)
+                if run.job.mode == "adaptive":
+                    self._publish_anytime(run, reply.fraction, reply.segments)
             return None
         # a terminal reply: result, error or cancelled
         del self._runs[reply.run_id]
