@@ -129,8 +129,8 @@ def _pend2() -> System:
         {"th": [-2, 2], "om": [-3, 3]},
         {"th": [-0.1, 0.1], "om": [-0.1, 0.1]},
         0.1,
-        {"th": "om", "om": "-sin(th) - c*om + w"},
-        {"c": 0.6},
+        {"th": "om", "om": "-k*sin(th) - c*om + w"},
+        {"k": 2.0, "c": 0.8},
         "th",
     )
 
@@ -275,7 +275,17 @@ def confirm(sys_: System, x0: np.ndarray, inputs: np.ndarray, samples: int = 400
     return worst
 
 
+_WORST: dict[str, tuple[float, np.ndarray, np.ndarray, str]] = {}
+
+
 def worst_case(sys_: System) -> tuple[float, np.ndarray, np.ndarray, str]:
+    """(M, worst x0, worst inputs, how M was found), computed once per system and process."""
+    if sys_.name not in _WORST:
+        _WORST[sys_.name] = _worst_case(sys_)
+    return _WORST[sys_.name]
+
+
+def _worst_case(sys_: System) -> tuple[float, np.ndarray, np.ndarray, str]:
     if sys_.a is not None:
         m, x0, u = exact_worst_linear(sys_)
         return m, x0, u, f"exact (vertices, {GRID}-point time grid)"

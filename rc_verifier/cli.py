@@ -269,6 +269,17 @@ def cmd_demo(args: argparse.Namespace) -> int:
             f"{name:<14} {r.verdict.value:<13} {r.eps:>6g} {r.robustness:>9.4g} {r.alpha_x:>10.3g} {r.alpha_u:>10.3g} "
             f"{r.lam:>10.4g} {r.gamma:>10.4g} {r.counts.get('segments', 0) + r.counts.get('probe_segments', 0):>9} {r.wall_time:>7.3f}"
         )
+    print()
+    print("the same problems with --method adaptive (sensitivities, local bounds, refinement; docs/adaptive.md):")
+    print(f"{'problem':<14} {'verdict':<13} {'ε':>6} {'cells':>7} {'depth':>6} {'certified':>10} {'segments':>9} {'time s':>7}")
+    for name in names:
+        r = verify(get_problem(name), method="adaptive")
+        cov = r.coverage or {}
+        cells = r.counts.get("cells_certified", 0) + r.counts.get("cells_at_floor", 0) + r.counts.get("cells_open", 0)
+        print(
+            f"{name:<14} {r.verdict.value:<13} {r.eps:>6g} {cells:>7} {r.counts.get('max_depth', 0):>6} "
+            f"{cov.get('certified_fraction', 0.0):>10.2%} {r.counts.get('segments', 0):>9} {r.wall_time:>7.3f}"
+        )
     return 0
 
 

@@ -187,6 +187,8 @@ def test_family_linear_members(name: str, margin: float) -> None:
 def test_family_nonlinear_member_at_twenty_percent() -> None:
     sys_ = family.SYSTEMS["pend2"]
     worst, _x0, _u, _ = family.worst_case(sys_)
+    paper = verify(sys_.problem(worst * 1.2), bound="paper")
+    assert paper.verdict is Verdict.OVER_BUDGET and max(paper.alpha_x, paper.alpha_u) < 1e-9
     safe = verify(sys_.problem(worst * 1.2), method="adaptive", time_limit=60.0)
     assert safe.verdict is Verdict.VERIFIED, safe.message
     unsafe = verify(sys_.problem(worst * 0.8), method="adaptive", time_limit=10.0)
@@ -208,7 +210,7 @@ def test_paper_problems_need_far_fewer_segments_than_the_uniform_rc_grid(name: s
 def test_time_limit_reports_what_is_certified_so_far() -> None:
     sys_ = family.SYSTEMS["pend2"]
     worst, _, _, _ = family.worst_case(sys_)
-    result = verify(sys_.problem(worst * 1.02), method="adaptive", time_limit=0.5)
+    result = verify(sys_.problem(worst * 1.001), method="adaptive", time_limit=0.3)
     assert result.verdict is Verdict.INCONCLUSIVE
     cov = result.coverage
     assert cov is not None and 0.0 <= cov["certified_fraction"] < 1.0

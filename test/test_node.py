@@ -277,7 +277,7 @@ def test_adaptive_mode(session: Session) -> None:
     _, client = start(session, mode="adaptive", **VERIFIED_BOX)
     first = client.wait_final(run_id=1)
     assert first.verdict == VerificationStatus.VERIFIED and first.mode == "adaptive", first.detail
-    assert "local one-sided bound" in first.detail
+    assert "proves g ≥ 0" in first.detail and "sensitivities" in first.detail
     seq = client.send_bounds(["w"], [-1.0], [1.0])
     falsified = client.wait_final(bounds_seq=seq)
     assert falsified.verdict == VerificationStatus.FALSIFIED and falsified.witness.genuine and falsified.witness.g < 0

@@ -643,8 +643,11 @@ class AdaptiveSearch:
             guess = np.minimum(guess, 1e300)
             rate = np.where(np.isfinite(rate_l), np.maximum(rate_l * 1.01, rate * ok[:, None, None]), 1e300)
         assert best is not None
-        if np.any(escaped & ~valid):
-            sel = escaped & ~valid
+        # restart over a larger box only when the centre's linear tube itself leaves it (the trajectories do);
+        # a cell whose remainder alone pushes the tube out stays unproven and is split
+        linear_out = np.any((cells.hlo < self.outer.lower) | (cells.hhi > self.outer.upper), axis=(1, 2))
+        if np.any(escaped & ~valid & linear_out):
+            sel = escaped & ~valid & linear_out
             raise OuterBoxLeft(Box(lo[sel].min(axis=(0, 1)), hi[sel].max(axis=(0, 1))))
         mu_l, rate_l, r, dd, lo, hi = best
         return self._spec_bounds(cells, mu_l, rate_l, r, dd, valid, lo, hi)
@@ -914,8 +917,8 @@ class AdaptiveSearch:
             l_u=math.nan,
             l_b=float(np.max(self.l_atom)),
             lipschitz_source=(
-                f"sound, local: μ₂ of R ∂f/∂x R⁻¹ and ‖R ∂f/∂u_i‖₂ by interval arithmetic over each cell's proven tube on "
-                f"each segment; second derivatives of f the same way for the nonlinear remainder; {self.metric.label}"
+                "sound, local: per cell and segment, μ₂(R ∂f/∂x R⁻¹) and the second derivatives of f by interval arithmetic over "
+                "the cell's proven tube bound the nonlinear remainder; the linear part is |S| h with S the centre's sensitivity"
             ),
             lipschitz_sound=True,
             bound="local-lognorm2",
@@ -967,7 +970,7 @@ class AdaptiveSearch:
             result.rc_holds = True
             result.message = (
                 f"verified: X_init × U split into {cov.cells_certified} cells (deepest {result.counts['max_depth']} splits); on every "
-                "cell the local one-sided bound proves g ≥ 0, so no trajectory violates the spec (docs/adaptive.md)."
+                "cell its bound (sensitivities for the linear part, local constants for the remainder) proves g ≥ 0, so no trajectory violates the spec (docs/adaptive.md)."
             )
             return result
         if lowest_relaxed is not None:

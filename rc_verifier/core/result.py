@@ -141,6 +141,19 @@ class VerificationResult:
     def claim(self) -> str:
         """One paragraph: what the verdict rests on, with its numbers."""
         parts = [self.message]
+        if self.mode == "adaptive":
+            cov = self.coverage or {}
+            parts.append(
+                f"Adaptive search (docs/adaptive.md): {cov.get('cells_certified', 0)} cell(s) certified covering "
+                f"{100 * float(cov.get('certified_fraction', 0.0)):.4g} % of X_init × U; metric: {self.transform_source}; "
+                f"largest local μ₂ = {self.l_x:.6g}; L_b = {self.l_b:g}; {self.lipschitz_source}."
+            )
+            if self.margin is not None:
+                parts.append(
+                    f"Largest numerical share (integration estimate + time sampling) of a certified cell's bound: "
+                    f"{self.margin.integration:.3g}, with {self.margin.substeps} RK steps per segment."
+                )
+            return " ".join(parts)
         if self.margin is not None and math.isfinite(self.rc_lhs):
             parts.append(
                 f"RC inequality: λ·α_x + γ·α_u + margin/L_b = {self.lam:.6g}·{self.alpha_x:.6g} + "

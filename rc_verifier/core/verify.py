@@ -263,7 +263,7 @@ def verify(
     """Decide the ε-relaxed problem; raise InputError/ProblemError on bad input, Cancelled if cancelled.
 
     ``method="uniform"`` is the paper's search (§3, mode tree or grid) at the dispersions the RC
-    inequality demands; ``method="adaptive"`` refines cells where their local one-sided bound is too
+    inequality demands; ``method="adaptive"`` refines cells where their own bound (sensitivities, local constants) is too
     coarse (rc_verifier/core/adaptive.py, docs/adaptive.md), with an optional ``time_limit`` in seconds
     after which it reports what is certified so far. ``metric`` picks the adaptive search's norm.
 

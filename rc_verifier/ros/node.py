@@ -382,7 +382,7 @@ class VerifierNode(Node):
             float(base.default_eps or 0.0),
             _descriptor("resolution ε of the ε-relaxed problem (> 0); defaults to the problem's", lo=0.0, hi=1.0e6),
         )
-        self.declare_parameter("mode", "", _descriptor("search mode", constraints="'' (the problem's default), 'tree', 'grid' or 'adaptive' (local bounds, refinement)"))
+        self.declare_parameter("mode", "", _descriptor("search mode", constraints="'' (problem default), 'tree', 'grid' or 'adaptive'"))
         self.declare_parameter(
             "budget",
             float(DEFAULT_BUDGET),
