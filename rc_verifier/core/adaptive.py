@@ -970,7 +970,8 @@ class AdaptiveSearch:
             result.rc_holds = True
             result.message = (
                 f"verified: X_init × U split into {cov.cells_certified} cells (deepest {result.counts['max_depth']} splits); on every "
-                "cell its bound (sensitivities for the linear part, local constants for the remainder) proves g ≥ 0, so no trajectory violates the spec (docs/adaptive.md)."
+                "cell its bound (sensitivities for the linear part, local constants for the remainder) proves g ≥ 0, "
+                "so no trajectory violates the spec (docs/adaptive.md)."
             )
             return result
         if lowest_relaxed is not None:
