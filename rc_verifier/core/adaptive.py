@@ -121,6 +121,8 @@ class Coverage:
     floor: float = 0.0
     open: float = 1.0
     by_depth: dict[int, float] = field(default_factory=dict)
+    #: the radius each depth certified: the largest bound width g_centre − g_lower among its certified cells
+    width_by_depth: dict[int, float] = field(default_factory=dict)
     cells_certified: int = 0
     cells_floor: int = 0
     cells_open: int = 1
@@ -133,6 +135,7 @@ class Coverage:
             "floor_fraction": self.floor,
             "open_fraction": self.open,
             "certified_by_depth": {str(k): v for k, v in sorted(self.by_depth.items())},
+            "bound_width_by_depth": {str(k): v for k, v in sorted(self.width_by_depth.items())},
             "cells_certified": self.cells_certified,
             "cells_at_floor": self.cells_floor,
             "cells_open": self.cells_open,
@@ -762,6 +765,8 @@ class AdaptiveSearch:
                 for dep in np.unique(cells.depth[cert]):
                     sel = cert & (cells.depth == dep)
                     cov.by_depth[int(dep)] = cov.by_depth.get(int(dep), 0.0) + float(cells.vol[sel].sum())
+                    width = float(np.max(bnd.g_c[sel] - bnd.g_lo[sel]))
+                    cov.width_by_depth[int(dep)] = max(cov.width_by_depth.get(int(dep), 0.0), width)
             rest = ~cert
             cand = np.flatnonzero(rest & (bnd.g_c < 0))
             if cand.size == 0 and np.any(rest):
