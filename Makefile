@@ -40,18 +40,15 @@ demo: setup
 	$(VENV)/bin/rc-verifier demo
 	$(PY) scripts/demo.py
 
-STAMP_BENCH := $(VENV)/.stamp-bench
-
-$(STAMP_BENCH): $(STAMP_PY)
-	$(PY) -m pip install --quiet -e '.[ros,dev,bench]'
-	touch $@
-
-bench: setup $(STAMP_BENCH)
+# numba (the limit kernel, and the engine's compiled kernel) is an engine dependency: setup installs it
+bench: setup
 	$(PY) bench/run.py
+	$(PY) bench/family.py
 
-# slow load and fault tests (flood from a second process, signals, full disk): not part of make test
+# slow load and fault tests (flood from a second process, signals, full disk): not part of make test;
+# -s: the tests print their tables (throughput, latencies, RSS, exit times), also saved in out/stress/
 stress: setup
-	$(PY) -m pytest -q -m stress test/stress
+	$(PY) -m pytest -q -s -m stress test/stress
 
 clean:
 	rm -rf $(VENV) build install log

@@ -23,6 +23,9 @@ ENGINE_REQUIRES = [
     "rosbags>=0.10,<0.12",
     # matplotlib (Agg): the pictures of `rc-verifier plot` (explored trajectories, unsafe set, witness, timelines)
     "matplotlib>=3.7,<4",
+    # numba: the engine's compiled DP5 kernel (rc_verifier/core/compiled.py), 5-10x the numpy
+    # integrator on large frontiers; the engine falls back to numpy if it cannot be imported
+    "numba>=0.59,<1",
 ]
 
 ROS_REQUIRES = [
@@ -62,10 +65,9 @@ DEV_REQUIRES = [
     "ruff>=0.4,<1",
 ]
 
-BENCH_REQUIRES = [
-    # numba: the compiled reference kernel that the benchmark measures the engine against
-    "numba>=0.59,<1",
-]
+#: the benchmark needs nothing beyond the engine now (numba, for its limit kernel, is an engine dependency);
+#: the extra stays so that `pip install .[bench]` keeps working
+BENCH_REQUIRES: list[str] = []
 
 setup(
     name=PACKAGE,

@@ -28,6 +28,7 @@ import numpy as np
 import sympy
 from sympy.printing.pycode import pycode
 
+from rc_verifier.core import compiled
 from rc_verifier.core.dynamics import SymbolicDynamics
 from rc_verifier.core.integrate import _A, _B, _E, SegmentResult
 
@@ -170,22 +171,16 @@ class Kernel:
     source: str
 
 
-#: LLVM vectorises the lockstep loop only after proving, at run time, that the block arrays do
-#: not overlap; its default budget (8 pointer checks) is exceeded from about 3 states on, and
-#: the loop then stays scalar (the 6-state kernel ran 3× slower). Process-wide, bench only.
-LLVM_OPTIONS = ("-runtime-memory-check-threshold=256", "-vectorize-memory-check-threshold=1024")
-_configured: list[bool] = []
+#: LLVM's vectoriser options (see rc_verifier.core.compiled.configure_llvm): set once per process
+#: for this kernel and the engine's alike, since LLVM refuses an option given twice.
+LLVM_OPTIONS = compiled.LLVM_OPTIONS
 
 
 def build(dyn: SymbolicDynamics, params: dict[str, float], layout: str = "lockstep") -> Kernel:
     """Generate, exec and njit the rhs and the kernel; a first tiny call compiles them."""
-    import llvmlite.binding
     import numba
 
-    if not _configured:
-        for option in LLVM_OPTIONS:
-            llvmlite.binding.set_option("rc_verifier-bench", option)
-        _configured.append(True)
+    compiled.configure_llvm()
 
     n, m, n_params = len(dyn.states), len(dyn.inputs), len(dyn.params)
     rhs_text, kernel_text = rhs_source(dyn), kernel_source(n, m, n_params, layout)

@@ -22,6 +22,7 @@ def integrate_segments_before(
     growth: float,
     inv_tx: np.ndarray,
     hook: SampleHook | None = None,
+    **_later: object,
 ) -> SegmentResult:
     """Advance x0 (n, N) under constant inputs u (m, N) for ``dt`` with ``steps`` DP5 steps.
 

@@ -9,25 +9,35 @@ Sections:
 3. ``baseline``  the same tree search as scipy ``solve_ivp`` calls in a Python loop, on the same
                  sample sets, timed side by side with the engine in this process.
 4. ``limit``     a fused numba DP5 kernel on ≥ 100k-column frontiers, which is what the engine's
-                 integration could reach. Task B's before/after of integrate_segments is also timed here.
+                 integration could reach, against the engine's own compiled kernel (whole batch, and
+                 as the search calls it: 32k-column chunks, spec sampled inside) and its numpy path.
+                 Task B's before/after of the numpy integrate_segments is also timed here.
 5. ``node_latency``  bench/node_latency*.json, if bench/node_latency.py has written one.
 
 ``--quick`` runs the smallest sizes (the smoke test uses it). Timings are wall clock, taken
 while whatever else the machine runs keeps running. Engine rows that take under 1 s are
 best of 2 (one run with --quick). The limit rows are best of 3, interleaved so that load
-hits every implementation alike. All of the engine's work is single-threaded numpy; the
-kernel is timed with 1 thread and with every numba thread.
+hits every implementation alike. The engine's kernels are loaded before any row is timed
+(``prewarm``: a warm process, as the node's worker is after its first run); first runs of a
+fresh process, cold and with the disk caches, are timed in subprocesses, and so is the compile
+time of a kernel (cold, then warm). Kernels are timed with 1 thread and with every numba thread.
+bench/README.md has the tables and what they mean.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
+import os
 import platform
+import shutil
+import subprocess
 import sys
+import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +50,7 @@ import sympy
 from bench import baseline, cases
 from bench.legacy_integrate import integrate_segments_before
 from bench.measure import RSS_SOURCE, Meter, peak_rss_mb, reset_peak
-from rc_verifier.core import integrate
+from rc_verifier.core import compiled, integrate
 from rc_verifier.core.problem import Problem
 from rc_verifier.core.registry import get_problem
 from rc_verifier.core.result import VerificationResult
@@ -68,6 +78,9 @@ FULL: dict[str, Any] = {
     "limit_repeats": 3,
     "e2e": (8, 6),
     "runs": 2,
+    "engine_threads": (1, 2),
+    "fresh_process": True,
+    "compile_probe": True,
 }
 QUICK: dict[str, Any] = {
     "horizon_inputs": 6,
@@ -84,6 +97,9 @@ QUICK: dict[str, Any] = {
     "limit_repeats": 1,
     "e2e": (3, 6),
     "runs": 1,
+    "engine_threads": (1,),
+    "fresh_process": False,
+    "compile_probe": False,
 }
 
 
@@ -158,13 +174,102 @@ def run_engine(
     return row, r
 
 
+def prewarm(problems: Sequence[tuple[str, Problem]], parallel: bool) -> list[dict[str, Any]]:
+    """Compile or load the engine's kernels before any row is timed (as a long-lived node would).
+
+    Rows then show the engine in a warm process; what getting the kernels cost (cold compile or
+    warm load from the disk cache) is reported here, and in fresh processes by compile_probe().
+    """
+    out = []
+    for label, problem in problems:
+        for key, variant, seconds, warm in compiled.preload(problem.dynamics, problem.spec, parallel=parallel):  # type: ignore[arg-type]
+            out.append({"problem": label, "key": key, "variant": variant, "seconds": seconds, "warm": warm})
+    return out
+
+
+def _fresh(code: str, env: dict[str, str], timeout: float = 300) -> dict[str, Any]:
+    """Run ``code`` (which prints one JSON line last) in a new interpreter: nothing loaded or memoised."""
+    full = dict(os.environ, PYTHONPATH=str(HERE.parent), **env)
+    proc = subprocess.run([sys.executable, "-c", code], env=full, capture_output=True, text=True, timeout=timeout, check=False)
+    if proc.returncode != 0:
+        return {"error": proc.stderr[-500:]}
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+_FIRST_RUN = """
+import json, time
+t = time.perf_counter()
+from bench import cases
+from rc_verifier.core.registry import get_problem
+from rc_verifier.core.verify import verify
+problem = {problem}
+t1 = time.perf_counter()
+r = verify(problem, **{kwargs})
+print(json.dumps({{"wall_s": r.wall_time, "import_s": t1 - t, "verdict": r.verdict.value, "segments": r.counts.get("segments")}}))
+"""
+
+
+def first_run(problem: str, kwargs: dict[str, Any], cold: bool) -> dict[str, Any]:
+    """verify() as the first run of a new process; cold: with empty caches (no transform, no kernel)."""
+    folder = tempfile.mkdtemp(prefix="rcv-cold-") if cold else None
+    env = {"RC_VERIFIER_TRANSFORM_CACHE": "0", "RC_VERIFIER_CACHE_DIR": folder} if folder else {}
+    try:
+        return _fresh(_FIRST_RUN.format(problem=problem, kwargs=repr(kwargs)), env)
+    finally:
+        if folder:
+            shutil.rmtree(folder, ignore_errors=True)
+
+
+_COMPILE = """
+import json, os, time
+from bench import cases
+from rc_verifier.core import compiled
+from rc_verifier.core.registry import get_problem
+problem = {problem}
+t = time.perf_counter()
+log = compiled.preload(problem.dynamics, problem.spec, parallel={parallel})
+print(json.dumps({{"total_s": time.perf_counter() - t, "log": log, "errors": compiled.ERRORS}}))
+"""
+
+
+def compile_probe(problem: str, parallel: bool) -> dict[str, Any]:
+    """Cold then warm: the same kernels compiled into an empty cache, then loaded from it by a second process."""
+    folder = tempfile.mkdtemp(prefix="rcv-jit-")
+    runs = [_fresh(_COMPILE.format(problem=problem, parallel=parallel), {"RC_VERIFIER_CACHE_DIR": folder}) for _ in range(2)]
+    shutil.rmtree(folder, ignore_errors=True)
+    return {"problem": problem, "cold": runs[0], "warm": runs[1]}
+
+
 def paper_rows() -> list[dict[str, Any]]:
     """Section 1: each built-in paper problem at its default ε, dispersions chosen by the engine."""
     rows = []
     for name in ("paper-1", "paper-2", "paper-3", "paper-4", "lane-keeping"):
         note = "" if name.startswith("paper") else "built-in example (not from the paper)"
-        rows.append(engine_row("paper", name, get_problem(name), note=note))
+        row = engine_row("paper", name, get_problem(name), note=note)
+        if FRESH["on"]:
+            for label, cold in (("first_run_cold", True), ("first_run_warm_cache", False)):
+                row[label] = first_run(f"get_problem({name!r})", {}, cold)
+                row[label + "_s"] = row[label].get("wall_s")
+        rows.append(row)
     return rows
+
+
+#: whether rows also time a first run in a fresh process (set from the configuration)
+FRESH = {"on": True}
+
+
+@contextlib.contextmanager
+def _kernel_env(kernel: str) -> Iterator[None]:
+    """Run the block with RC_VERIFIER_KERNEL set (numpy | numba | auto)."""
+    saved = os.environ.get(compiled.KERNEL_ENV)
+    os.environ[compiled.KERNEL_ENV] = kernel
+    try:
+        yield
+    finally:
+        if saved is None:
+            os.environ.pop(compiled.KERNEL_ENV, None)
+        else:
+            os.environ[compiled.KERNEL_ENV] = saved
 
 
 def fit(xs: Sequence[float], ys: Sequence[float], loglog: bool) -> float:
@@ -224,17 +329,22 @@ def describe_fit(f: dict[str, Any]) -> str:
 def baseline_rows(cfg: dict[str, Any]) -> list[dict[str, Any]]:
     """Section 3: engine and solve_ivp loop on the same sample sets, same process, side by side."""
     kh, eps, c = cfg["eps_horizon"], cfg["baseline_eps"], cfg["baseline_quad"]
-    jobs: list[tuple[str, Problem, dict[str, Any], str]] = [
-        ("paper-3, tree, finer α_u", get_problem("paper-3"), {"mode": "tree", "alpha_u": cfg["paper3_alpha_u"]},
+    jobs: list[tuple[str, str, dict[str, Any], str]] = [
+        ("paper-3, tree, finer α_u", "get_problem('paper-3')", {"mode": "tree", "alpha_u": cfg["paper3_alpha_u"]},
          "explicit finer α_u at the default ε (RC holds: a verified run)"),
-        (f"lin2 K={kh}, ε={eps:g}", cases.lin2(kh), {"eps": eps}, "scaling:eps row, the engine's dispersions"),
-        (f"quadrotor6 {c}^6 initial samples", cases.quadrotor(),
+        (f"lin2 K={kh}, ε={eps:g}", f"cases.lin2({kh})", {"eps": eps}, "scaling:eps row, the engine's dispersions"),
+        (f"quadrotor6 {c}^6 initial samples", "cases.quadrotor()",
          {"alpha_x": cases.alpha_for_count(0.1, c), "alpha_u": cases.alpha_for_count(0.4, 2), "transform": "identity"},
          "scaling:dim6 row; " + THROUGHPUT_NOTE),
     ]
     out = []
-    for label, problem, kwargs, note in jobs:
+    for label, expr, kwargs, note in jobs:
+        problem = eval(expr, {"get_problem": get_problem, "cases": cases})  # our own literal expressions above
         row, r = run_engine("baseline", label, problem, note=note, **kwargs)
+        with _kernel_env("numpy"):
+            row_numpy, _ = run_engine("baseline", label, problem, note=note, **kwargs)
+        cold = first_run(expr, kwargs, cold=True) if FRESH["on"] else {}
+        warm_cache = first_run(expr, kwargs, cold=False) if FRESH["on"] else {}
         # the sample sets the engine used, rebuilt from its counts
         init_points = grid(problem.initial_box, r.counts["initial_samples_per_axis"])
         input_points = grid(problem.input_box, r.counts["input_samples_per_axis"]) if problem.m else np.zeros((0, 1))
@@ -272,6 +382,13 @@ def baseline_rows(cfg: dict[str, Any]) -> list[dict[str, Any]]:
                 "segments_per_s_baseline": b_sps,
                 "speedup": row["segments_per_s"] / b_sps,
                 "speedup_search_only": (row["integrated_columns"] / row["integrate_s"]) / b_sps,
+                "wall_engine_numpy_s": row_numpy["wall_s"],
+                "speedup_time": b.wall_time / row["wall_s"],
+                "speedup_numpy_kernel": row_numpy["segments_per_s"] / b_sps,
+                "wall_first_run_cold_s": cold.get("wall_s"),
+                "speedup_first_run_cold": (b.wall_time / cold["wall_s"]) if cold.get("wall_s") else None,
+                "wall_first_run_warm_cache_s": warm_cache.get("wall_s"),
+                "speedup_first_run_warm_cache": (b.wall_time / warm_cache["wall_s"]) if warm_cache.get("wall_s") else None,
                 "peak_rss_mb_engine": row["peak_rss_mb"],
                 "peak_rss_mb_baseline": rss,
                 "engine_row": row,
@@ -340,14 +457,38 @@ def _limit_one(name: str, cfg: dict[str, Any], steps: int) -> tuple[dict[str, An
 
     chunk = min(count, SEARCH_CHUNK)
     chunk_args = (f, x0[:, :chunk], u[:, :chunk], problem.dt, steps, growth, inv_tx, hook)
+    spec = compiled.spec_code(problem.spec)
+
+    def numba_job(threads: int, sampled: bool, width: int) -> Any:
+        """The engine's compiled path; sampled: as the search calls it (spec inside, 32k-column chunks)."""
+        integrate._CHOOSER.force = threads > 1
+        os.environ[compiled.THREADS_ENV] = str(threads)
+        try:
+            res = None
+            for s0 in range(0, count, width):
+                part = (f, x0[:, s0 : s0 + width], u[:, s0 : s0 + width], problem.dt, steps, growth, inv_tx)
+                if sampled and spec is not None:
+                    sampler = integrate.SpecSampler(spec, problem.spec.initial_running(part[1].shape[1]), 0.0, True)
+                    res = integrate.integrate_segments(*part, hook, sampler=sampler, kernel="numba")
+                else:
+                    res = integrate.integrate_segments(*part, kernel="numba")
+            return res
+        finally:
+            integrate._CHOOSER.force = None
+            os.environ.pop(compiled.THREADS_ENV, None)
+
     jobs: dict[str, Callable[[], Any]] = {
-        "engine_chunk_hook": lambda: integrate.integrate_segments(*chunk_args),
+        "engine_chunk_hook": lambda: integrate.integrate_segments(*chunk_args, kernel="numpy"),
         "engine_before_chunk_hook": lambda: integrate_segments_before(*chunk_args),
-        "engine": lambda: integrate.integrate_segments(*args),
+        "engine": lambda: integrate.integrate_segments(*args, kernel="numpy"),
         "engine_before": lambda: integrate_segments_before(*args),
-        "engine_hook": lambda: integrate.integrate_segments(*args, hook),
+        "engine_hook": lambda: integrate.integrate_segments(*args, hook, kernel="numpy"),
         "engine_before_hook": lambda: integrate_segments_before(*args, hook),
     }
+    for t in cfg["engine_threads"]:
+        if t == 1 or threads > 1:
+            jobs[f"compiled_{t}t"] = lambda t=t: numba_job(t, False, count)
+            jobs[f"compiled_search_{t}t"] = lambda t=t: numba_job(t, True, chunk)
     for kr in kernels:
         for t in sorted({1, threads}):
             jobs[f"kernel_{kr.layout}_{t}t"] = lambda kr=kr, t=t: run_kernel(kr, t)
@@ -358,7 +499,7 @@ def _limit_one(name: str, cfg: dict[str, Any], steps: int) -> tuple[dict[str, An
             elapsed, results[key] = _best(job, 1)
             timings[key] = min(timings.get(key, math.inf), elapsed)
     numba.set_num_threads(threads)
-    cs = {key: (chunk if "chunk" in key else count) * steps / t for key, t in timings.items()}
+    cs = {key: (chunk if "chunk_hook" in key else count) * steps / t for key, t in timings.items()}
     ref, before = results["engine"], results["engine_before"]
     bitwise = all(np.array_equal(getattr(ref, a), getattr(before, a)) for a in ("x_end", "err_end", "err_max", "lo", "hi"))
     k1 = {key: v for key, v in cs.items() if key.startswith("kernel_") and key.endswith("_1t")}
@@ -376,14 +517,22 @@ def _limit_one(name: str, cfg: dict[str, Any], steps: int) -> tuple[dict[str, An
         "best_kernel_1thread": best1,
         "best_kernel": best_all,
         "threads_available": threads,
-        "fraction_of_limit_1thread": cs["engine"] / k1[best1],
-        "fraction_of_limit": cs["engine"] / kall[best_all],
+        # the engine on large frontiers: its compiled kernel (auto picks it at this size)
+        "fraction_of_limit_1thread": cs["compiled_1t"] / k1[best1],
+        "fraction_of_limit": max(v for k, v in cs.items() if k.startswith("compiled_") and "search" not in k) / kall[best_all],
+        "fraction_search_1thread": cs["compiled_search_1t"] / k1[best1],
+        "fraction_numpy_1thread": cs["engine"] / k1[best1],
         "fraction_before_1thread": cs["engine_before"] / k1[best1],
+        "compiled_max_abs_dx": float(np.max(np.abs(results["compiled_1t"].x_end - ref.x_end))),
+        "compiled_bitwise_equal": all(np.array_equal(getattr(results["compiled_1t"], a), getattr(ref, a))
+                                      for a in ("x_end", "err_end", "err_max", "lo", "hi")),
         "kernel_max_abs_dx": float(np.max(np.abs(kres.x_end - ref.x_end))),
         "kernel_max_rel_derr": float(np.max(np.abs(kres.err_end - ref.err_end) / np.maximum(ref.err_end, 1e-300))),
         # the kernel's rhs is sympy's pycode, the engine's lambdify: states may differ by an ulp, so may the hull
         "kernel_hull_max_diff": float(max(np.max(np.abs(kres.lo - ref.lo)), np.max(np.abs(kres.hi - ref.hi)))),
         "kernel_scope": "DP5 stages, embedded error estimate with e^{Lh} propagation, min/max hull; no spec, no hook, no search",
+        "compiled_scope": "compiled_*: the engine's kernel (rc_verifier/core/compiled.py) on the whole batch, no spec; "
+                          "compiled_search_*: as the search calls it, 32k-column chunks with the spec sampled at every step",
     }
     before_after = {
         "problem": name,
@@ -461,13 +610,16 @@ ENGINE_COLUMNS = [
     ("mode", "mode", "s"), ("verdict", "verdict", "s"), ("segments", "segments_total", "i"), ("(probe)", "probe_segments", "i"),
     ("all passes", "integrated_columns", "i"),
     ("RK steps", "rk_steps", "i"), ("wall s", "wall_s", "f3"), ("seg/s", "segments_per_s", "i"), ("col-steps/s", "column_steps_per_s", "e"),
-    ("peak RSS MB", "peak_rss_mb", "f2"),
+    ("peak RSS MB", "peak_rss_mb", "f2"), ("1st run cold s", "first_run_cold_s", "f3"), ("1st run cached s", "first_run_warm_cache_s", "f3"),
 ]
 BASELINE_COLUMNS = [
     ("search", "label", "s"), ("baseline", "baseline", "s"), ("segments eng/base", "segs", "s"), ("verdict eng/base", "verdicts", "s"),
     ("|Δ robustness|", "robustness_diff", "e"), ("eng s", "wall_engine_s", "f3"), ("base s", "wall_baseline_s", "f3"),
     ("eng seg/s", "segments_per_s_engine", "i"), ("base seg/s", "segments_per_s_baseline", "i"), ("speed-up", "speedup", "f2"),
-    ("(search only)", "speedup_search_only", "f2"), ("RSS eng/base MB", "rss", "s"),
+    ("(time)", "speedup_time", "f2"),
+    ("(search only)", "speedup_search_only", "f2"), ("(numpy kernel)", "speedup_numpy_kernel", "f2"),
+    ("(1st run, cold)", "speedup_first_run_cold", "f2"), ("(1st run, disk cache)", "speedup_first_run_warm_cache", "f2"),
+    ("RSS eng/base MB", "rss", "s"),
 ]
 
 
@@ -479,7 +631,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     cfg = QUICK if args.quick else FULL
     RUNS["max"] = cfg["runs"]
+    FRESH["on"] = cfg["fresh_process"]
     started = time.perf_counter()
+
+    # the problems the large rows use (limit, scaling, baseline); the paper rows get what auto gives them
+    warm_problems = [("lane-keeping", get_problem("lane-keeping")), ("paper-3", get_problem("paper-3")),
+                     ("lin2", cases.lin2(2)), ("quadrotor6", cases.quadrotor())]
+    kernels = [] if args.quick or not compiled.available() else prewarm(warm_problems, parallel=max(cfg["engine_threads"]) > 1)
+    if kernels:
+        cold = [k for k in kernels if not k["warm"]]
+        print(f"Kernels readied before timing: {len(kernels)} ({len(cold)} compiled cold, {sum(k['seconds'] for k in cold):.1f} s; "
+              f"{len(kernels) - len(cold)} loaded from the disk cache, {sum(k['seconds'] for k in kernels if k['warm']):.2f} s)\n")
+    probe = compile_probe("get_problem('lane-keeping')", parallel=max(cfg["engine_threads"]) > 1) if cfg["compile_probe"] else None
 
     rows = paper_rows()
     scale, fits = scaling_rows(cfg)
@@ -510,15 +673,23 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("  " + skipped)
     for r in limit:
         cs = r["column_steps_per_s"]
-        kernels = ", ".join(f"{k[7:]} {v:.3g}" for k, v in cs.items() if k.startswith("kernel_"))
-        print(f"  {r['problem']:<13} n={r['states']} {r['columns']:,} cols × {r['steps']} steps: engine {cs['engine']:.3g} "
-              f"(before Task B {cs['engine_before']:.3g}); kernel {kernels}")
-        print(f"  {'':<13} engine = {100 * r['fraction_of_limit_1thread']:.1f}% of the best 1-thread kernel ({r['best_kernel_1thread'][7:]}), "
-              f"{100 * r['fraction_of_limit']:.1f}% of the best overall ({r['best_kernel'][7:]}); before Task B "
-              f"{100 * r['fraction_before_1thread']:.1f}%; kernel vs engine |Δx| ≤ {r['kernel_max_abs_dx']:.1e}, "
-              f"hull |Δ| ≤ {r['kernel_hull_max_diff']:.1e}")
+        limits = ", ".join(f"{k[7:]} {v:.3g}" for k, v in cs.items() if k.startswith("kernel_"))
+        engines = ", ".join(f"{k[9:]} {v:.3g}" for k, v in cs.items() if k.startswith("compiled_"))
+        print(f"  {r['problem']:<13} n={r['states']} {r['columns']:,} cols × {r['steps']} steps: engine compiled {engines}; "
+              f"engine numpy {cs['engine']:.3g} (before Task B {cs['engine_before']:.3g}); limit kernel {limits}")
+        print(f"  {'':<13} engine = {100 * r['fraction_of_limit_1thread']:.1f}% of the best 1-thread limit ({r['best_kernel_1thread'][7:]}), "
+              f"{100 * r['fraction_of_limit']:.1f}% of the best overall ({r['best_kernel'][7:]}); as the search calls it "
+              f"(spec inside, 32k chunks) {100 * r['fraction_search_1thread']:.1f}%; numpy path {100 * r['fraction_numpy_1thread']:.1f}%; "
+              f"compiled vs numpy bitwise equal: {r['compiled_bitwise_equal']} (|Δx| ≤ {r['compiled_max_abs_dx']:.1e}); "
+              f"limit vs engine |Δx| ≤ {r['kernel_max_abs_dx']:.1e}")
+    if probe is not None:
+        print("\nCompile time of the engine's kernels (lane-keeping: with its spec and without; fresh processes, empty cache dir):")
+        for label in ("cold", "warm"):
+            run = probe[label]
+            parts = ", ".join(f"{v} {sec:.2f} s" for _, v, sec, _ in run.get("log", []))
+            print(f"  {label}: {run.get('total_s', float('nan')):.2f} s in all ({parts}){' ' + run['error'] if 'error' in run else ''}")
     e2e = end_to_end_before_after(cfg)
-    print("\nTask B: integrate_segments before/after (same process, same batch, best of repeats)")
+    print("\nTask B: the numpy integrate_segments before/after (same process, same batch, best of repeats)")
     for t in task_b:
         print(f"  {t['problem']:<13} {t['columns']:,} cols × {t['steps']} steps: no hook {t['before_s']:.3f} s → {t['after_s']:.3f} s "
               f"(×{t['speedup']:.2f}); with hook {t['before_hook_s']:.3f} s → {t['after_hook_s']:.3f} s (×{t['speedup_hook']:.2f}); "
@@ -549,6 +720,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         "baseline": [{k: v for k, v in b.items() if k not in ("segs", "verdicts", "rss")} for b in base],
         "limit": limit,
         "limit_skipped": skipped,
+        "kernels_prewarmed": kernels,
+        "compile_probe": probe,
         "integrate_before_after": task_b,
         "verify_before_after": e2e,
         "node_latency": latency,

@@ -240,3 +240,43 @@ def test_cli_adaptive() -> None:
     assert data["verdict"] == "verified" and data["mode"] == "adaptive" and data["coverage"]["certified_fraction"] == 1.0
     bad = subprocess.run([*exe, "verify", "lane-keeping", "--time-limit", "3"], capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and "adaptive" in bad.stderr
+
+
+def _scalar(c: float) -> dict:
+    return {
+        "name": "scalar-nonlinear",
+        "states": {"x": [-2.0, 2.0]},
+        "initial": {"x": [0.2, 0.4]},
+        "inputs": {"w": [-0.5, 0.5]},
+        "dynamics": {"x": "-x - 0.3*x**3 + 0.2*sin(2*x) + w"},
+        "dt": 0.5,
+        "horizon": 5,
+        "spec": {"always": {"inside_box": {"coords": ["x"], "center": [0.0], "half_width": c}}},
+        "eps": 0.03,
+    }
+
+
+def _scalar_worst() -> float:
+    """Scalar ODEs do not cross: the largest |x(t)| comes from (x0, w) = (0.4, +0.5) or (0.2, −0.5), for every t."""
+    from scipy.integrate import solve_ivp
+
+    worst = 0.0
+    for x0, w in ((0.4, 0.5), (0.2, -0.5)):
+        sol = solve_ivp(lambda _t, x, w=w: -x - 0.3 * x**3 + 0.2 * np.sin(2 * x) + w, (0, 2.5), [x0], rtol=1e-12, atol=1e-14, dense_output=True)
+        worst = max(worst, float(np.max(np.abs(sol.sol(np.linspace(0, 2.5, 20001))[0]))))
+    return worst
+
+
+@pytest.mark.parametrize("offset", [0.06, 0.01, -0.01, -0.03])
+def test_nonlinear_with_inputs_against_the_comparison_principle(offset: float) -> None:
+    """A nonlinear system with disturbances and an exactly known worst case: verdicts on both sides of it."""
+    worst = _scalar_worst()
+    result = verify(problem_from_config(_scalar(worst + offset), "test"), method="adaptive", time_limit=30.0)
+    if offset > 0:
+        assert result.verdict in (Verdict.VERIFIED, Verdict.INCONCLUSIVE), result.message
+        if offset >= 0.06:
+            assert result.verdict is Verdict.VERIFIED, result.message
+    else:
+        assert result.verdict is not Verdict.VERIFIED, result.message
+        if offset <= -0.03:
+            assert result.verdict is Verdict.FALSIFIED and result.witness.genuine, result.message

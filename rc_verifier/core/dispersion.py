@@ -9,8 +9,12 @@ to +inf instead of to nonsense.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
+import os
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from scipy.optimize import minimize
@@ -181,10 +185,28 @@ def best_log_work(
 
 
 def choose_plan(problem: Problem, transform: Transform, rc: RCCoefficients, mode: str, reserve: float) -> SamplingPlan:
-    """Dispersions on λα_x + γα_u = (1 − reserve)σ that minimise the predicted segments."""
-    target = rc.sigma * (1.0 - reserve)
-    _, ax, au = best_log_work(problem, transform, rc, target, mode)
-    return make_plan(problem, transform, ax, au, mode)
+    """Dispersions on λα_x + γα_u = (1 − reserve)σ that minimise the predicted segments.
+
+    Memoised on every input it reads (a warm run asks the same question 6 times, 2 ms each).
+    """
+    key = (
+        mode, float(reserve), problem.horizon, problem.m, rc.sigma, rc.lam, rc.gamma, rc.log_lam, rc.log_gamma,
+        transform.tx.tobytes(), transform.tu.tobytes(), float(transform.tc),
+        problem.initial_box.widths.tobytes(), problem.state_box.widths.tobytes(), problem.input_box.widths.tobytes(),
+    )
+    plan = _PLAN_CACHE.get(key)
+    if plan is None:
+        target = rc.sigma * (1.0 - reserve)
+        _, ax, au = best_log_work(problem, transform, rc, target, mode)
+        plan = make_plan(problem, transform, ax, au, mode)
+        if len(_PLAN_CACHE) >= 1024:
+            _PLAN_CACHE.pop(next(iter(_PLAN_CACHE)))
+        _PLAN_CACHE[key] = plan
+    return plan
+
+
+#: memo of choose_plan (SamplingPlan is frozen: sharing it is safe)
+_PLAN_CACHE: dict[tuple, SamplingPlan] = {}
 
 
 def search_transform(
@@ -202,7 +224,10 @@ def search_transform(
     )
     cached = _TRANSFORM_CACHE.get(key)
     if cached is None:
-        cached = _search_transform(problem, bounds, eps, l_b, mode, reserve, seed, kind)
+        cached = _disk_get(key, problem.n, problem.m)
+        if cached is None:
+            cached = _search_transform(problem, bounds, eps, l_b, mode, reserve, seed, kind)
+            _disk_put(key, cached)
         if len(_TRANSFORM_CACHE) >= 256:
             _TRANSFORM_CACHE.pop(next(iter(_TRANSFORM_CACHE)))
         _TRANSFORM_CACHE[key] = cached
@@ -211,6 +236,71 @@ def search_transform(
 
 #: memo of search_transform: the same inputs give the same transformation, found once
 _TRANSFORM_CACHE: dict[tuple, Transform] = {}
+#: set RC_VERIFIER_TRANSFORM_CACHE=0 to keep the search's results in memory only
+DISK_CACHE_ENV = "RC_VERIFIER_TRANSFORM_CACHE"
+
+
+def _disk_path(key: tuple) -> Path | None:
+    """File of one search result in the cache directory (next to the compiled kernels).
+
+    Why: the Nelder–Mead search is 80–90 % of a small problem's first run (0.1–0.45 s) and gives
+    the same transformation for the same inputs; a later process (a restarted node, the next CLI
+    call) reads it instead. The key is every input of the search plus the source of the modules
+    that compute it, so a code change never reuses an old answer. Any diagonal T is sound, so
+    even a wrong file could only change the cost, never a verdict's soundness.
+    """
+    if os.environ.get(DISK_CACHE_ENV, "1") == "0":
+        return None
+    from .compiled import cache_dir
+
+    stamp = _code_stamp()
+    if stamp is None:
+        return None
+    digest = hashlib.sha256(repr(key).encode() + stamp).hexdigest()[:32]
+    return cache_dir() / "transforms" / f"{digest}.json"
+
+
+def _code_stamp() -> bytes | None:
+    """The source of the modules the search's result depends on (None where it cannot be read, e.g. a zip)."""
+    if not _STAMP:
+        here = Path(__file__).resolve().parent
+        try:
+            _STAMP.append(b"".join((here / name).read_bytes() for name in ("dispersion.py", "lipschitz.py", "rc.py", "problem.py")))
+        except OSError:
+            _STAMP.append(None)
+    return _STAMP[0]
+
+
+_STAMP: list[bytes | None] = []
+
+
+def _disk_get(key: tuple, n: int, m: int) -> Transform | None:
+    path = _disk_path(key)
+    if path is None:
+        return None
+    try:
+        data = json.loads(path.read_text())
+        t = Transform(np.array(data["tx"], dtype=np.float64).reshape(-1), np.array(data["tu"], dtype=np.float64).reshape(-1),
+                      float(data["tc"]))
+        values = np.concatenate([t.tx, t.tu, [t.tc]])
+        if t.tx.size != n or t.tu.size != m or not np.all(np.isfinite(values)) or np.any(values <= 0):
+            return None
+        return t
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _disk_put(key: tuple, t: Transform) -> None:
+    path = _disk_path(key)
+    if path is None:
+        return
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_text(json.dumps({"tx": t.tx.tolist(), "tu": t.tu.tolist(), "tc": t.tc}))
+        os.replace(tmp, path)
+    except OSError:
+        pass  # a read-only or full cache only costs the next process the search again
 
 
 def _search_transform(

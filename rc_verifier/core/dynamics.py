@@ -42,6 +42,8 @@ class SymbolicDynamics:
     _fn: Callable[..., list] | None = field(default=None, init=False, repr=False)
     _jx: sympy.Matrix | None = field(default=None, init=False, repr=False)
     _ju: sympy.Matrix | None = field(default=None, init=False, repr=False)
+    _expr_key: tuple | None = field(default=None, init=False, repr=False)
+    _printable: tuple | None = field(default=None, init=False, repr=False)
 
     def __post_init__(self) -> None:
         if len(self.rhs) != len(self.states):
@@ -58,25 +60,52 @@ class SymbolicDynamics:
         """States, then inputs, then parameters: the argument order of every compiled function."""
         return self.states + self.inputs + self.params
 
+    def printable(self) -> tuple[tuple[sympy.Symbol, ...], list[tuple[sympy.Symbol, sympy.Expr]], list[sympy.Expr]]:
+        """(arguments, common subexpressions, reduced right-hand sides) in stable names (_s0, _i0, _p0, _c0).
+
+        Computed once and printed twice, by lambdify's numpy printer (the numpy path) and by
+        sympy's Python printer (the compiled kernel): the same CSE and the same names give the
+        same order of operations, so both paths compute the same bits on polynomial dynamics.
+        """
+        if self._printable is None:
+            names = {s: sympy.Symbol(f"_s{i}") for i, s in enumerate(self.states)}
+            names.update({s: sympy.Symbol(f"_i{i}") for i, s in enumerate(self.inputs)})
+            names.update({s: sympy.Symbol(f"_p{i}") for i, s in enumerate(self.params)})
+            exprs = [sympy.sympify(e).xreplace(names) for e in self.rhs]
+            common, reduced = sympy.cse(exprs, symbols=sympy.numbered_symbols("_c"))
+            self._printable = (tuple(names[s] for s in self.all_symbols), list(common), list(reduced))
+        return self._printable
+
     def _compiled(self) -> Callable[..., list]:
         if self._fn is None:
-            self._fn = sympy.lambdify(self.all_symbols, list(self.rhs), modules="numpy", cse=True, dummify=True)
+            args, common, reduced = self.printable()
+            self._fn = sympy.lambdify(args, reduced, modules="numpy", cse=lambda _: (common, reduced))
         return self._fn
 
     def batch(self, params: Mapping[str, float]) -> BatchRHS:
         """Compile f once; parameters are bound as scalars so a gain change needs no recompilation."""
-        fn = self._compiled()
-        pvals = [float(params[str(p)]) for p in self.params]
-        n = len(self.states)
+        return SymbolicRHS(self, tuple(float(params[str(p)]) for p in self.params))
 
-        def rhs(x: np.ndarray, u: np.ndarray) -> np.ndarray:
-            values = fn(*x, *u, *pvals)
-            out = np.empty((n, x.shape[1]), dtype=np.float64)
-            for i, v in enumerate(values):
-                out[i] = v
-            return out
+    def kernel_source(self, spec: object | None = None, generate: bool = True) -> str | None:
+        """Source of the compiled DP5 kernel for these expressions (and spec atoms), generated once per process.
 
-        return rhs
+        Memoised by the expressions themselves (in stable names), so equal dynamics built twice
+        (a problem file read again) share one kernel; ``generate=False`` only looks it up.
+        """
+        from .compiled import SOURCES, SpecCode, module_source
+
+        if self._expr_key is None:
+            args, _, _ = self.printable()
+            names = dict(zip(self.all_symbols, args))
+            self._expr_key = (len(self.states), len(self.inputs), len(self.params),
+                              tuple(sympy.srepr(sympy.sympify(e).xreplace(names)) for e in self.rhs))
+        key = (self._expr_key, spec)  # SpecCode is frozen (hashable)
+        source = SOURCES.get(key)
+        if source is None and generate:
+            assert spec is None or isinstance(spec, SpecCode)
+            source = module_source(self, spec)
+            SOURCES[key] = source
+        return source
 
     @property
     def jacobian_x(self) -> sympy.Matrix:
@@ -94,6 +123,30 @@ class SymbolicDynamics:
             else:
                 self._ju = sympy.zeros(len(self.states), 0)
         return self._ju
+
+
+class SymbolicRHS:
+    """f(x, u) of symbolic dynamics with the parameters bound; the compiled kernel reads ``dynamics``.
+
+    ``out`` (n, N), if given, receives the result, so the integrator's stage buffers are reused
+    instead of allocating a fresh array per call (six per RK step).
+    """
+
+    __slots__ = ("_fn", "dynamics", "n", "params")
+
+    def __init__(self, dynamics: SymbolicDynamics, params: tuple[float, ...]) -> None:
+        self.dynamics = dynamics
+        self.params = params
+        self.n = len(dynamics.states)
+        self._fn = dynamics._compiled()
+
+    def __call__(self, x: np.ndarray, u: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        values = self._fn(*x, *u, *self.params)
+        if out is None:
+            out = np.empty((self.n, x.shape[1]), dtype=np.float64)
+        for i, v in enumerate(values):
+            out[i] = v
+        return out
 
 
 @dataclass

@@ -10,12 +10,16 @@ e_{j+1} = e^{L h} e_j + le_j, measured in transformed coordinates (x̄ = T_x⁻�
 
 from __future__ import annotations
 
+import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
-from .dynamics import BatchRHS
+from . import compiled
+from .compiled import SpecCode
+from .dynamics import BatchRHS, SymbolicRHS
 from .errors import NumericalError
 
 # Dormand–Prince coefficients
@@ -53,11 +57,13 @@ BLOCK_ELEMENTS = 16384
 class _Workspace:
     """Preallocated buffers of one block, and the step coefficients with h folded in."""
 
-    def __init__(self, n: int, width: int, h: float, scale: np.ndarray) -> None:
+    def __init__(self, n: int, width: int, h: float, scale: np.ndarray, into: bool) -> None:
         self.stage = np.empty((n, width))
         self.tmp = np.empty((n, width))
         self.local = np.empty((n, width))
         self.local_err = np.empty(width)
+        # stage derivatives k2..k6 written in place when f accepts out= (SymbolicRHS); else fresh arrays
+        self.ks: list[np.ndarray] | None = [np.empty((n, width)) for _ in range(5)] if into else None
         # identity transformation: multiplying by 1.0 is exact, so the pass can be skipped
         self.scale: np.ndarray | None = None if bool(np.all(scale == 1.0)) else scale
         self.a = [[(j, h * a) for j, a in enumerate(row) if a != 0.0] for row in _A]
@@ -70,6 +76,7 @@ class _Workspace:
             return self
         out = object.__new__(_Workspace)
         out.stage, out.tmp, out.local = self.stage[:, :width], self.tmp[:, :width], self.local[:, :width]
+        out.ks = None if self.ks is None else [k[:, :width] for k in self.ks]
         out.local_err, out.scale, out.a, out.b, out.e = self.local_err[:width], self.scale, self.a, self.b, self.e
         return out
 
@@ -90,15 +97,18 @@ def _combine(out: np.ndarray, base: np.ndarray | None, terms: list[tuple[int, fl
 
 def _step(
     f: BatchRHS, x: np.ndarray, u: np.ndarray, k1: np.ndarray, x_new: np.ndarray, err: np.ndarray, err_max: np.ndarray,
-    factor: float, w: _Workspace,
+    factor: float, w: _Workspace, k7: np.ndarray | None = None,
 ) -> np.ndarray:
-    """One DP5 step of one block: writes x_new, updates err/err_max, returns f(x_new) (FSAL)."""
+    """One DP5 step of one block: writes x_new, updates err/err_max, returns f(x_new) (FSAL).
+
+    With ``w.ks`` (f takes out=) the stages go into the workspace and f(x_new) into ``k7``.
+    """
     k = [k1]
     for i in range(1, 6):
         _combine(w.stage, x, w.a[i], k, w.tmp)
-        k.append(f(w.stage, u))
+        k.append(f(w.stage, u) if w.ks is None else f(w.stage, u, out=w.ks[i - 1]))  # type: ignore[call-arg]
     _combine(x_new, x, w.b, k, w.tmp)
-    k.append(f(x_new, u))
+    k.append(f(x_new, u) if w.ks is None or k7 is None else f(x_new, u, out=k7))  # type: ignore[call-arg]
     _combine(w.local, None, w.e, k, w.tmp)
     np.abs(w.local, out=w.local)
     if w.scale is not None:
@@ -115,6 +125,24 @@ def _hull(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
     np.maximum(hi, x.max(axis=1), out=hi)
 
 
+@dataclass
+class SpecSampler:
+    """What the search's sample hook does, in a form the compiled kernel can run itself.
+
+    ``running`` (atoms, N) is updated in place exactly as the hook would: after every step,
+    min with h_k(x, t0 + offset) for ``always``, max for ``eventually``, and for ``final``
+    atoms the value at the last step when ``final``. ``poll`` is called between groups of
+    steps (the search raises Cancelled from it). The numpy path ignores the sampler and calls
+    the hook instead, so either way every step is sampled.
+    """
+
+    spec: SpecCode
+    running: np.ndarray
+    t0: float
+    final: bool
+    poll: Callable[[], None] | None = None
+
+
 def integrate_segments(
     f: BatchRHS,
     x0: np.ndarray,
@@ -124,6 +152,11 @@ def integrate_segments(
     growth: float,
     inv_tx: np.ndarray,
     hook: SampleHook | None = None,
+    *,
+    sampler: SpecSampler | None = None,
+    kernel: str | None = None,
+    expected_column_steps: float = 0.0,
+    done_column_steps: float = 0.0,
 ) -> SegmentResult:
     """Advance x0 (n, N) under constant inputs u (m, N) for ``dt`` with ``steps`` DP5 steps.
 
@@ -131,11 +164,186 @@ def integrate_segments(
     coordinates); ``inv_tx`` the diagonal of T_x⁻¹ that converts errors to them. ``hook``
     gets a fresh (n, N) array after every step (it may keep it).
 
-    Columns are processed in cache-sized blocks with preallocated buffers; every column sees
+    ``kernel`` (numpy | numba | auto, default $RC_VERIFIER_KERNEL or auto) picks the
+    integrator; the compiled one (rc_verifier.core.compiled) exists for symbolic dynamics and
+    is used by auto only for runs large enough to pay for it (``expected_column_steps``: the
+    predicted work of the whole run, so its first batch may already load a cached kernel;
+    ``done_column_steps``: what the run has integrated so far, since a cold compile is started
+    only once a run has shown it is long: a prediction can be far too high for a run that
+    stops at its first counterexample). When the kernel runs with a ``sampler``, the spec is
+    sampled inside the kernel and ``hook`` is not called.
+
+    numpy: columns are processed in cache-sized blocks with preallocated buffers; every column sees
     exactly the operations of the plain full-width loop, in the same order, so the results
     are the same bits. Without a hook each block runs all its steps at once (nothing leaves
     the cache); with one, every step sweeps all blocks so the hook sees the whole batch.
     """
+    x0 = np.asarray(x0)
+    count = x0.shape[1] if x0.ndim == 2 else 0
+    if steps > 0 and count and x0.shape[0]:
+        picked = _pick_kernel(f, count * steps, kernel, expected_column_steps, sampler, done_column_steps)
+        if picked is not None:
+            return _integrate_compiled(picked[0], picked[1], f, x0, u, dt, steps, growth, inv_tx, hook, sampler)
+    return _integrate_numpy(f, x0, u, dt, steps, growth, inv_tx, hook)
+
+
+def _pick_kernel(
+    f: BatchRHS, work: float, choice: str | None, expected: float, sampler: SpecSampler | None, done: float = 0.0
+) -> tuple[compiled.Kernel, bool] | None:
+    """The compiled kernel if it is asked for (numba) or pays (auto), else None (numpy).
+
+    The flag says whether its parallel variant may be compiled if it is not cached (it costs
+    as much again as the serial one).
+    """
+    mode = compiled.kernel_choice(choice)
+    if mode == "numpy" or not isinstance(f, SymbolicRHS):
+        return None
+    if mode == "auto" and work < compiled.AUTO_LOADED_COLUMN_STEPS:
+        return None
+    code = sampler.spec if sampler is not None else None
+    total = max(work, expected)
+    if mode == "auto" and total < compiled.AUTO_WARM_IMPORTED_COLUMN_STEPS:
+        # a small run: only a kernel already loaded in this process pays (not even generating its source)
+        known = f.dynamics.kernel_source(code, generate=False)
+        if known is None or compiled.source_key(known) not in compiled._LOADED:
+            return None
+    source = f.dynamics.kernel_source(code)
+    assert source is not None
+    if mode == "auto" and compiled.source_key(source) not in compiled._LOADED:
+        # decided before numba is imported: importing it alone costs ≈0.3 s
+        key = compiled.source_key(source)
+        if total < compiled.auto_threshold(key):
+            return None
+        if not compiled.is_cached(key) and done + work < compiled.AUTO_COLD_AFTER_COLUMN_STEPS:
+            return None
+    if not compiled.available():
+        return None
+    kern = compiled.load(source)
+    return None if kern is None else (kern, mode == "numba" or total >= compiled.AUTO_COLD_COLUMN_STEPS)
+
+
+#: elements of recorded states handed to a hook per kernel call (16 MiB)
+RECORD_ELEMENTS = 1 << 21
+#: column-steps per kernel call between two polls of a sampler (cancellation latency ≈ 0.1 s)
+POLL_COLUMN_STEPS = 2.0e7
+_PARALLEL_LOCK = threading.Lock()
+
+
+class _ThreadChooser:
+    """Serial or parallel kernel for large batches, whichever has been faster lately.
+
+    Measured on this 2-core machine: on a quiet machine both cores give ≈1.9× at 262k columns;
+    while other jobs load it, the parallel kernel waits for a preempted worker and runs
+    0.1–0.9× as fast. So both are timed (column-steps/s, moving average), the faster is used,
+    and the other is re-tried every ``PROBE_EVERY`` batches (a parallel probe under load may cost
+    ≈10× a serial batch, so probes are rare). Either gives the same bits.
+    """
+
+    PROBE_EVERY = 64
+    GAIN = 1.2  # parallel must have been this much faster to be preferred
+
+    def __init__(self) -> None:
+        self.rate = {False: 0.0, True: 0.0}
+        self.seen = {False: 0, True: 0}
+        self.calls = 0
+        self.force: bool | None = None  # the benchmark times each variant on its own
+
+    def parallel(self) -> bool:
+        if self.force is not None:
+            return self.force
+        self.calls += 1
+        for choice in (False, True):
+            if self.seen[choice] < 2:
+                return choice
+        best = self.rate[True] > self.GAIN * self.rate[False]
+        return (not best) if self.calls % self.PROBE_EVERY == 0 else best
+
+    def record(self, parallel: bool, rate: float) -> None:
+        old = self.rate[parallel]
+        self.rate[parallel] = rate if self.seen[parallel] == 0 else 0.7 * old + 0.3 * rate
+        self.seen[parallel] += 1
+
+
+_CHOOSER = _ThreadChooser()
+
+
+def _plain(a: np.ndarray) -> np.ndarray:
+    """``a`` itself if it is C-contiguous, writable float64, else such a copy."""
+    return np.require(a, dtype=np.float64, requirements=["C", "W"])
+
+
+def _integrate_compiled(
+    kern: compiled.Kernel, cold_parallel: bool, f: SymbolicRHS, x0: np.ndarray, u: np.ndarray, dt: float, steps: int, growth: float,
+    inv_tx: np.ndarray, hook: SampleHook | None, sampler: SpecSampler | None,
+) -> SegmentResult:
+    """The numba kernel, in groups of steps: a hook gets every step's state, a sampler runs inside."""
+    h = dt / steps
+    x = np.array(x0, dtype=np.float64, copy=True, order="C")
+    n, count = x.shape
+    m = len(f.dynamics.inputs)
+    # every array C-contiguous, float64 and writable: numba compiles one specialisation per array
+    # type, and a read-only view (np.broadcast_to) would cost a second compile (seconds)
+    uu = _plain(np.broadcast_to(np.asarray(u, dtype=np.float64), (m, count)))
+    pvals = np.array(f.params or (0.0,), dtype=np.float64)
+    ha, hb, he = compiled.coefficients(h)
+    factor = float(np.exp(growth * h))
+    scale = _plain(np.asarray(inv_tx, dtype=np.float64).reshape(n))
+    blocks = max(1, -(-count // compiled.WIDTH))
+    k0 = np.empty_like(x)
+    err, err_max = np.zeros(count), np.zeros(count)
+    lo_b, hi_b = np.full((blocks, n), np.inf), np.full((blocks, n), -np.inf)
+    lo, hi = x.min(axis=1), x.max(axis=1)
+    sample = sampler is not None
+    if sampler is not None:
+        run = _plain(sampler.running)
+        group = max(1, min(steps, int(POLL_COLUMN_STEPS // count)))
+        t0, final = float(sampler.t0), bool(sampler.final)
+    else:
+        run = np.zeros((0, count))
+        group = max(1, min(steps, RECORD_ELEMENTS // (n * count))) if hook is not None else steps
+        t0, final = 0.0, False
+    threads = compiled.threads_for(count)
+    ready = "advance_par" in kern.seconds or cold_parallel or compiled.is_cached(kern.key, "advance_par")
+    parallel = threads > 1 and ready and _CHOOSER.parallel() and _PARALLEL_LOCK.acquire(blocking=False)  # workqueue is not re-entrant
+    try:
+        if parallel:
+            numba = compiled.numba_module()
+            saved = numba.get_num_threads()
+            numba.set_num_threads(threads)
+        advance = kern.advance(parallel)
+        started = time.perf_counter()
+        done = 0
+        while done < steps:
+            todo = min(group, steps - done)
+            rec = np.empty((todo, n, count)) if hook is not None and not sample else np.empty((0, n, count))
+            advance(x, k0, err, err_max, lo_b, hi_b, uu, pvals, ha, hb, he, todo, factor, scale, rec, run,
+                    t0, h, done, steps, final, done == 0, sample)
+            if hook is not None and not sample:
+                for j in range(todo):
+                    hook(rec[j], (done + j + 1) * h)
+            done += todo
+            if sampler is not None and sampler.poll is not None and done < steps:
+                sampler.poll()
+        if threads > 1 and ready:
+            _CHOOSER.record(parallel, count * steps / max(time.perf_counter() - started, 1e-9))
+    finally:
+        if parallel:
+            numba.set_num_threads(saved)
+            _PARALLEL_LOCK.release()
+    if sampler is not None and run is not sampler.running:
+        sampler.running[...] = run
+    np.minimum(lo, lo_b.min(axis=0), out=lo)
+    np.maximum(hi, hi_b.max(axis=0), out=hi)
+    if not np.all(np.isfinite(x)):
+        bad = int(np.count_nonzero(~np.all(np.isfinite(x), axis=0)))
+        raise NumericalError(f"{bad} trajectories became non-finite (the dynamics blow up within a segment)")
+    return SegmentResult(x, err, err_max, lo, hi)
+
+
+def _integrate_numpy(
+    f: BatchRHS, x0: np.ndarray, u: np.ndarray, dt: float, steps: int, growth: float, inv_tx: np.ndarray, hook: SampleHook | None,
+) -> SegmentResult:
+    """The numpy integrator (see integrate_segments)."""
     h = dt / steps
     x = np.array(x0, dtype=np.float64, copy=True, order="C")
     n, count = x.shape
@@ -154,30 +362,42 @@ def integrate_segments(
     cols = u.ndim == 2 and u.shape[1] == count  # else u broadcasts (e.g. (m, 1)): pass it whole
     width = min(count, max(256, BLOCK_ELEMENTS // n))
     blocks = [(s, min(count, s + width)) for s in range(0, count, width)]
-    space = _Workspace(n, width, h, inv_tx[:, None].astype(np.float64))
+    into = isinstance(f, SymbolicRHS)
+    space = _Workspace(n, width, h, inv_tx[:, None].astype(np.float64), into)
     if hook is None:
         x_end = np.empty_like(x)
         xa, xb = np.empty((n, width)), np.empty((n, width))
+        ka, kb = (np.empty((n, width)), np.empty((n, width))) if into else (None, None)
         for s, e in blocks:
             w = space.view(e - s)
             cur, nxt = xa[:, : e - s], xb[:, : e - s]
             cur[...] = x[:, s:e]
             ub = u[:, s:e] if cols else u
             eb, mb = err[s:e], err_max[s:e]
-            k1 = f(cur, ub)
+            if into:
+                k1, spare = f(cur, ub, out=ka[:, : e - s]), kb[:, : e - s]  # type: ignore[call-arg,index]
+            else:
+                k1, spare = f(cur, ub), None
             for _ in range(steps):
-                k1 = _step(f, cur, ub, k1, nxt, eb, mb, factor, w)
+                k_new = _step(f, cur, ub, k1, nxt, eb, mb, factor, w, spare)
+                if into:
+                    spare = k1
+                k1 = k_new
                 cur, nxt = nxt, cur
                 _hull(cur, lo, hi)
             x_end[:, s:e] = cur
         x = x_end
     else:
         k1s = [f(x[:, s:e], u[:, s:e] if cols else u) for s, e in blocks]
+        spares = [np.empty_like(k) for k in k1s] if into else [None] * len(blocks)
         for step in range(steps):
             x_new = np.empty_like(x)
             for b, (s, e) in enumerate(blocks):
                 ub = u[:, s:e] if cols else u
-                k1s[b] = _step(f, x[:, s:e], ub, k1s[b], x_new[:, s:e], err[s:e], err_max[s:e], factor, space.view(e - s))
+                k_new = _step(f, x[:, s:e], ub, k1s[b], x_new[:, s:e], err[s:e], err_max[s:e], factor, space.view(e - s), spares[b])
+                if into:
+                    spares[b] = k1s[b]
+                k1s[b] = k_new
             x = x_new
             _hull(x, lo, hi)
             hook(x, (step + 1) * h)

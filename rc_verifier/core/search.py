@@ -29,9 +29,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .compiled import spec_code
 from .dynamics import BatchRHS
 from .errors import Cancelled
-from .integrate import integrate_segments
+from .integrate import SpecSampler, integrate_segments
 from .spec import PredicateFn, Spec
 
 ProgressHook = Callable[[float, int], None]
@@ -134,6 +135,15 @@ class Search:
         self.m_count = max(1, setup.input_points.shape[1])
         # chunks of about 32k columns: big enough for numpy, small enough to reach depth K early
         self.s.chunk_nodes = max(1, min(setup.chunk_nodes, 32768 // self.m_count))
+        # what the compiled kernel needs to sample the spec inside (predicates as expressions)
+        self._spec_code = spec_code(setup.spec)
+        self._expected_work = float(setup.predicted_segments) * setup.steps
+        self._done_work = 0.0  # column-steps integrated so far (auto compiles a cold kernel only for long runs)
+
+    def _poll(self) -> None:
+        """Between groups of steps inside one compiled batch: honour a cancel request."""
+        if self.s.cancel is not None and self.s.cancel():
+            raise Cancelled("cancelled")
 
     # ------------------------------------------------------------------ shared pieces
 
@@ -179,7 +189,11 @@ class Search:
                 self._sample(block_run, state, t0 + offset, final=final and self._hook_calls == last)
 
             self._hook_calls = 0
-            res = integrate_segments(s.f, block_x, us[:, start:stop], s.dt, s.steps, s.growth, s.inv_tx, hook)
+            # the compiled kernel (if it runs) samples the spec itself at every step, as the hook would
+            sampler = SpecSampler(self._spec_code, block_run, t0, final, self._poll) if self._spec_code is not None else None
+            res = integrate_segments(s.f, block_x, us[:, start:stop], s.dt, s.steps, s.growth, s.inv_tx, hook,
+                                     sampler=sampler, expected_column_steps=self._expected_work, done_column_steps=self._done_work)
+            self._done_work += (stop - start) * s.steps
             runs[:, start:stop] = block_run
             out_x[:, start:stop] = res.x_end
             self.out.err_end = max(self.out.err_end, float(res.err_end.max(initial=0.0)))

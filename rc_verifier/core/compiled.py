@@ -1,0 +1,478 @@
+"""A compiled DP5 segment kernel, generated from symbolic dynamics (numba), cached on disk.
+
+Why: the numpy integrator pays one interpreter round trip and one memory sweep per array
+operation (≈40 per RK step); on large frontiers it ran at 10–35 % of a fused compiled
+kernel. This module writes, from the sympy right-hand side (and the spec's predicates), a
+straight-line numba kernel that does exactly what ``integrate_segments`` does: the same
+Dormand–Prince 5(4) stages in the same order of operations, the same embedded error estimate
+propagated with e^{L h} in transformed coordinates, the same hull, and, if asked, the spec
+sampling of the search at *every* step (running min for ``always``, max for ``eventually``,
+the value at the last step for ``final``), so the time-sampling margin (rate·h/2) still
+holds. The right-hand side is printed from the same CSE, in the same names, as the numpy path's
+(SymbolicDynamics.printable), so the order of operations is the same; only libm calls (sin,
+cos, …) could differ from numpy's in the last ulp. On every problem measured the two paths
+give the same bits (tests: test/test_compiled_kernel.py).
+
+The generated source is written to a real file in the cache directory (keyed by a hash of
+the expressions) so that numba's ``cache=True`` can keep the machine code: a second process
+loads it instead of compiling. Directory: ``$RC_VERIFIER_CACHE_DIR``, else
+``$XDG_CACHE_HOME/rc_verifier``, else ``~/.cache/rc_verifier``.
+
+Which integrator runs is chosen by ``RC_VERIFIER_KERNEL`` (``numpy``, ``numba`` or ``auto``,
+the default). ``auto`` uses the kernel only where it pays: once loaded in the process, always;
+from the disk cache, for runs large enough that loading it is a small fraction of what numpy
+would spend; cold (compiling costs 5–20 s), only for long runs that have already shown they
+are long. ``RC_VERIFIER_THREADS`` caps the threads of the parallel variant (default: numba's).
+Without numba (or for black-box dynamics) everything runs on numpy.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import os
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import ModuleType
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import sympy
+from sympy.printing.pycode import pycode
+
+if TYPE_CHECKING:
+    from .dynamics import SymbolicDynamics
+    from .spec import Spec
+
+#: bump when the generated code changes meaning (part of the cache key)
+CODE_VERSION = 5
+KERNEL_ENV = "RC_VERIFIER_KERNEL"
+CACHE_ENV = "RC_VERIFIER_CACHE_DIR"
+THREADS_ENV = "RC_VERIFIER_THREADS"
+KERNELS = ("numpy", "numba", "auto")
+#: columns per block: a block's per-column buffers stay in L1/L2 and one block is one task of prange
+WIDTH = 256
+#: auto: column-steps of a run from which the kernel is used when its machine code is in the disk
+#: cache (importing numba costs ≈0.3 s once per process, loading the code 0.01–0.3 s; numpy does
+#: 5e6–2e7 column-steps/s, so below ≈3e6 the first run would pay more than it gains)
+AUTO_WARM_COLUMN_STEPS = 3.0e6
+#: ... and when numba is already imported in this process (only the code is loaded, 10–30 ms)
+AUTO_WARM_IMPORTED_COLUMN_STEPS = 3.0e5
+#: auto: ... and from which it is compiled when it is not cached yet (compiling costs 5–20 s)
+AUTO_COLD_COLUMN_STEPS = 2.0e8
+#: ... once the run has integrated this much (≈1–2 s of numpy), so that a run the prediction
+#: overrates (a counterexample found early) never waits for a compile
+AUTO_COLD_AFTER_COLUMN_STEPS = 2.0e7
+#: auto: once loaded in this process, any batch of at least this many column-steps uses it
+#: (a kernel call costs ≈20 µs, numpy ≈40 µs per step even on one column: so every batch)
+AUTO_LOADED_COLUMN_STEPS = 0.0
+#: the second core is tried from this many columns (below it thread start-up eats the gain, measured)
+PARALLEL_COLUMNS = 64 * WIDTH
+
+
+def auto_threshold(key: str) -> float:
+    """Column-steps of a run from which auto loads (warm) or compiles (cold) this kernel."""
+    if not is_cached(key):
+        return AUTO_COLD_COLUMN_STEPS
+    return AUTO_WARM_IMPORTED_COLUMN_STEPS if "numba" in sys.modules else AUTO_WARM_COLUMN_STEPS
+
+
+def kernel_choice(override: str | None = None) -> str:
+    """The requested path: the argument, else $RC_VERIFIER_KERNEL, else auto."""
+    value = (override or os.environ.get(KERNEL_ENV) or "auto").strip().lower()
+    if value not in KERNELS:
+        raise ValueError(f"{KERNEL_ENV} must be one of {KERNELS}, got {value!r}")
+    return value
+
+
+def cache_dir() -> Path:
+    """Where generated kernels (and numba's cache of their machine code) live."""
+    env = os.environ.get(CACHE_ENV)
+    if env:
+        return Path(env)
+    xdg = os.environ.get("XDG_CACHE_HOME")
+    base = Path(xdg) if xdg else Path.home() / ".cache"
+    return base / "rc_verifier"
+
+
+_NUMBA: list[Any] = []  # [module] once imported, [None] if unavailable
+
+
+def numba_module() -> Any | None:
+    """numba, or None if it cannot be imported (the engine then stays on numpy)."""
+    if not _NUMBA:
+        try:
+            import numba
+
+            _NUMBA.append(numba)
+        except Exception:  # any import failure means: no compiled kernel
+            _NUMBA.append(None)
+    return _NUMBA[0]
+
+
+def available() -> bool:
+    return numba_module() is not None
+
+
+#: LLVM vectorises the lockstep loop only after proving at run time that the block arrays do not
+#: overlap; its default budget (8 pointer checks) is exceeded from about 3 states on, and the loop
+#: then stays scalar (a 6-state kernel ran 3× slower). LLVM refuses an option given twice, so this
+#: is the one place that sets them (bench/kernel.py calls it too).
+LLVM_OPTIONS = ("-runtime-memory-check-threshold=256", "-vectorize-memory-check-threshold=1024")
+_LLVM_CONFIGURED: list[bool] = []
+_LOCK = threading.RLock()
+
+
+def configure_llvm() -> None:
+    """Set the vectoriser options once per process (before anything is compiled)."""
+    with _LOCK:
+        if _LLVM_CONFIGURED:
+            return
+        import llvmlite.binding
+
+        for option in LLVM_OPTIONS:
+            llvmlite.binding.set_option("rc_verifier", option)
+        _LLVM_CONFIGURED.append(True)
+
+
+# --------------------------------------------------------------------------- code generation
+
+@dataclass(frozen=True)
+class SpecCode:
+    """The spec atoms the kernel samples at every step: predicate h(x, time) and its temporal kind."""
+
+    exprs: tuple[sympy.Expr, ...]
+    kinds: tuple[str, ...]
+    time: sympy.Symbol
+
+
+def _function(name: str, args: list[str], common: list, reduced: list, scalar: bool) -> str:
+    """A scalar function returning a tuple (rhs) or a float (predicate), in plain ``math``."""
+    lines = ["@numba.njit(inline='always', cache=True, error_model='numpy')", f"def {name}({', '.join(args)}):"]
+    lines += [f"    {sym} = {pycode(expr, fully_qualified_modules=True)}" for sym, expr in common]
+    body = [f"float({pycode(e, fully_qualified_modules=True)})" for e in reduced]
+    lines.append(f"    return {body[0]}" if scalar else f"    return ({', '.join(body)},)")
+    return "\n".join(lines) + "\n"
+
+
+def _sum(terms: list[tuple[int, str]], base: str | None, q: int) -> str:
+    """(((base + c0·k0) + c1·k1) + …): the numpy integrator's order of operations."""
+    out = base
+    for j, coef in terms:
+        term = f"{coef} * k{j}_{q}"
+        out = term if out is None else f"({out} + {term})"
+    return out or "0.0"
+
+
+def generate(dyn: SymbolicDynamics, spec: SpecCode | None) -> str:
+    """The module source: ``_rhs``, one ``_h<k>`` per atom, and ``advance`` (see its docstring)."""
+    from .integrate import _A, _B, _E  # the one copy of the Butcher tableau (integrate imports this module)
+
+    n, m, n_p = len(dyn.states), len(dyn.inputs), len(dyn.params)
+    arg_syms, common, reduced = dyn.printable()
+    args = [str(a) for a in arg_syms]
+    parts = [
+        f'"""Generated by rc_verifier.core.compiled (version {CODE_VERSION}); do not edit."""',
+        "import math",
+        "import numba",
+        "import numpy as np",
+        "",
+        "",
+        "@numba.njit(inline='always', cache=True, error_model='numpy')",
+        "def _nmin(a, b):",
+        "    if a != a or b != b:",
+        "        return a + b",
+        "    return a if a <= b else b",
+        "",
+        "",
+        "@numba.njit(inline='always', cache=True, error_model='numpy')",
+        "def _nmax(a, b):",
+        "    if a != a or b != b:",
+        "        return a + b",
+        "    return a if a >= b else b",
+        "",
+        "",
+        _function("_rhs", args, common, reduced, scalar=False),
+    ]
+    atoms: list[str] = []
+    if spec is not None:
+        pnames: dict[sympy.Basic, sympy.Symbol] = {s: arg_syms[i] for i, s in enumerate(dyn.states)}
+        pnames[spec.time] = sympy.Symbol("_t")
+        for k, expr in enumerate(spec.exprs):
+            pcommon, preduced = sympy.cse([sympy.sympify(expr).xreplace(pnames)], symbols=sympy.numbered_symbols("_d"))
+            parts.append("\n" + _function(f"_h{k}", [f"_s{i}" for i in range(n)] + ["_t"], pcommon, preduced, scalar=True))
+            atoms.append(spec.kinds[k])
+
+    i4 = " " * 16
+    xs = [f"x_{q}" for q in range(n)]
+    tail = [f"u_{r}" for r in range(m)] + [f"p_{i}" for i in range(n_p)]
+
+    def call(target: int, values: list[str]) -> str:
+        return f"{i4}{', '.join(f'k{target}_{q}' for q in range(n))}, = _rhs({', '.join(values + tail)})"
+
+    step = []
+    for i in range(1, 6):
+        terms = [(j, f"a{i}{j}") for j, a in enumerate(_A[i]) if a != 0.0]
+        step.append(call(i, [_sum(terms, xs[q], q) for q in range(n)]))
+    b_terms = [(j, f"b{j}") for j, b in enumerate(_B) if b != 0.0]
+    e_terms = [(j, f"e{j}") for j, e in enumerate(_E) if e != 0.0]
+    step += [f"{i4}y_{q} = {_sum(b_terms, xs[q], q)}" for q in range(n)]
+    step.append(call(6, [f"y_{q}" for q in range(n)]))
+    step.append(f"{i4}local = 0.0")
+    step += [f"{i4}local = max(local, abs({_sum(e_terms, None, q)}) * scale[{q}])" for q in range(n)]
+    step += [f"{i4}err = err * factor + local", f"{i4}worst = max(worst, err)"]
+    for q in range(n):
+        step += [f"{i4}Xb[{q}, c] = y_{q}", f"{i4}Kb[{q}, c] = k6_{q}",
+                 f"{i4}Lb[{q}, c] = min(Lb[{q}, c], y_{q})", f"{i4}Hb[{q}, c] = max(Hb[{q}, c], y_{q})"]
+    step += [f"{i4}Eb[c] = err", f"{i4}Wb[c] = worst"]
+    # recording and sampling are separate passes over the block (it is in L1): kept out of the
+    # step loop, they would stop LLVM from vectorising it
+    after = [f"{i4[:-4]}if rec:", f"{i4}REC[j, :, s : s + w] = Xb"]
+    if atoms:
+        xs_b = ", ".join(f"Xb[{q}, c]" for q in range(n))
+        after += [f"{i4[:-4]}if sample:", f"{i4}for c in range(w):"]
+        for k, kind in enumerate(atoms):
+            if kind == "always":
+                after.append(f"{i4}    Rb[{k}, c] = _nmin(Rb[{k}, c], _h{k}({xs_b}, tj))")
+            elif kind == "eventually":
+                after.append(f"{i4}    Rb[{k}, c] = _nmax(Rb[{k}, c], _h{k}({xs_b}, tj))")
+            else:
+                after.append(f"{i4}    if last:\n{i4}        Rb[{k}, c] = _h{k}({xs_b}, tj)")
+    load = [f"{i4}x_{q} = Xb[{q}, c]" for q in range(n)] + [f"{i4}k0_{q} = Kb[{q}, c]" for q in range(n)]
+    load += [f"{i4}u_{r} = U[{r}, s + c]" for r in range(m)] + [f"{i4}err = Eb[c]", f"{i4}worst = Wb[c]"]
+    coefs = [f"    a{i}{j} = ha[{i}, {j}]" for i, row in enumerate(_A) for j, a in enumerate(row) if a != 0.0]
+    coefs += [f"    b{j} = hb[{j}]" for j, b in enumerate(_B) if b != 0.0]
+    coefs += [f"    e{j} = he[{j}]" for j, e in enumerate(_E) if e != 0.0]
+    coefs += [f"    p_{i} = P[{i}]" for i in range(n_p)]
+    first = [f"{i4}x_{q} = Xb[{q}, c]" for q in range(n)] + [f"{i4}u_{r} = U[{r}, s + c]" for r in range(m)]
+    first.append(f"{i4}{', '.join(f'k0_{q}' for q in range(n))}, = _rhs({', '.join(xs + tail)})")
+    first += [f"{i4}Kb[{q}, c] = k0_{q}" for q in range(n)]
+    nl = "\n"
+    run_copy = "        Rb = RUN[:, s : s + w].copy()" if atoms else ""
+    run_back = "        if sample:\n            RUN[:, s : s + w] = Rb" if atoms else ""
+    for flag in ("parallel=True", "parallel=False"):
+        name = "advance_par" if flag == "parallel=True" else "advance"
+        loop = "numba.prange" if flag == "parallel=True" else "range"
+        parts.append(f"""
+
+@numba.njit({flag}, cache=True, error_model='numpy')
+def {name}(X, K0, ERR, WORST, LO, HI, U, P, ha, hb, he, nsteps, factor, scale, REC, RUN, t0, h, step0, total, final, init, sample):
+    \"\"\"Advance X (n, N) by ``nsteps`` DP5 steps in place (resumable: K0 carries f(X), FSAL).
+
+    ERR/WORST: propagated and largest error per column; LO/HI (blocks, n): hull per block;
+    REC (nsteps, n, N): the state after every step, if it has rows; RUN (atoms, N): the spec's
+    running values, sampled after every step at time t0 + (step0 + j + 1)·h if ``sample``.
+    \"\"\"
+    count = X.shape[1]
+    blocks = LO.shape[0]
+    rec = REC.shape[0] > 0
+{nl.join(coefs)}
+    for b in {loop}(blocks):
+        s = b * {WIDTH}
+        w = min(count, s + {WIDTH}) - s
+        Xb = X[:, s : s + w].copy()
+        Kb = K0[:, s : s + w].copy()
+        Eb = ERR[s : s + w].copy()
+        Wb = WORST[s : s + w].copy()
+        Lb = Xb.copy()
+        Hb = Xb.copy()
+{run_copy}
+        if init:
+            for c in range(w):
+{nl.join(first)}
+        for j in range(nsteps):
+            tj = t0 + (step0 + j + 1) * h
+            last = final and step0 + j + 1 == total
+            for c in range(w):
+{nl.join(load)}
+{nl.join(step)}
+{nl.join(after)}
+        X[:, s : s + w] = Xb
+        K0[:, s : s + w] = Kb
+        ERR[s : s + w] = Eb
+        WORST[s : s + w] = Wb
+{run_back}
+        for q in range({n}):
+            LO[b, q] = min(LO[b, q], Lb[q].min())
+            HI[b, q] = max(HI[b, q], Hb[q].max())
+""")
+    return "\n".join(parts)
+
+
+# --------------------------------------------------------------------------- loading and the cache
+
+
+@dataclass
+class Kernel:
+    """A loaded kernel module; each variant (serial, parallel) is compiled or loaded on first use."""
+
+    key: str
+    path: Path
+    module: ModuleType
+    warm: bool  # numba's disk cache held machine code for it when it was loaded
+    seconds: dict[str, float] = field(default_factory=dict)  # variant -> time to compile/load it
+
+    def advance(self, parallel: bool) -> Any:
+        """The kernel function, compiled (cold) or loaded from the disk cache (warm) on first use."""
+        name = "advance_par" if parallel else "advance"
+        fn = getattr(self.module, name)
+        if name not in self.seconds:
+            with _LOCK:
+                if name not in self.seconds:
+                    warm = is_cached(self.key, name)
+                    started = time.perf_counter()
+                    _warm_up(self.module, fn)
+                    self.seconds[name] = time.perf_counter() - started
+                    LOAD_LOG.append((self.key, name, self.seconds[name], warm))
+        return fn
+
+
+_LOADED: dict[str, Kernel] = {}
+_FAILED: set[str] = set()
+#: (key, variant, seconds to compile or load it, warm) of every kernel variant readied in this process
+LOAD_LOG: list[tuple[str, str, float, bool]] = []
+#: why a kernel could not be built (the engine then used numpy)
+ERRORS: list[str] = []
+
+
+def source_key(source: str) -> str:
+    """Cache key of a generated module: its text, the code version and the Python version."""
+    key = _KEYS.get(source)
+    if key is None:
+        key = hashlib.sha256(f"{CODE_VERSION}\n{sys.version_info[:2]}\n{source}".encode()).hexdigest()[:24]
+        _KEYS[source] = key
+    return key
+
+
+_KEYS: dict[str, str] = {}
+#: generated sources by (expressions in stable names, SpecCode): see SymbolicDynamics.kernel_source
+SOURCES: dict[tuple, str] = {}
+_CACHED: dict[tuple[str, str], bool] = {}
+
+
+def spec_code(spec: Spec) -> SpecCode | None:
+    """The atoms of a spec as the kernel samples them (None: nothing to sample)."""
+    from .spec import TIME
+
+    atoms = spec.atoms
+    return SpecCode(tuple(a.predicate.expr for a in atoms), tuple(a.kind for a in atoms), TIME) if atoms else None
+
+
+def preload(dyn: SymbolicDynamics, spec: Spec | None = None, parallel: bool = True) -> list[tuple[str, str, float, bool]]:
+    """Compile or load, ahead of a run, the kernels a search of these dynamics and spec uses.
+
+    A long-lived process (the node's worker, the benchmark) calls it so that its first large run
+    neither pays the compile nor falls back to numpy while the kernel is cold. Returns the
+    LOAD_LOG entries it added: (key, variant, seconds, warm).
+    """
+    start = len(LOAD_LOG)
+    for code in ([spec_code(spec)] if spec is not None else []) + [None]:
+        kern = load(dyn.kernel_source(code))
+        if kern is not None and parallel and threads_for(PARALLEL_COLUMNS) > 1:
+            kern.advance(True)
+    return LOAD_LOG[start:]
+
+
+def is_cached(key: str, variant: str = "advance") -> bool:
+    """Whether numba's disk cache holds machine code for this kernel variant (so loading it is cheap).
+
+    Looked up once per process and variant (auto asks on every batch until the kernel is loaded).
+    """
+    known = _CACHED.get((key, variant))
+    if known is None:
+        folder = cache_dir() / "__pycache__"
+        known = (cache_dir() / f"rcv_{key}.py").exists() and any(folder.glob(f"rcv_{key}.{variant}-*.nbi"))
+        _CACHED[(key, variant)] = known
+    return known
+
+
+def load(source: str) -> Kernel | None:
+    """Write, import and compile (or load from the cache) a generated module; None if that fails."""
+    key = source_key(source)
+    with _LOCK:
+        if key in _LOADED:
+            return _LOADED[key]
+        if key in _FAILED or numba_module() is None:
+            return None
+        try:
+            warm = is_cached(key)
+            folder = cache_dir()
+            folder.mkdir(parents=True, exist_ok=True)
+            path = folder / f"rcv_{key}.py"
+            if not path.exists() or path.read_text() != source:
+                # written once, atomically: rewriting it would change its stamp and void numba's cache
+                tmp = folder / f".rcv_{key}.{os.getpid()}.tmp"
+                tmp.write_text(source)
+                os.replace(tmp, path)
+            configure_llvm()
+            spec = importlib.util.spec_from_file_location(f"rcv_{key}", path)
+            assert spec is not None and spec.loader is not None
+            module = importlib.util.module_from_spec(spec)
+            sys.modules[spec.name] = module  # numba's cache resolves functions through their module
+            spec.loader.exec_module(module)
+            kernel = Kernel(key, path, module, warm)
+            kernel.advance(False)  # compile errors surface here, not in the middle of a search
+        except Exception as exc:  # unsupported expression, unwritable cache, compiler error: stay on numpy
+            _FAILED.add(key)
+            ERRORS.append(f"{key}: {type(exc).__name__}: {exc}")
+            return None
+        _LOADED[key] = kernel
+        return kernel
+
+
+def _warm_up(module: ModuleType, fn: Any) -> None:
+    """Compile (or load) ``fn`` for the one signature the engine uses: C-contiguous float64 arrays."""
+    n, m, q, p = (int(module.__dict__[k]) for k in ("N_STATES", "N_INPUTS", "N_ATOMS", "N_PARAMS"))
+    fn(*_args(np.zeros((n, 1)), np.zeros((n, 1)), np.zeros((m, 1)), np.ones(max(p, 1)), 1.0, 1, 0.0, np.ones(n), np.zeros((q, 1))))
+
+
+def _args(
+    x: np.ndarray, k0: np.ndarray, u: np.ndarray, p: np.ndarray, h: float, nsteps: int, factor: float, scale: np.ndarray,
+    run: np.ndarray, rec_steps: int = 0, t0: float = 0.0, step0: int = 0, total: int = 1, final: bool = False,
+    init: bool = True, sample: bool = False,
+) -> list[Any]:
+    """The positional arguments of ``advance`` with fresh outputs (used by the warm-up)."""
+    n, count = x.shape
+    blocks = max(1, -(-count // WIDTH))
+    ha, hb, he = coefficients(h)
+    return [x, k0, np.zeros(count), np.zeros(count), np.full((blocks, n), np.inf), np.full((blocks, n), -np.inf), u, p,
+            ha, hb, he, nsteps, factor, scale, np.zeros((rec_steps, n, count)), run, t0, h, step0, total, final, init, sample]
+
+
+def coefficients(h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The Butcher coefficients with h folded in, computed as the numpy path does (h * a)."""
+    from .integrate import _A, _B, _E
+
+    ha = np.zeros((6, 6))
+    for i, row in enumerate(_A):
+        for j, a in enumerate(row):
+            ha[i, j] = h * a
+    hb = np.array([h * b for b in _B])
+    he = np.array([h * e for e in _E])
+    return ha, hb, he
+
+
+def module_source(dyn: SymbolicDynamics, spec: SpecCode | None) -> str:
+    """The generated module, with its sizes as constants (the warm-up reads them)."""
+    body = generate(dyn, spec)
+    sizes = (f"\n\nN_STATES = {len(dyn.states)}\nN_INPUTS = {len(dyn.inputs)}\nN_PARAMS = {len(dyn.params)}\n"
+             f"N_ATOMS = {len(spec.exprs) if spec else 0}\n")
+    return body + sizes
+
+
+def threads_for(columns: int) -> int:
+    """Threads for a batch: every numba thread on large ones (override: $RC_VERIFIER_THREADS)."""
+    numba = numba_module()
+    if numba is None:
+        return 1
+    limit = int(numba.config.NUMBA_NUM_THREADS)
+    env = os.environ.get(THREADS_ENV)
+    if env:
+        try:
+            limit = max(1, min(limit, int(env)))
+        except ValueError:
+            pass
+    return limit if columns >= PARALLEL_COLUMNS else 1

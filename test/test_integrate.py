@@ -1,0 +1,47 @@
+"""The numpy integrator: stage buffers reused through ``out=``, hook and no-hook paths the same bits."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from rc_verifier.core import integrate
+from rc_verifier.core.dynamics import BlackBoxDynamics, SymbolicRHS
+from rc_verifier.core.registry import get_problem
+
+
+def test_rhs_writes_into_out() -> None:
+    p = get_problem("paper-3")
+    f = p.dynamics.batch(p.params)
+    assert isinstance(f, SymbolicRHS)
+    x = np.array([[0.0, 1.0], [0.5, 0.2], [0.1, 0.3]])
+    u = np.array([[0.0, 0.01], [0.001, -0.001]])
+    buf = np.full((3, 2), np.nan)
+    got = f(x, u, out=buf)
+    assert got is buf
+    np.testing.assert_array_equal(buf, f(x, u))
+    np.testing.assert_allclose(buf[0], (1.0 + u[0]) * np.cos(x[2]), rtol=1e-15)
+
+
+def test_hook_and_no_hook_same_bits() -> None:
+    """Both numpy paths (block-wise without a hook, step-wise with one) give identical results."""
+    p = get_problem("lane-keeping")
+    f = p.dynamics.batch(p.params)
+    rng = np.random.default_rng(3)
+    x0 = rng.normal(size=(p.n, 1000)) * 0.1
+    u = rng.uniform(-0.3, 0.3, size=(p.m, 1000))
+    a = integrate.integrate_segments(f, x0, u, p.dt, 17, 2.0, np.array([1.0, 0.5]), kernel="numpy")
+    states = []
+    b = integrate.integrate_segments(f, x0, u, p.dt, 17, 2.0, np.array([1.0, 0.5]), lambda x, t: states.append(x), kernel="numpy")
+    for name in ("x_end", "err_end", "err_max", "lo", "hi"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    assert len(states) == 17 and np.array_equal(states[-1], a.x_end)
+    assert np.all(a.lo <= np.min(states, axis=(0, 2))) and np.all(a.hi >= np.max(states, axis=(0, 2)))
+
+
+def test_black_box_without_out() -> None:
+    """A right-hand side that does not take out= still integrates (fresh arrays per stage)."""
+    dyn = BlackBoxDynamics(lambda x, u, _p: np.vstack([x[1], -x[0]]), 1.0, 0.0, [1.0, 1.0])
+    f = dyn.batch({})
+    res = integrate.integrate_segments(f, np.array([[1.0], [0.0]]), np.zeros((0, 1)), np.pi / 2, 64, 1.0, np.ones(2))
+    np.testing.assert_allclose(res.x_end[:, 0], [0.0, -1.0], atol=1e-9)  # a quarter turn of the harmonic oscillator
+    assert 0 < res.err_end[0] < 1e-8  # the embedded estimate, propagated with e^{h}
