@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import time
 import math
 import os
 import shutil
@@ -121,7 +122,23 @@ def test_all_reruns_the_superseded_input(capsys: pytest.CaptureFixture[str], tmp
     assert len(data["rows"]) == 9
 
 
-def test_without_statuses_the_timing_rule_decides(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+def test_without_statuses_the_timing_rule_decides(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The superseded input's run (kp = kd = 0.1) is made to outlast the gap to the next input, as it did on the robot."""
+    import rc_verifier.core.verify as verify_module
+    from rc_verifier.core.errors import Cancelled
+
+    real = verify_module.verify
+
+    def slow_for_kp_01(problem, *args, cancel=None, **kwargs):
+        if problem.params.get("kp") == 0.1 and cancel is not None:
+            while not cancel():  # a run longer than the gap: the replay's cancel hook fires
+                time.sleep(0.005)
+            raise Cancelled("cancelled")
+        return real(problem, *args, cancel=cancel, **kwargs)
+
+    monkeypatch.setattr(verify_module, "verify", slow_for_kp_01)
     bag = copy_bag(LANE, tmp_path / "no_status", drop=("/rc_verifier/status",))
     code, out, _ = run(capsys, "replay", str(bag), "--out", str(tmp_path / "out"))
     assert code == 0, out
