@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import time
 import math
 import os
 import shutil
 import subprocess
 import sys
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
