@@ -996,8 +996,8 @@ class AdaptiveSearch:
             result.message = f"inconclusive: {stopped}. {certified} (the spec holds relaxed by δ = {delta:.4g}); {cov.cells_open} cell(s) still open."
         else:
             result.message = (
-                f"inconclusive: {cov.cells_floor} cell(s) reached the resolution ε = {self.eps:g} with 0 ≤ g < ε and no genuine "
-                f"falsifier. {certified}; a smaller ε refines further."
+                f"inconclusive: {cov.cells_floor} cell(s) cannot be refined further (their bound width is ≤ ε = {self.eps:g}, "
+                f"or only its numerical share is left) and no genuine falsifier was found. {certified}; a smaller ε refines further."
             )
             if lowest_relaxed is not None and lowest_relaxed[0] > 0:
                 result.suggested_eps = _round_down_2(0.5 * lowest_relaxed[0])
