@@ -55,6 +55,26 @@ def simulate(
     return np.concatenate(times), np.concatenate(states), np.concatenate(applied)
 
 
+def segment_ends(f: BatchRHS, starts: np.ndarray, inputs: np.ndarray, dt: float) -> np.ndarray:
+    """The exact flow over one segment from each column of ``starts`` (n, K) under ``inputs`` (m, K), in one solve.
+
+    The K segments are stacked into one ODE of dimension n·K (f is vectorised over columns), so one
+    DOP853 call replaces K; its error norm is the RMS over all components, so the tolerances are
+    divided by √K to keep each component as accurate as a separate solve.
+    """
+    n, count = starts.shape
+    u = np.asarray(inputs, dtype=float).reshape(-1, count)
+    scale = 1.0 / np.sqrt(max(count, 1))
+
+    def rhs(_t: float, y: np.ndarray) -> np.ndarray:
+        return np.asarray(f(y.reshape(n, count), u), dtype=float).reshape(-1)
+
+    sol = solve_ivp(rhs, (0.0, dt), np.asarray(starts, dtype=float).reshape(-1), method="DOP853", rtol=RTOL * scale, atol=ATOL * scale)
+    if not sol.success:
+        raise NumericalError(f"reference integration failed: {sol.message}")
+    return sol.y[:, -1].reshape(n, count)
+
+
 def evaluate(
     spec: Spec, predicates: list[PredicateFn], times: np.ndarray, states: np.ndarray, time_rates: Sequence[float]
 ) -> tuple[float, float]:

@@ -512,16 +512,19 @@ def _validate_errors(
         return None
     p, t = prep.problem, prep.transform
     x = init_points[:, chain.root : chain.root + 1].astype(np.float64)
-    worst = 0.0
     estimate = 0.0
+    starts, ends, applied = [], [], []
     for u in chain.inputs:
         uu = input_points[:, u : u + 1] if p.m else np.zeros((0, 1))
         res = integrate_segments(f, x, uu, p.dt, steps, prep.constants.growth, 1.0 / t.tx)
-        _, ref_states, _ = reference.simulate(f, x[:, 0], [uu[:, 0]], p.dt, p.m)
-        gap = float(np.max(np.abs(res.x_end[:, 0] - ref_states[-1]) / t.tx))
-        worst = max(worst, gap)
+        starts.append(x[:, 0])
+        ends.append(res.x_end[:, 0])
+        applied.append(uu[:, 0])
         estimate = max(estimate, float(res.err_end[0]))
         x = res.x_end
+    # the reference flow of every segment from the engine's own start state, all segments in one solve
+    ref_ends = reference.segment_ends(f, np.array(starts).T, np.array(applied, dtype=float).reshape(len(applied), p.m).T, p.dt)
+    worst = float(np.max(np.abs(np.array(ends).T - ref_ends) / t.tx[:, None]))
     tol = reference.TOLERANCE * 1e-3
     status = "consistent with" if worst <= estimate + tol else "LARGER than"
     return worst, (
