@@ -15,7 +15,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
 from test_reliability_soundness import TOL, exact_final_worst, exact_state, lane_keeping_worst_g, linear_problems
 
 from rc_verifier.core import adaptive
@@ -280,3 +281,46 @@ def test_nonlinear_with_inputs_against_the_comparison_principle(offset: float) -
         assert result.verdict is not Verdict.VERIFIED, result.message
         if offset <= -0.03:
             assert result.verdict is Verdict.FALSIFIED and result.witness.genuine, result.message
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    st.floats(-1.5, 0.5),  # linear coefficient
+    st.floats(-0.6, 0.6),  # cubic coefficient
+    st.floats(-0.5, 0.5),  # sin coefficient
+    st.floats(0.0, 0.6),  # disturbance half-width
+    st.floats(-0.3, 0.3),  # margin offset of the box, relative to the exact worst |x|
+)
+def test_random_scalar_nonlinear_systems_are_never_wrongly_verified(a: float, b: float, c: float, w: float, rel: float) -> None:
+    """ẋ = a x + b x³ + c sin(2x) + u: scalar trajectories never cross, so the exact worst |x| comes from two corners."""
+    from scipy.integrate import solve_ivp
+
+    def rhs(_t, x, u):
+        return a * x + b * x**3 + c * np.sin(2 * x) + u
+
+    worst = 0.0
+    for x0, u in ((0.4, w), (0.2, -w)):
+        sol = solve_ivp(rhs, (0, 2.0), [x0], args=(u,), rtol=1e-12, atol=1e-14, dense_output=True)
+        assume(sol.success)  # finite-time blow-up: not a system with a reachable set to compare with
+        worst = max(worst, float(np.max(np.abs(sol.sol(np.linspace(0, 2.0, 8001))[0]))))
+    assume(worst < 1.5)
+    half = worst * (1 + rel)
+    assume(half > 0.05)
+    cfg = {
+        "name": "random-scalar",
+        "states": {"x": [-2.0, 2.0]},
+        "initial": {"x": [0.2, 0.4]},
+        "inputs": {"u": [-w, w]},
+        "params": {"a": a, "b": b, "c": c},
+        "dynamics": {"x": "a*x + b*x**3 + c*sin(2*x) + u"},
+        "dt": 0.5,
+        "horizon": 4,
+        "spec": {"always": {"inside_box": {"coords": ["x"], "center": [0.0], "half_width": half}}},
+        "eps": 0.05,
+    }
+    result = verify(problem_from_config(cfg, "hypothesis"), method="adaptive", time_limit=3.0)
+    if result.verdict is Verdict.VERIFIED:
+        assert worst <= half + 1e-9, (worst, half, cfg)
+    if result.verdict is Verdict.FALSIFIED:
+        assert result.witness is not None and result.witness.genuine
+        assert worst > half - 1e-9, (worst, half, cfg)
