@@ -4,7 +4,7 @@ rc_verifier:
   ros__parameters:
     problem: lane-keeping          # a registered problem (rc-verifier list)
     eps: 0.2                       # resolution ε (> 0); the problem's default is 0.2
-    mode: ""                       # "" = the problem's default (tree), or tree / grid
+    mode: ""                       # "" = the problem's default (tree), or tree / grid / adaptive (docs/adaptive.md)
     budget: 2.0e+7                 # work budget in simulated segments
     # Defaults a ControllerParams / DisturbanceBounds message overrides (names it omits keep these).
     controller:
@@ -21,3 +21,4 @@ rc_verifier:
     log_dir: ""                    # MCAP run log directory; "" = no log
     run_on_start: true             # verify the defaults above at start-up
     cancel_grace: 2.0              # s a stale run may take to stop before the worker is restarted
+    run_timeout: 60.0              # s a run may take before the watchdog restarts the worker (0 = off)
