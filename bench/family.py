@@ -23,6 +23,7 @@ import math
 import sys
 import time
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +34,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
+from rc_verifier.core.dynamics import BatchRHS  # noqa: E402
 from rc_verifier.core.integrate import integrate_segments  # noqa: E402
 from rc_verifier.core.problem import Problem  # noqa: E402
 from rc_verifier.core.problem_file import problem_from_config  # noqa: E402
@@ -82,10 +84,14 @@ class System:
     def problem(self, c: float) -> Problem:
         return problem_from_config(self.config(c), f"family:{self.name}")
 
+    @cached_property
+    def f(self) -> BatchRHS:
+        """The engine's own batch right-hand side, built once (the spec bound does not matter here)."""
+        return self.problem(1.0).dynamics.batch(self.params)
+
     def rhs(self, x: np.ndarray, w: float) -> np.ndarray:
-        """f(x, w) through the engine's own compiled dynamics (the spec bound does not matter here)."""
-        f = self.problem(1.0).dynamics.batch(self.params)
-        return f(np.asarray(x, dtype=float)[:, None], np.array([[w]]))[:, 0]
+        """f(x, w) of one state."""
+        return self.f(np.asarray(x, dtype=float)[:, None], np.array([[w]]))[:, 0]
 
 
 def _osc2() -> System:
@@ -214,7 +220,7 @@ def _grid_affine(a: np.ndarray, b: np.ndarray, ts: np.ndarray) -> tuple[list[np.
 
 def simulate_many(sys_: System, x0: np.ndarray, inputs: np.ndarray, steps: int = 200) -> np.ndarray:
     """max |y| over [0, 10] for many (x0 (N, n), inputs (N, K)) at once: DP5 with 200 steps per segment."""
-    f = sys_.problem(1.0).dynamics.batch(sys_.params)
+    f = sys_.f
     i = list(sys_.states).index(sys_.output)
     x = np.ascontiguousarray(np.asarray(x0, dtype=float).T)
     worst = np.abs(x[i]).copy()

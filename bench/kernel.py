@@ -55,34 +55,9 @@ def rhs_source(dyn: SymbolicDynamics) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _sum(terms: list[tuple[int, str]], base: str | None, q: int) -> str:
-    """(((base + c0·k0) + c1·k1) + …) for state q: the numpy engine's order of operations."""
-    out = base
-    for j, coef in terms:
-        term = f"{coef} * k{j}_{q}"
-        out = term if out is None else f"({out} + {term})"
-    return out or "0.0"
-
-
 def _step_body(n: int, m: int, n_params: int, ind: str) -> list[str]:
-    """One DP5 step on locals x_q, k0_q, err, worst, lo_q, hi_q (inputs u_r already loaded)."""
-    xs = [f"x_{q}" for q in range(n)]
-    tail = [f"u_{r}" for r in range(m)] + [f"p_{i}" for i in range(n_params)]
-
-    def call(target: int, states: list[str]) -> str:
-        return f"{ind}{', '.join(f'k{target}_{q}' for q in range(n))}, = _rhs({', '.join(states + tail)})"
-
-    body = []
-    for i in range(1, 6):
-        terms = [(j, f"a{i}{j}") for j, a in enumerate(_A[i]) if a != 0.0]
-        body.append(call(i, [_sum(terms, xs[q], q) for q in range(n)]))
-    b_terms = [(j, f"b{j}") for j, b in enumerate(_B) if b != 0.0]
-    e_terms = [(j, f"e{j}") for j, e in enumerate(_E) if e != 0.0]
-    body += [f"{ind}y_{q} = {_sum(b_terms, xs[q], q)}" for q in range(n)]
-    body.append(call(6, [f"y_{q}" for q in range(n)]))
-    body.append(f"{ind}local = 0.0")
-    body += [f"{ind}local = max(local, abs({_sum(e_terms, None, q)}) * scale[{q}])" for q in range(n)]
-    body += [f"{ind}err = err * factor + local", f"{ind}worst = max(worst, err)"]
+    """One DP5 step on locals x_q, k0_q, err, worst, lo_q, hi_q (inputs u_r already loaded): the engine's step lines."""
+    body = compiled.dp5_step_lines(n, m, n_params, ind)
     for q in range(n):
         body += [f"{ind}x_{q} = y_{q}", f"{ind}k0_{q} = k6_{q}", f"{ind}lo_{q} = min(lo_{q}, y_{q})", f"{ind}hi_{q} = max(hi_{q}, y_{q})"]
     return body

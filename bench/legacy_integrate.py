@@ -1,4 +1,4 @@
-"""The engine's integrate_segments as it was before the Task B optimisation (verbatim loop).
+"""The engine's integrate_segments as it was before its buffer rewrite (no temporaries) (verbatim loop).
 
 Kept so the benchmark can time before/after in one process and check the new code gives
 the same bits; not used by the engine.

@@ -9,7 +9,7 @@ which one was used.
 The engine's counts cover only the last search pass: verify() may run the search again with
 finer steps. ``Meter`` therefore wraps ``integrate_segments`` as the search module sees it,
 and counts every column, column-step and second spent in it, over all passes. It can also
-swap in another implementation, which is how the end-to-end before/after of Task B is run.
+swap in another implementation, which is how the end-to-end before/after of the buffer rewrite is run.
 """
 
 from __future__ import annotations

@@ -11,7 +11,7 @@ Sections:
 4. ``limit``     a fused numba DP5 kernel on ≥ 100k-column frontiers, which is what the engine's
                  integration could reach, against the engine's own compiled kernel (whole batch, and
                  as the search calls it: 32k-column chunks, spec sampled inside) and its numpy path.
-                 Task B's before/after of the numpy integrate_segments is also timed here.
+                 the before/after of the buffer rewrite of the numpy integrate_segments is also timed here.
 5. ``node_latency``  bench/node_latency*.json, if bench/node_latency.py has written one.
 
 ``--quick`` runs the smallest sizes (the smoke test uses it). Timings are wall clock, taken
@@ -397,7 +397,7 @@ def baseline_rows(cfg: dict[str, Any]) -> list[dict[str, Any]]:
     return out
 
 
-# ---------------------------------------------------------------------------- limit and Task B
+# ---------------------------------------------------------------------------- limit and the buffer rewrite
 
 
 def _frontier(problem: Problem, count: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -419,7 +419,7 @@ def _best(fn: Callable[[], Any], repeats: int) -> tuple[float, Any]:
 
 
 def limit_rows(cfg: dict[str, Any], steps_of: dict[str, int]) -> tuple[list[dict[str, Any]], list[dict[str, Any]], str | None]:
-    """Section 4: engine (after/before Task B) vs the compiled kernel on the same large batch."""
+    """Section 4: engine (after/before the buffer rewrite) vs the compiled kernel on the same large batch."""
     try:
         import numba  # noqa: F401  (the optional `bench` extra)
     except ImportError as exc:
@@ -554,7 +554,7 @@ def _limit_one(name: str, cfg: dict[str, Any], steps: int) -> tuple[dict[str, An
 
 
 def end_to_end_before_after(cfg: dict[str, Any]) -> dict[str, Any]:
-    """Task B on a whole verify(): the same search with the old and the new integrate_segments."""
+    """The buffer rewrite on a whole verify(): the same search with the old and the new integrate_segments."""
     k, m = cfg["e2e"]
     problem = cases.lin2(k)
     kwargs = {"alpha_u": cases.alpha_for_count(0.6, m), "transform": "identity"}
@@ -676,7 +676,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         limits = ", ".join(f"{k[7:]} {v:.3g}" for k, v in cs.items() if k.startswith("kernel_"))
         engines = ", ".join(f"{k[9:]} {v:.3g}" for k, v in cs.items() if k.startswith("compiled_"))
         print(f"  {r['problem']:<13} n={r['states']} {r['columns']:,} cols × {r['steps']} steps: engine compiled {engines}; "
-              f"engine numpy {cs['engine']:.3g} (before Task B {cs['engine_before']:.3g}); limit kernel {limits}")
+              f"engine numpy {cs['engine']:.3g} (before the buffer rewrite {cs['engine_before']:.3g}); limit kernel {limits}")
         print(f"  {'':<13} engine = {100 * r['fraction_of_limit_1thread']:.1f}% of the best 1-thread limit ({r['best_kernel_1thread'][7:]}), "
               f"{100 * r['fraction_of_limit']:.1f}% of the best overall ({r['best_kernel'][7:]}); as the search calls it "
               f"(spec inside, 32k chunks) {100 * r['fraction_search_1thread']:.1f}%; numpy path {100 * r['fraction_numpy_1thread']:.1f}%; "
@@ -689,7 +689,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             parts = ", ".join(f"{v} {sec:.2f} s" for _, v, sec, _ in run.get("log", []))
             print(f"  {label}: {run.get('total_s', float('nan')):.2f} s in all ({parts}){' ' + run['error'] if 'error' in run else ''}")
     e2e = end_to_end_before_after(cfg)
-    print("\nTask B: the numpy integrate_segments before/after (same process, same batch, best of repeats)")
+    print("\nBuffer rewrite: the numpy integrate_segments before/after (same process, same batch, best of repeats)")
     for t in task_b:
         print(f"  {t['problem']:<13} {t['columns']:,} cols × {t['steps']} steps: no hook {t['before_s']:.3f} s → {t['after_s']:.3f} s "
               f"(×{t['speedup']:.2f}); with hook {t['before_hook_s']:.3f} s → {t['after_hook_s']:.3f} s (×{t['speedup_hook']:.2f}); "

@@ -9,10 +9,12 @@ message is refused with the same words in both. Errors name the message field
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
-from typing import Any
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Protocol
 
 from rc_verifier.core.errors import InputError
+from rc_verifier.core.problem import Problem
 
 NAN = math.nan
 
@@ -127,3 +129,37 @@ def bounds_from_msg(
             )
         out[name] = (lo, hi)
     return out
+
+
+@dataclass(frozen=True)
+class Inputs:
+    """The last good ControllerParams / DisturbanceBounds (seq 0 and empty: none received yet)."""
+
+    params: dict[str, float] = field(default_factory=dict)
+    params_seq: int = 0
+    params_stamp: int = 0  # ns
+    bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
+    bounds_seq: int = 0
+    bounds_stamp: int = 0
+
+
+class RunDefaults(Protocol):
+    """What a run configuration holds for :func:`effective` (the node's Settings, the replay's Config)."""
+
+    problem: Problem
+    params: Mapping[str, float]
+    bounds: Mapping[str, tuple[float, float]]
+
+
+def effective(config: RunDefaults, inputs: Inputs) -> tuple[dict[str, float], list[str], list[float], list[float]]:
+    """Parameters and input box of a run: the problem's, overridden by the defaults, then by the last message.
+
+    The one rule for the node and the replay, so that every verdict can be reproduced offline.
+    """
+    p = config.problem
+    params = {**p.params, **config.params, **inputs.params}
+    box = {name: (float(p.input_box.lower[i]), float(p.input_box.upper[i])) for i, name in enumerate(p.input_names)}
+    box.update(config.bounds)
+    box.update(inputs.bounds)
+    names = list(p.input_names)
+    return params, names, [box[n][0] for n in names], [box[n][1] for n in names]

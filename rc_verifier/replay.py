@@ -65,7 +65,7 @@ from rc_verifier.bagio import (
 )
 from rc_verifier.core.errors import Cancelled, RCVerifierError
 from rc_verifier.core.problem import Problem
-from rc_verifier.inputs import bounds_from_msg, params_from_msg, to_float
+from rc_verifier.inputs import Inputs, bounds_from_msg, effective, params_from_msg, to_float
 
 SCHEMA_VERSION = 1
 NODE = "/rc_verifier"
@@ -107,29 +107,6 @@ class Config:
 
     def describe(self) -> dict[str, Any]:
         return {"problem": self.problem.name, "eps": self.eps, "mode": self.mode, "budget": self.budget}
-
-
-@dataclass(frozen=True)
-class Inputs:
-    """The last good ControllerParams / DisturbanceBounds (as in the node; seq 0: none yet)."""
-
-    params: dict[str, float] = field(default_factory=dict)
-    params_seq: int = 0
-    params_stamp: int = 0
-    bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
-    bounds_seq: int = 0
-    bounds_stamp: int = 0
-
-
-def effective(config: Config, inputs: Inputs) -> tuple[dict[str, float], list[str], list[float], list[float]]:
-    """Parameters and input box of a run: the problem's, overridden by the defaults, then by the last message (as the node)."""
-    p = config.problem
-    params = {**p.params, **config.params, **inputs.params}
-    box = {name: (float(p.input_box.lower[i]), float(p.input_box.upper[i])) for i, name in enumerate(p.input_names)}
-    box.update(config.bounds)
-    box.update(inputs.bounds)
-    names = list(p.input_names)
-    return params, names, [box[n][0] for n in names], [box[n][1] for n in names]
 
 
 @dataclass

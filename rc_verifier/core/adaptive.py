@@ -47,6 +47,7 @@ from .integrate import integrate_segments
 from .interval import IntervalDomainError, IntervalFunction
 from .problem import Box, Problem
 from .result import Margin, Verdict, VerificationResult, Witness
+from .verify import _round_down, _spec_constants  # the uniform search's predicate constants and rounding
 
 #: cells processed per round (one batched integration per segment)
 BATCH = 2048
@@ -160,7 +161,7 @@ class _Jacobians:
         self.pvals = np.array([problem.params[str(p)] for p in dyn.params], dtype=np.float64)
 
     def __call__(self, xlo: np.ndarray, xhi: np.ndarray, ulo: np.ndarray, uhi: np.ndarray):
-        """Boxes as (B, n) and (B, m): returns jx (B, n, n), ju (B, n, m), f (B, n) as (lo, hi) pairs."""
+        """Boxes as (B, n) and (B, m): jx (B, n, n), ju (B, n, m), f (B, n) as (lo, hi), and sup |∂²f_i/∂v_a∂v_b| (B, n, n+m, n+m)."""
         b = xlo.shape[0]
         p = np.repeat(self.pvals[:, None], b, axis=1)
         lo = np.concatenate([xlo.T, ulo.T, p])
@@ -173,8 +174,8 @@ class _Jacobians:
         def split(e: np.ndarray):
             return e[:nn].T.reshape(b, n, n), e[nn : nn + nm].T.reshape(b, n, m), e[nn + nm : first].T.reshape(b, n)
 
-        self.hessian = np.maximum(np.abs(elo[first:]), np.abs(ehi[first:])).T.reshape(b, n, n + m, n + m)
-        return split(elo), split(ehi)
+        hessian = np.maximum(np.abs(elo[first:]), np.abs(ehi[first:])).T.reshape(b, n, n + m, n + m)
+        return split(elo), split(ehi), hessian
 
 
 def _point_jacobians(problem: Problem) -> Callable[[np.ndarray, np.ndarray, int], tuple[np.ndarray, np.ndarray]]:
@@ -362,7 +363,7 @@ class AdaptiveSearch:
         # only the step count depends on this (soundness does not): |f| over the root's linear tube, x̂ ± |S| h
         root = self._root_cells
         lo, hi = root.hlo.min(axis=(0, 1)), root.hhi.max(axis=(0, 1))
-        (_, _, fl), (_, _, fh) = self._enclose_safe(lo[None], hi[None], self.p.input_box.lower[None], self.p.input_box.upper[None])
+        (_, _, fl), (_, _, fh), _ = self._enclose_safe(lo[None], hi[None], self.p.input_box.lower[None], self.p.input_box.upper[None])
         rate = np.maximum(np.abs(fl[0]), np.abs(fh[0]))
         if not np.all(np.isfinite(rate)):
             rate = self.rate_outer
@@ -381,13 +382,11 @@ class AdaptiveSearch:
     # ------------------------------------------------------------------ set-up
 
     def _global_constants(self) -> None:
-        from .verify import _spec_constants  # the same predicate constants as the uniform search
-
         p, o = self.p, self.outer
-        (jxl, _jul, fl), (jxh, _juh, fh) = self._enclose_safe(o.lower[None], o.upper[None], p.input_box.lower[None], p.input_box.upper[None])
+        (jxl, _jul, fl), (jxh, _juh, fh), _ = self._enclose_safe(o.lower[None], o.upper[None], p.input_box.lower[None], p.input_box.upper[None])
         if not np.all(np.isfinite(jxl)) or not np.all(np.isfinite(jxh)) or not np.all(np.isfinite(fh)) or not np.all(np.isfinite(fl)):
             raise InputError(f"problem {p.name!r}: Jacobian or f unbounded over {o.to_list()} (X widened by its widths)")
-        (gxl, _, _), (gxh, _, _) = self._enclose_safe(
+        (gxl, _, _), (gxh, _, _), _ = self._enclose_safe(
             p.state_box.lower[None], p.state_box.upper[None], p.input_box.lower[None], p.input_box.upper[None]
         )
         mag = np.maximum(np.abs(gxl[0]), np.abs(gxh[0]))
@@ -401,31 +400,26 @@ class AdaptiveSearch:
         self.kinds = [a.kind for a in p.spec.atoms]
         states = p.dynamics.states  # type: ignore[attr-defined]
         self.coords = [a.predicate.coords(states) for a in p.spec.atoms]
-        # time rate of each atom (sup |∂h/∂time|) = its total rate minus L·(state rate)
-        self.time_rate = np.array(
-            [
-                max(0.0, r - (lip * float(np.max(self.rate_outer[c])) if c else 0.0)) + 1e-12 * r if k != "final" else 0.0
-                for r, lip, c, k in zip(sc.atom_rates, sc.lipschitz, self.coords, self.kinds)
-            ]
-        )
+        self.time_rate = np.array(sc.time_rates)  # sup |∂h/∂time| per atom
         self.spec_source = sc.sources
         # provisional steps from the growth over X; _refine_steps adds what time sampling needs
         self._set_steps(max(8, math.ceil(4 * self.growth * self.dt)))
         self.t_grid = np.arange(self.K + 1) * self.dt
 
     def _enclose_safe(self, xlo, xhi, ulo, uhi):
+        """The interval enclosures of :class:`_Jacobians`; unbounded (±inf) where a box leaves f's domain."""
         try:
             return self.jac(xlo, xhi, ulo, uhi)
         except IntervalDomainError:
             b, n, m = xlo.shape[0], self.n, self.m
             inf = np.full((b, n, n), np.inf), np.full((b, n, m), np.inf), np.full((b, n), np.inf)
-            return tuple(-a for a in inf), inf
+            return tuple(-a for a in inf), inf, np.full((b, n, n + m, n + m), np.inf)
 
     def _choose_metric(self, name: str) -> metrics.Metric:
         p = self.p
         xc = 0.5 * (p.state_box.lower + p.state_box.upper)
         uc = 0.5 * (p.input_box.lower + p.input_box.upper)
-        (jxl, _, _), (jxh, _, _) = self._enclose_safe(xc[None], xc[None], uc[None], uc[None])
+        (jxl, _, _), (jxh, _, _), _ = self._enclose_safe(xc[None], xc[None], uc[None], uc[None])
         a = 0.5 * (jxl[0] + jxh[0])
         if name == "identity":
             return metrics.identity(self.n)
@@ -459,8 +453,8 @@ class AdaptiveSearch:
         self.err_gain = mt.error_gain()
         self.atom_c = np.array([float(np.max(mt.row_inv[c])) if c else 0.0 for c in self.coords])
         o = self.outer
-        (jxl, jul, _), (jxh, juh, _) = self._enclose_safe(o.lower[None], o.upper[None], self.p.input_box.lower[None], self.p.input_box.upper[None])
-        self._outer_mu = float(metrics.growth_rates(mt, jxl, jxh, jul, juh)[0][0])
+        (jxl, _, _), (jxh, _, _), _ = self._enclose_safe(o.lower[None], o.upper[None], self.p.input_box.lower[None], self.p.input_box.upper[None])
+        self._outer_mu = float(metrics.log_norm_bound(mt, jxl, jxh)[0])
 
     # ------------------------------------------------------------------ simulation
 
@@ -581,9 +575,9 @@ class AdaptiveSearch:
         ok = np.all(np.isfinite(flat_lo), axis=1) & np.all(np.isfinite(flat_hi), axis=1)
         flat_lo = np.where(ok[:, None], flat_lo, 0.0)
         flat_hi = np.where(ok[:, None], flat_hi, 0.0)
-        (jxl, jul, fl), (jxh, juh, fh) = self._enclose_safe(flat_lo, flat_hi, ulo, uhi)
+        (jxl, jul, fl), (jxh, juh, fh), hmag = self._enclose_safe(flat_lo, flat_hi, ulo, uhi)
         with np.errstate(invalid="ignore", over="ignore"):
-            mu, _ = metrics.growth_rates(self.metric, jxl, jxh, jul, juh)
+            mu = metrics.log_norm_bound(self.metric, jxl, jxh)
             rate = np.maximum(np.abs(fl), np.abs(fh))
             absr = np.abs(self.metric.r)
             # m_k: |S| h between samples may exceed its sampled max by ≤ (h/2)(|J_x| m + |J_u| h_u) (first order, inflated)
@@ -595,7 +589,6 @@ class AdaptiveSearch:
             grow = np.exp(np.minimum(jmag.sum(axis=2).max(axis=1) * self.h / 2, 700.0))[:, None]
             msup = (msup + drift * (self.h / 2)) * grow
             # |z| ≤ |S| h + ‖R⁻¹‖_row G; the remainder's forcing ≤ Σ_ab H_iab dv_a w_b with dv = (|z|, h_u), w = (|ℓ|, h_u)
-            hmag = self.jac.hessian
             dz = msup + self.metric.row_inv[None, :] * guess.reshape(-1)[:, None]
             dv = np.concatenate([dz, hu], axis=1)
             wv = np.concatenate([msup, hu], axis=1)
@@ -797,19 +790,9 @@ class AdaptiveSearch:
             todo = np.flatnonzero(rest & ~at_floor)
             if todo.size == 0:
                 continue
-            if self.segments >= self.budget:
-                stopped = f"budget of {self.budget:.3g} segments reached"
-                stack.append((cells.take(todo), _take_bounds(bnd, _mask(todo, len(cells)))))
-                open_count += todo.size
-                break
-            if deadline is not None and time.perf_counter() > deadline:
-                stopped = f"time limit of {self.time_limit:g} s reached"
-                stack.append((cells.take(todo), _take_bounds(bnd, _mask(todo, len(cells)))))
-                open_count += todo.size
-                break
-            if open_count + 3 * todo.size > MAX_OPEN:
-                stopped = f"more than {MAX_OPEN} open cells (memory bound)"
-                stack.append((cells.take(todo), _take_bounds(bnd, _mask(todo, len(cells)))))
+            stopped = self._stop_reason(deadline, open_count + 3 * todo.size)
+            if stopped:  # keep what is left of this batch open, for the report
+                stack.append((cells.take(todo), _take_bounds(bnd, todo)))
                 open_count += todo.size
                 break
             parents = cells.take(todo)
@@ -824,12 +807,22 @@ class AdaptiveSearch:
             parts = [order[s : min(s + BATCH, cut)] for s in range(0, cut, BATCH)] + [order[cut:]]
             for part in parts:
                 if part.size:
-                    stack.append((children.take(part), _take_bounds(cb, _mask(part, len(children)))))
+                    stack.append((children.take(part), _take_bounds(cb, part)))
             open_count += len(children)
             if self.progress is not None:
                 self.progress(cov.certified, self.segments)
         wall = time.perf_counter() - started
         return self._result(cov, stack, floor_cells, falsifier, lowest_relaxed, stopped, tube_lo, tube_hi, mu_max, numeric_max, wall)
+
+    def _stop_reason(self, deadline: float | None, open_after: int) -> str:
+        """Why the run must stop before the next split ('' if it need not): budget, time limit, memory."""
+        if self.segments >= self.budget:
+            return f"budget of {self.budget:.3g} segments reached"
+        if deadline is not None and time.perf_counter() > deadline:
+            return f"time limit of {self.time_limit:g} s reached"
+        if open_after > MAX_OPEN:
+            return f"more than {MAX_OPEN} open cells (memory bound)"
+        return ""
 
     def _probe(self, cells: Cells, bnd: Bounds, rest: np.ndarray) -> Witness | None:
         """Simulate the corners that the linear part points to, for the lowest few cells: a falsifier if g < 0 there.
@@ -1000,7 +993,7 @@ class AdaptiveSearch:
                 f"or only its numerical share is left) and no genuine falsifier was found. {certified}; a smaller ε refines further."
             )
             if lowest_relaxed is not None and lowest_relaxed[0] > 0:
-                result.suggested_eps = _round_down_2(0.5 * lowest_relaxed[0])
+                result.suggested_eps = _round_down(0.5 * lowest_relaxed[0])
         return result
 
 
@@ -1018,25 +1011,13 @@ def widen(box: Box) -> Box:
     return Box(box.lower - pad, box.upper + pad)
 
 
-def _round_down_2(value: float) -> float:
-    if value <= 0 or not math.isfinite(value):
-        return value
-    e = math.floor(math.log10(value)) - 1
-    return math.floor(value / 10.0**e) * 10.0**e
-
-
 def _expand(mask: np.ndarray, like: np.ndarray) -> np.ndarray:
     return mask.reshape(mask.shape + (1,) * (like.ndim - 1))
 
 
-def _mask(idx: np.ndarray, size: int) -> np.ndarray:
-    out = np.zeros(size, dtype=bool)
-    out[idx] = True
-    return out
-
-
-def _take_bounds(b: Bounds, mask: np.ndarray) -> Bounds:
-    idx = np.flatnonzero(mask) if mask.dtype == bool else mask
+def _take_bounds(b: Bounds, which: np.ndarray) -> Bounds:
+    """The rows ``which`` (indices or a boolean mask) of a batch's bounds."""
+    idx = np.flatnonzero(which) if which.dtype == bool else which
     return Bounds(
         g_lo=b.g_lo[idx], g_c=b.g_c[idx], contrib=b.contrib[idx], direction=b.direction[idx], numeric=b.numeric[idx], valid=b.valid[idx],
         mu_max=b.mu_max[idx], tube_lo=b.tube_lo, tube_hi=b.tube_hi,

@@ -167,6 +167,35 @@ def _sum(terms: list[tuple[int, str]], base: str | None, q: int) -> str:
     return out or "0.0"
 
 
+def dp5_step_lines(n: int, m: int, n_p: int, ind: str) -> list[str]:
+    """One DP5 step as straight-line code on locals x_q, k0_q (FSAL), inputs u_r and parameters p_i.
+
+    Leaves y_q (the new state), k6_q (f at y), ``local`` (the embedded error, scaled) and the
+    propagated ``err`` / ``worst``; the caller stores them. Shared with the benchmark's limit kernel
+    so both run the same scheme in the numpy integrator's order of operations.
+    """
+    from .integrate import _A, _B, _E  # the one copy of the Butcher tableau (integrate imports this module)
+
+    xs = [f"x_{q}" for q in range(n)]
+    tail = [f"u_{r}" for r in range(m)] + [f"p_{i}" for i in range(n_p)]
+
+    def call(target: int, values: list[str]) -> str:
+        return f"{ind}{', '.join(f'k{target}_{q}' for q in range(n))}, = _rhs({', '.join(values + tail)})"
+
+    step = []
+    for i in range(1, 6):
+        terms = [(j, f"a{i}{j}") for j, a in enumerate(_A[i]) if a != 0.0]
+        step.append(call(i, [_sum(terms, xs[q], q) for q in range(n)]))
+    b_terms = [(j, f"b{j}") for j, b in enumerate(_B) if b != 0.0]
+    e_terms = [(j, f"e{j}") for j, e in enumerate(_E) if e != 0.0]
+    step += [f"{ind}y_{q} = {_sum(b_terms, xs[q], q)}" for q in range(n)]
+    step.append(call(6, [f"y_{q}" for q in range(n)]))
+    step.append(f"{ind}local = 0.0")
+    step += [f"{ind}local = max(local, abs({_sum(e_terms, None, q)}) * scale[{q}])" for q in range(n)]
+    step += [f"{ind}err = err * factor + local", f"{ind}worst = max(worst, err)"]
+    return step
+
+
 def generate(dyn: SymbolicDynamics, spec: SpecCode | None) -> str:
     """The module source: ``_rhs``, one ``_h<k>`` per atom, and ``advance`` (see its docstring)."""
     from .integrate import _A, _B, _E  # the one copy of the Butcher tableau (integrate imports this module)
@@ -209,21 +238,7 @@ def generate(dyn: SymbolicDynamics, spec: SpecCode | None) -> str:
     i4 = " " * 16
     xs = [f"x_{q}" for q in range(n)]
     tail = [f"u_{r}" for r in range(m)] + [f"p_{i}" for i in range(n_p)]
-
-    def call(target: int, values: list[str]) -> str:
-        return f"{i4}{', '.join(f'k{target}_{q}' for q in range(n))}, = _rhs({', '.join(values + tail)})"
-
-    step = []
-    for i in range(1, 6):
-        terms = [(j, f"a{i}{j}") for j, a in enumerate(_A[i]) if a != 0.0]
-        step.append(call(i, [_sum(terms, xs[q], q) for q in range(n)]))
-    b_terms = [(j, f"b{j}") for j, b in enumerate(_B) if b != 0.0]
-    e_terms = [(j, f"e{j}") for j, e in enumerate(_E) if e != 0.0]
-    step += [f"{i4}y_{q} = {_sum(b_terms, xs[q], q)}" for q in range(n)]
-    step.append(call(6, [f"y_{q}" for q in range(n)]))
-    step.append(f"{i4}local = 0.0")
-    step += [f"{i4}local = max(local, abs({_sum(e_terms, None, q)}) * scale[{q}])" for q in range(n)]
-    step += [f"{i4}err = err * factor + local", f"{i4}worst = max(worst, err)"]
+    step = dp5_step_lines(n, m, n_p, i4)
     for q in range(n):
         step += [f"{i4}Xb[{q}, c] = y_{q}", f"{i4}Kb[{q}, c] = k6_{q}",
                  f"{i4}Lb[{q}, c] = min(Lb[{q}, c], y_{q})", f"{i4}Hb[{q}, c] = max(Hb[{q}, c], y_{q})"]

@@ -92,10 +92,8 @@ def candidates(a: np.ndarray, widths: np.ndarray) -> list[Metric]:
     return out
 
 
-def growth_rates(
-    metric: Metric, jx_lo: np.ndarray, jx_hi: np.ndarray, ju_lo: np.ndarray, ju_hi: np.ndarray
-) -> tuple[np.ndarray, np.ndarray]:
-    """Sound μ₂(R J R⁻¹) and per-input ‖R ∂f/∂u_i‖₂ over interval Jacobians of shape (B, n, n), (B, n, m).
+def log_norm_bound(metric: Metric, jx_lo: np.ndarray, jx_hi: np.ndarray) -> np.ndarray:
+    """Sound μ₂(R J R⁻¹) over interval Jacobians of shape (B, n, n).
 
     With J = J_c + Δ, |Δ| ≤ J_r entrywise: μ₂(R J R⁻¹) ≤ λ_max(sym(R J_c R⁻¹)) + ‖R Δ R⁻¹‖₂, and
     ‖R Δ R⁻¹‖₂ ≤ ‖E‖₂ ≤ √(‖E‖₁‖E‖∞) with E = |R| J_r |R⁻¹| (subadditivity of μ; Weyl).
@@ -109,12 +107,19 @@ def growth_rates(
     e = np.abs(r) @ jr @ np.abs(ri)
     pert = np.sqrt(e.sum(axis=-2).max(axis=-1, initial=0.0) * e.sum(axis=-1).max(axis=-1, initial=0.0))
     scale = np.linalg.norm(np.abs(r) @ np.abs(jc) @ np.abs(ri), axis=(-2, -1)) if sym.shape[-1] else 0.0
-    mu = lam + pert + REL_SLACK * (scale + np.abs(lam))
+    return lam + pert + REL_SLACK * (scale + np.abs(lam))
+
+
+def growth_rates(
+    metric: Metric, jx_lo: np.ndarray, jx_hi: np.ndarray, ju_lo: np.ndarray, ju_hi: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`log_norm_bound`, and sound per-input gains ‖R ∂f/∂u_i‖₂ over interval ∂f/∂u of shape (B, n, m)."""
+    mu = log_norm_bound(metric, jx_lo, jx_hi)
+    r = metric.r
     if ju_lo.shape[-1]:
         uc = 0.5 * (ju_lo + ju_hi)
         ur = np.maximum(ju_hi - uc, uc - ju_lo)
-        b = np.linalg.norm(r @ uc, axis=-2) + np.linalg.norm(np.abs(r) @ ur, axis=-2)
-        b = b * (1 + REL_SLACK)
+        b = (np.linalg.norm(r @ uc, axis=-2) + np.linalg.norm(np.abs(r) @ ur, axis=-2)) * (1 + REL_SLACK)
     else:
-        b = np.zeros((*jc.shape[:-2], 0))
+        b = np.zeros((*jx_lo.shape[:-2], 0))
     return mu, b

@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -86,6 +86,7 @@ class SpecConstants:
     lipschitz: list[float]
     atom_rates: list[float]  # 0 for final atoms
     sources: list[str]
+    time_rates: list[float] = field(default_factory=list)  # sup |∂h/∂time| per atom (0 for final atoms)
 
     @property
     def l_b(self) -> float:
@@ -105,7 +106,7 @@ def _spec_constants(problem: Problem, box: Box, rates: np.ndarray) -> SpecConsta
         states = tuple(sympy.Symbol(n, real=True) for n in problem.state_names)
     lo = np.concatenate([box.lower, [0.0]])
     hi = np.concatenate([box.upper, [problem.duration]])
-    out = SpecConstants([], [], [], [])
+    out = SpecConstants([], [], [], [], [])
     for atom in problem.spec.atoms:
         pred = atom.predicate
         lipschitz, time_rate = pred.lipschitz, pred.time_rate
@@ -132,9 +133,11 @@ def _spec_constants(problem: Problem, box: Box, rates: np.ndarray) -> SpecConsta
         coords = pred.coords(states)
         if atom.kind == "final":
             out.atom_rates.append(0.0)
+            out.time_rates.append(0.0)
         else:
             state_rate = float(np.max(rates[coords])) if coords else 0.0
             out.atom_rates.append(float(lipschitz) * state_rate + float(time_rate))
+            out.time_rates.append(float(time_rate))
     return out
 
 

@@ -41,7 +41,7 @@ import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace
 from typing import Any, NoReturn
 
 import rclpy
@@ -69,6 +69,7 @@ from rc_verifier.core.errors import RCVerifierError
 from rc_verifier.core.problem import MODES, Problem
 from rc_verifier.core.registry import get_problem, problem_names
 from rc_verifier.core.verify import DEFAULT_BUDGET
+from rc_verifier.inputs import Inputs, effective
 
 from . import convert
 from .convert import InputFieldError
@@ -130,18 +131,6 @@ class Settings:
     budget: float
     params: dict[str, float]  # controller.* defaults (a subset of the problem's parameters)
     bounds: dict[str, tuple[float, float]]  # disturbance.* defaults
-
-
-@dataclass(frozen=True)
-class Inputs:
-    """The last good ControllerParams/DisturbanceBounds (seq 0 and empty: none received yet)."""
-
-    params: dict[str, float] = field(default_factory=dict)
-    params_seq: int = 0
-    params_stamp: int = 0  # ns
-    bounds: dict[str, tuple[float, float]] = field(default_factory=dict)
-    bounds_seq: int = 0
-    bounds_stamp: int = 0
 
 
 @dataclass
@@ -249,17 +238,6 @@ def config_json(settings: Settings, *, next_run_id: int, reason: str, starts_run
         },
         default=str,  # not sorted: the problem file's order of states and inputs is part of the problem
     )
-
-
-def effective(settings: Settings, inputs: Inputs) -> tuple[dict[str, float], list[str], list[float], list[float]]:
-    """Parameters and input box of a run: the problem's, overridden by the defaults, then by the last message."""
-    p = settings.problem
-    params = {**p.params, **settings.params, **inputs.params}
-    box = {name: (float(p.input_box.lower[i]), float(p.input_box.upper[i])) for i, name in enumerate(p.input_names)}
-    box.update(settings.bounds)
-    box.update(inputs.bounds)
-    names = list(p.input_names)
-    return params, names, [box[n][0] for n in names], [box[n][1] for n in names]
 
 
 class VerifierNode(Node):
@@ -554,7 +532,7 @@ class VerifierNode(Node):
             except RCVerifierError as exc:
                 self._reject(exc, params=(seq, stamp))
                 return
-            self._inputs = Inputs(values, seq, stamp, self._inputs.bounds, self._inputs.bounds_seq, self._inputs.bounds_stamp)
+            self._inputs = replace(self._inputs, params=values, params_seq=seq, params_stamp=stamp)
             self._start_run(f"ControllerParams #{seq}")
 
     def _on_bounds(self, msg: DisturbanceBounds) -> None:
@@ -576,8 +554,7 @@ class VerifierNode(Node):
             except RCVerifierError as exc:
                 self._reject(exc, bounds=(seq, stamp))
                 return
-            i = self._inputs
-            self._inputs = Inputs(i.params, i.params_seq, i.params_stamp, values, seq, stamp)
+            self._inputs = replace(self._inputs, bounds=values, bounds_seq=seq, bounds_stamp=stamp)
             self._start_run(f"DisturbanceBounds #{seq}")
 
     def _reject(self, exc: Exception, *, params: tuple[int, int] | None = None, bounds: tuple[int, int] | None = None) -> None:
