@@ -82,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
         session.add(VerifierNode(context=session.context, parameter_overrides=overrides))
     else:
         proc = start_node_process(domain, node_command(str(PARAMS)), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        session = Session(domain, discovery="LOCALHOST")
+        session = Session(domain, discovery="LOCALHOST", threads=1)  # the client only: keep the cores for the node
     try:
         client = VerifierClient(session, name="rc_verifier_bench")
         client.wait_connected(timeout=20.0)

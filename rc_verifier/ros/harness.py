@@ -28,7 +28,7 @@ from rc_verifier_msgs.action import Verify
 from rc_verifier_msgs.msg import ControllerParams, DisturbanceBounds, VerificationStatus
 from rclpy.action import ActionClient
 from rclpy.context import Context
-from rclpy.executors import MultiThreadedExecutor
+from rclpy.executors import Executor, MultiThreadedExecutor, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -183,8 +183,14 @@ class Session:
         *,
         signals: bool = False,
         args: list[str] | None = None,
+        threads: int = 4,
     ) -> None:
-        """``domain``: an id, a lease (released by ``close``), or None: lease one now (released by ``close``)."""
+        """``domain``: an id, a lease (released by ``close``), or None: lease one now (released by ``close``).
+
+        ``threads``: 4 for sessions that host a VerifierNode (its callbacks may wait on each other); 1 for a
+        client-only session, such as a benchmark's: rclpy's MultiThreadedExecutor keeps a core busy while it
+        waits, which on a 2-core machine delays the node it measures by up to seconds.
+        """
         if discovery not in ("OFF", "LOCALHOST"):
             raise ValueError("DDS must not leave the loopback: discovery is OFF or LOCALHOST")
         self.lease = lease_domain() if domain is None else domain if isinstance(domain, DomainLease) else None
@@ -206,7 +212,9 @@ class Session:
                 else:
                     os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = saved
         self.domain_id = domain_id
-        self.executor = MultiThreadedExecutor(num_threads=4, context=self.context)
+        self.executor: Executor = (
+            SingleThreadedExecutor(context=self.context) if threads == 1 else MultiThreadedExecutor(num_threads=threads, context=self.context)
+        )
         self.nodes: list[Node] = []
         self._thread = threading.Thread(target=self._spin, name=f"spin-{domain_id}", daemon=True)
         self._thread.start()
