@@ -34,7 +34,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-from .node import INPUTS, VerifierNode
+from .node import INPUTS, VerifierNode, join_callbacks
 
 #: the client keeps every status (RUNNING included), and a late joiner still gets the latched one
 COLLECT = QoSProfile(
@@ -241,6 +241,11 @@ class Session:
                 close()
         self.executor.shutdown(timeout_sec=2.0)
         self._thread.join(timeout=2.0)
+        if isinstance(self.executor, MultiThreadedExecutor):
+            # rclpy's shutdown does not wait for running callbacks: one still running when its node is
+            # destroyed fails with "cannot use Destroyable", and rclpy prints that from a later garbage
+            # collection, into whatever test runs then
+            join_callbacks(self.executor)
         for node in self.nodes:
             with contextlib.suppress(Exception):
                 node.destroy_node()

@@ -1071,7 +1071,7 @@ def _exit_deadline(seconds: float) -> threading.Timer:
     return timer
 
 
-def _join_callbacks(executor: MultiThreadedExecutor) -> None:
+def join_callbacks(executor: MultiThreadedExecutor) -> None:
     """Wait for the callbacks still running in the executor's threads.
 
     rclpy 7.1's ``Executor.shutdown`` does not wait for them (its wait is skipped once ``_is_shutdown``
@@ -1097,7 +1097,7 @@ def _shutdown(node: VerifierNode | None, executor: MultiThreadedExecutor | None)
                     executor.spin_once(timeout_sec=0.02)
     if executor is not None:
         executor.shutdown(timeout_sec=0.5)
-        _join_callbacks(executor)
+        join_callbacks(executor)
     if node is not None:
         with contextlib.suppress(Exception):
             node.destroy_node()
