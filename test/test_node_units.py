@@ -145,3 +145,40 @@ def test_stale_run_cancels_itself(worker: WorkerHandle) -> None:
     ends = {r.run_id: r.kind for r in replies if r.kind in ("result", "error", "cancelled")}
     assert ends == {3: "cancelled", 4: "result"}
     assert worker.wanted(SLOT_TOPIC) == 4
+
+
+def test_join_callbacks_retrieves_shutdown_exceptions(capfd: pytest.CaptureFixture[str]) -> None:
+    """A Task that hit a destroyed entity at shutdown must not print "never retrieved" from a later GC;
+    any other callback failure is returned, not lost."""
+    import gc
+
+    import rclpy
+    from rclpy._rclpy_pybind11 import InvalidHandle
+    from rclpy.context import Context
+    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.task import Task
+
+    from rc_verifier.ros.node import join_callbacks
+
+    def destroyed() -> None:
+        raise InvalidHandle("cannot use Destroyable because destruction was requested")
+
+    def broken() -> None:
+        raise ValueError("a real bug")
+
+    context = Context()
+    rclpy.init(context=context, domain_id=0)
+    executor = MultiThreadedExecutor(num_threads=2, context=context)
+    tasks = [Task(destroyed), Task(broken), Task(lambda: None)]
+    for task in tasks:
+        task()  # run to completion, as a pool thread would
+    executor._futures.extend(tasks)  # done but never retrieved: the state rclpy's shutdown leaves
+    errors = join_callbacks(executor)
+    assert [type(e) for e in errors] == [ValueError] and str(errors[0]) == "a real bug"
+    capfd.readouterr()
+    del tasks, errors
+    executor._futures.clear()
+    executor.shutdown()
+    rclpy.shutdown(context=context)
+    gc.collect()
+    assert "never retrieved" not in capfd.readouterr().err

@@ -28,7 +28,13 @@ from rc_verifier_msgs.action import Verify
 from rc_verifier_msgs.msg import ControllerParams, DisturbanceBounds, VerificationStatus
 from rclpy.action import ActionClient
 from rclpy.context import Context
-from rclpy.executors import Executor, MultiThreadedExecutor, SingleThreadedExecutor
+from rclpy.executors import (
+    Executor,
+    ExternalShutdownException,
+    MultiThreadedExecutor,
+    ShutdownException,
+    SingleThreadedExecutor,
+)
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -216,12 +222,17 @@ class Session:
             SingleThreadedExecutor(context=self.context) if threads == 1 else MultiThreadedExecutor(num_threads=threads, context=self.context)
         )
         self.nodes: list[Node] = []
+        self._spin_error: Exception | None = None
         self._thread = threading.Thread(target=self._spin, name=f"spin-{domain_id}", daemon=True)
         self._thread.start()
 
     def _spin(self) -> None:
-        with contextlib.suppress(Exception):  # ExternalShutdownException when the context goes first
+        try:
             self.executor.spin()
+        except (ExternalShutdownException, ShutdownException):  # the context went first
+            pass
+        except Exception as error:  # a callback raised: spinning stopped; close() reports it
+            self._spin_error = error
 
     def add(self, node: NodeT) -> NodeT:
         self.nodes.append(node)
@@ -241,11 +252,11 @@ class Session:
                 close()
         self.executor.shutdown(timeout_sec=2.0)
         self._thread.join(timeout=2.0)
+        errors: list[BaseException] = [] if self._spin_error is None else [self._spin_error]
         if isinstance(self.executor, MultiThreadedExecutor):
-            # rclpy's shutdown does not wait for running callbacks: one still running when its node is
-            # destroyed fails with "cannot use Destroyable", and rclpy prints that from a later garbage
-            # collection, into whatever test runs then
-            join_callbacks(self.executor)
+            # rclpy's shutdown does not wait for running callbacks (destroying a node under one is what
+            # must not happen), and leaves the exceptions of the last ones unretrieved
+            errors += join_callbacks(self.executor)
         for node in self.nodes:
             with contextlib.suppress(Exception):
                 node.destroy_node()
@@ -255,6 +266,8 @@ class Session:
             self.lease.release()
         else:
             release_domain(self.domain_id)  # an id from next_domain_id()
+        if errors:  # after the clean-up: a callback that failed is a bug to see, not to lose
+            raise RuntimeError(f"{len(errors)} callback(s) failed before shutdown; the first: {errors[0]!r}") from errors[0]
 
     def __enter__(self) -> Session:
         return self

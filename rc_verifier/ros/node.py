@@ -50,6 +50,7 @@ from nav_msgs.msg import Path
 from rc_verifier_msgs.action import Verify
 from rc_verifier_msgs.msg import ControllerParams, DisturbanceBounds, VerificationStatus
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor, SetParametersResult
+from rclpy._rclpy_pybind11 import InvalidHandle
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.action.server import ServerGoalHandle
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
@@ -1071,16 +1072,28 @@ def _exit_deadline(seconds: float) -> threading.Timer:
     return timer
 
 
-def join_callbacks(executor: MultiThreadedExecutor) -> None:
-    """Wait for the callbacks still running in the executor's threads.
+def join_callbacks(executor: MultiThreadedExecutor) -> list[BaseException]:
+    """Wait for the callbacks still running in the executor's threads; the unexpected exceptions they raised.
 
     rclpy 7.1's ``Executor.shutdown`` does not wait for them (its wait is skipped once ``_is_shutdown``
     is set) and MultiThreadedExecutor never stops its thread pool: destroying the node under a running
     callback is what must not happen.
+
+    A callback that ran into an entity destroyed during shutdown (``InvalidHandle``, "cannot use
+    Destroyable") leaves its Task's exception unretrieved in the executor's list, and rclpy prints it
+    when the Task is garbage-collected, into whatever runs then (a replay's stderr, a later test).
+    That one is expected here and dropped; any other exception is returned for the caller to report.
     """
     pool = getattr(executor, "_executor", None)
     if isinstance(pool, ThreadPoolExecutor):
         pool.shutdown(wait=True, cancel_futures=True)
+    unexpected: list[BaseException] = []
+    for task in list(getattr(executor, "_futures", ())):
+        if task.done():
+            error = task.exception()  # marks it retrieved
+            if error is not None and not isinstance(error, InvalidHandle):
+                unexpected.append(error)
+    return unexpected
 
 
 def _shutdown(node: VerifierNode | None, executor: MultiThreadedExecutor | None) -> None:
@@ -1097,7 +1110,8 @@ def _shutdown(node: VerifierNode | None, executor: MultiThreadedExecutor | None)
                     executor.spin_once(timeout_sec=0.02)
     if executor is not None:
         executor.shutdown(timeout_sec=0.5)
-        join_callbacks(executor)
+        for error in join_callbacks(executor):
+            print(f"rc_verifier: a callback failed during shutdown: {error!r}", file=sys.stderr)
     if node is not None:
         with contextlib.suppress(Exception):
             node.destroy_node()
