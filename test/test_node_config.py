@@ -58,6 +58,10 @@ def test_config_topic_recorder_and_replay(tmp_path: Path, capsys: pytest.Capture
         node.set_parameters([Parameter("eps", value=0.3)])
         client.wait_until(lambda: len(configs) >= 2, 10.0, "the second configuration")
         client.wait_until(lambda: client.final(run_id=3), 20.0, "the run of the parameter change")
+        # the recorder takes the same statuses in its own callback, maybe after the client's: wait for it
+        client.wait_until(
+            lambda: recorder.counts["/rc_verifier/status"] >= len(client.statuses), 10.0, "the recorder to write every status"
+        )
         log_path = Path(node.log_path)
     finally:
         session.close()

@@ -26,6 +26,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Path
 from rc_verifier_msgs.action import Verify
 from rc_verifier_msgs.msg import ControllerParams, DisturbanceBounds, VerificationStatus
+from rclpy._rclpy_pybind11 import InvalidHandle
 from rclpy.action import ActionClient
 from rclpy.context import Context
 from rclpy.executors import (
@@ -180,7 +181,7 @@ def stop_node_process(proc: subprocess.Popen, timeout: float = 5.0) -> tuple[int
 
 
 class Session:
-    """A private Context + MultiThreadedExecutor in a background thread; ``close`` undoes all of it."""
+    """A private Context + an executor spinning in a background thread; ``close`` undoes all of it."""
 
     def __init__(
         self,
@@ -189,13 +190,13 @@ class Session:
         *,
         signals: bool = False,
         args: list[str] | None = None,
-        threads: int = 4,
+        threads: int = 1,
     ) -> None:
         """``domain``: an id, a lease (released by ``close``), or None: lease one now (released by ``close``).
 
-        ``threads``: 4 for sessions that host a VerifierNode (its callbacks may wait on each other); 1 for a
-        client-only session, such as a benchmark's: rclpy's MultiThreadedExecutor keeps a core busy while it
-        waits, which on a 2-core machine delays the node it measures by up to seconds.
+        ``threads``: 1 (a SingleThreadedExecutor, as the node's own ``main`` uses) unless a test needs
+        callbacks to run concurrently. rclpy 7.1's MultiThreadedExecutor re-queues tasks waiting in its pool
+        and spins holding the GIL (ros2/rclpy#1452): a core stays busy and callbacks start up to seconds late.
         """
         if discovery not in ("OFF", "LOCALHOST"):
             raise ValueError("DDS must not leave the loopback: discovery is OFF or LOCALHOST")
@@ -223,6 +224,7 @@ class Session:
         )
         self.nodes: list[Node] = []
         self._spin_error: Exception | None = None
+        self._closing = False
         self._thread = threading.Thread(target=self._spin, name=f"spin-{domain_id}", daemon=True)
         self._thread.start()
 
@@ -232,7 +234,9 @@ class Session:
         except (ExternalShutdownException, ShutdownException):  # the context went first
             pass
         except Exception as error:  # a callback raised: spinning stopped; close() reports it
-            self._spin_error = error
+            # except an entity that close() destroyed under the spin: expected then (a bug before)
+            if not (self._closing and isinstance(error, InvalidHandle)):
+                self._spin_error = error
 
     def add(self, node: NodeT) -> NodeT:
         self.nodes.append(node)
@@ -246,6 +250,7 @@ class Session:
 
     def close(self) -> None:
         """Close the nodes (a VerifierNode finalizes its log), stop the executor, shut the context down."""
+        self._closing = True
         for node in self.nodes:
             close = getattr(node, "close", None)
             if close is not None:

@@ -56,7 +56,7 @@ from rclpy.action.server import ServerGoalHandle
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.context import Context
 from rclpy.exceptions import ParameterException, ParameterUninitializedException
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -1072,12 +1072,13 @@ def _exit_deadline(seconds: float) -> threading.Timer:
     return timer
 
 
-def join_callbacks(executor: MultiThreadedExecutor) -> list[BaseException]:
+def join_callbacks(executor: Executor) -> list[BaseException]:
     """Wait for the callbacks still running in the executor's threads; the unexpected exceptions they raised.
 
     rclpy 7.1's ``Executor.shutdown`` does not wait for them (its wait is skipped once ``_is_shutdown``
     is set) and MultiThreadedExecutor never stops its thread pool: destroying the node under a running
-    callback is what must not happen.
+    callback is what must not happen. (A SingleThreadedExecutor runs callbacks in the spinning thread
+    and leaves nothing to join: this is then a no-op.)
 
     A callback that ran into an entity destroyed during shutdown (``InvalidHandle``, "cannot use
     Destroyable") leaves its Task's exception unretrieved in the executor's list, and rclpy prints it
@@ -1096,7 +1097,7 @@ def join_callbacks(executor: MultiThreadedExecutor) -> list[BaseException]:
     return unexpected
 
 
-def _shutdown(node: VerifierNode | None, executor: MultiThreadedExecutor | None) -> None:
+def _shutdown(node: VerifierNode | None, executor: Executor | None) -> None:
     """Ordered: close the node (no more input, runs cancelled, worker stopped, log finalized), stop the executor
     and wait for its callbacks, destroy the node, then shut the context down."""
     log = ""
@@ -1125,12 +1126,17 @@ def _shutdown(node: VerifierNode | None, executor: MultiThreadedExecutor | None)
 def _serve(stop: StopSignals) -> int:
     """Construct the node and spin it in this (the main) thread until a stop signal; then shut down in order."""
     node: VerifierNode | None = None
-    executor: MultiThreadedExecutor | None = None
+    executor: Executor | None = None
     code = 0
     try:
         if not stop.is_set():  # a signal during rclpy.init: nothing to start
             node = VerifierNode()
-            executor = MultiThreadedExecutor(num_threads=4)
+            # One thread: every callback here is short and never blocks (runs go to the worker process, a
+            # Verify goal is a coroutine awaiting its Future). rclpy 7.1's MultiThreadedExecutor re-queues
+            # tasks still waiting in its pool and spins holding the GIL meanwhile (ros2/rclpy#1452, fixed
+            # upstream in #1547 after Jazzy's 7.1): it delayed the input callbacks by up to 2 s, and the
+            # latency's p95 went from 640 ms with it to 100 ms without (bench/README.md, node latency).
+            executor = SingleThreadedExecutor()
             executor.add_node(node)
             while not stop.is_set() and rclpy.ok():
                 executor.spin_once(timeout_sec=SPIN_PERIOD_S)
