@@ -287,6 +287,18 @@ class Search:
                 self.out.spurious += 1
             x, run, codes = cx, crun, ccodes
 
+    def _probe_pays(self) -> bool:
+        """Whether the dive can find a falsifier sooner than the search itself.
+
+        Not when the whole predicted search fits one chunk of nodes (times the inputs): then every
+        depth does too, so the search runs breadth-first in one batch per depth, reaches depth K as
+        soon as the dive would, and checks its candidates least robust first; the dive would only
+        add its own segments and calls (≈17 % of a warm paper-3 run). ``predicted_segments`` counts
+        no pruning, so it bounds what the search integrates.
+        """
+        s = self.s
+        return s.predicted_segments <= 0 or s.predicted_segments > s.chunk_nodes * self.m_count
+
     # ------------------------------------------------------------------ tree (§3.1)
 
     def _run_tree(self) -> None:
@@ -395,7 +407,7 @@ class Search:
 
     def run(self) -> SearchOutcome:
         try:
-            if self.s.stop_at_first and self.s.horizon > 1 and self.s.reference is not None:
+            if self.s.stop_at_first and self.s.horizon > 1 and self.s.reference is not None and self._probe_pays():
                 try:
                     self._probe()
                 finally:
