@@ -42,6 +42,7 @@ demo: setup
 
 # numba (the limit kernel, and the engine's compiled kernel) is an engine dependency: setup installs it
 bench: setup
+	$(PY) bench/node_latency.py --updates 60
 	$(PY) bench/run.py
 	$(PY) bench/family.py
 

@@ -703,7 +703,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     for path in sorted(HERE.glob("node_latency*.json")):
         latency = latency or {}
         latency[path.name] = json.loads(path.read_text())
-    print("\nNode latency: " + (", ".join(latency) if latency else "no bench/node_latency*.json yet (bench/node_latency.py writes it)"))
+    if latency:
+        for name, rep in latency.items():
+            lat, eng = rep["latency"], rep["engine_compute"]
+            print(f"\nNode latency ({name}: {rep['node']}; {rep['updates']} updates): p50 {lat['p50_s'] * 1e3:.1f} ms, "
+                  f"p95 {lat['p95_s'] * 1e3:.1f} ms, max {lat['max_s'] * 1e3:.1f} ms (engine p50 {eng['p50_s'] * 1e3:.1f} ms)")
+    else:
+        print("\nNode latency: no bench/node_latency*.json yet (bench/node_latency.py writes it; make bench runs it first)")
 
     runtime = time.perf_counter() - started
     print(f"\nTotal runtime {runtime:.1f} s")
