@@ -189,7 +189,7 @@ def test_parallel_variant_matches(monkeypatch: pytest.MonkeyPatch) -> None:
     f = p.dynamics.batch(p.params)
     x0, u = _frontier(p, compiled.PARALLEL_COLUMNS + 300)
     serial = integrate.integrate_segments(f, x0, u, p.dt, 5, 1.0, np.ones(p.n), kernel="numpy")
-    for _ in range(3):  # the chooser tries serial and parallel
+    for _ in range(6):  # the chooser tries serial, then parallel, three calls each (the first untimed)
         par = integrate.integrate_segments(f, x0, u, p.dt, 5, 1.0, np.ones(p.n), kernel="numba")
         _assert_same(serial, par)
     kern = compiled.load(p.dynamics.kernel_source(None))

@@ -45,3 +45,24 @@ def test_black_box_without_out() -> None:
     res = integrate.integrate_segments(f, np.array([[1.0], [0.0]]), np.zeros((0, 1)), np.pi / 2, 64, 1.0, np.ones(2))
     np.testing.assert_allclose(res.x_end[:, 0], [0.0, -1.0], atol=1e-9)  # a quarter turn of the harmonic oscillator
     assert 0 < res.err_end[0] < 1e-8  # the embedded estimate, propagated with e^{h}
+
+
+def test_thread_chooser_times_each_variant_after_a_warm_up_call() -> None:
+    """The first call of a variant (thread start-up) is not timed; then the faster variant is kept."""
+    from rc_verifier.core.integrate import _ThreadChooser
+
+    chooser = _ThreadChooser()
+    rates = {False: 1.0e7, True: 3.0e7}
+    picks = []
+    for _ in range(10):
+        parallel = chooser.parallel()
+        picks.append(parallel)
+        # the first call of each variant is slow (as a cold thread pool is): it must not count
+        chooser.record(parallel, 1.0 if chooser.warm[parallel] is False else rates[parallel])
+    assert picks[:6] == [False] * 3 + [True] * 3
+    assert chooser.rate == rates and all(picks[6:])
+    slow = _ThreadChooser()
+    for _ in range(10):
+        parallel = slow.parallel()
+        slow.record(parallel, 0.5e7 if parallel else 1.0e7)  # a loaded second core: parallel is slower
+    assert slow.parallel() is False

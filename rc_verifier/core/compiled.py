@@ -69,8 +69,10 @@ AUTO_COLD_AFTER_COLUMN_STEPS = 2.0e7
 #: auto: once loaded in this process, any batch of at least this many column-steps uses it
 #: (a kernel call costs ≈20 µs, numpy ≈40 µs per step even on one column: so every batch)
 AUTO_LOADED_COLUMN_STEPS = 0.0
-#: the second core is tried from this many columns (below it thread start-up eats the gain, measured)
-PARALLEL_COLUMNS = 64 * WIDTH
+#: the second core is tried from this many columns. Measured here (2 cores, quiet, parallel/serial,
+#: median of 11, spec sampled inside): 1,024 columns 1.3-1.7x, 2,048 1.4-1.9x, 16,384 1.2-1.9x; the
+#: run-time chooser (integrate._ThreadChooser) keeps serial where the second core does not pay
+PARALLEL_COLUMNS = 8 * WIDTH
 
 
 def auto_threshold(key: str) -> float:

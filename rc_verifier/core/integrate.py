@@ -245,6 +245,7 @@ class _ThreadChooser:
     def __init__(self) -> None:
         self.rate = {False: 0.0, True: 0.0}
         self.seen = {False: 0, True: 0}
+        self.warm = {False: False, True: False}  # a variant's first call is not timed (thread start-up, first dispatch)
         self.calls = 0
         self.force: bool | None = None  # the benchmark times each variant on its own
 
@@ -259,6 +260,9 @@ class _ThreadChooser:
         return (not best) if self.calls % self.PROBE_EVERY == 0 else best
 
     def record(self, parallel: bool, rate: float) -> None:
+        if not self.warm[parallel]:
+            self.warm[parallel] = True
+            return
         old = self.rate[parallel]
         self.rate[parallel] = rate if self.seen[parallel] == 0 else 0.7 * old + 0.3 * rate
         self.seen[parallel] += 1
