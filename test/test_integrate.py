@@ -48,21 +48,23 @@ def test_black_box_without_out() -> None:
 
 
 def test_thread_chooser_times_each_variant_after_a_warm_up_call() -> None:
-    """The first call of a variant (thread start-up) is not timed; then the faster variant is kept."""
+    """The first call of a variant (thread start-up) is not timed; then the faster variant is kept,
+    per batch size class (parallel may pay on one size and not on another)."""
     from rc_verifier.core.integrate import _ThreadChooser
 
     chooser = _ThreadChooser()
-    rates = {False: 1.0e7, True: 3.0e7}
-    picks = []
+    rates = {(3000, False): 1.0e7, (3000, True): 3.0e7, (12000, False): 2.0e7, (12000, True): 1.5e7}
+    picks: dict[int, list[bool]] = {3000: [], 12000: []}
     for _ in range(10):
-        parallel = chooser.parallel()
-        picks.append(parallel)
-        # the first call of each variant is slow (as a cold thread pool is): it must not count
-        chooser.record(parallel, 1.0 if chooser.warm[parallel] is False else rates[parallel])
-    assert picks[:6] == [False] * 3 + [True] * 3
-    assert chooser.rate == rates and all(picks[6:])
-    slow = _ThreadChooser()
-    for _ in range(10):
-        parallel = slow.parallel()
-        slow.record(parallel, 0.5e7 if parallel else 1.0e7)  # a loaded second core: parallel is slower
-    assert slow.parallel() is False
+        for columns in (3000, 12000):
+            parallel = chooser.parallel(columns)
+            picks[columns].append(parallel)
+            key = (chooser.size_class(columns), parallel)
+            # the first call of each variant is slow (as a cold thread pool is): it must not count
+            chooser.record(columns, parallel, 1.0 if key not in chooser.warm else rates[(columns, parallel)])
+    for columns in (3000, 12000):
+        assert picks[columns][:6] == [False] * 3 + [True] * 3
+    assert all(picks[3000][6:]) and not any(picks[12000][6:])
+    assert chooser.rate[(chooser.size_class(3000), True)] == 3.0e7
+    probes = [chooser.parallel(12000) for _ in range(_ThreadChooser.PROBE_EVERY)]
+    assert probes.count(True) == 1  # the slower variant is re-tried once every PROBE_EVERY batches

@@ -230,42 +230,51 @@ _PARALLEL_LOCK = threading.Lock()
 
 
 class _ThreadChooser:
-    """Serial or parallel kernel for large batches, whichever has been faster lately.
+    """Serial or parallel kernel for a batch, whichever has been faster lately at that batch size.
 
-    Measured on this 2-core machine: on a quiet machine both cores give ≈1.9× at 262k columns;
-    while other jobs load it, the parallel kernel waits for a preempted worker and runs
-    0.1–0.9× as fast. So both are timed (column-steps/s, moving average), the faster is used,
-    and the other is re-tried every ``PROBE_EVERY`` batches (a parallel probe under load may cost
-    ≈10× a serial batch, so probes are rare). Either gives the same bits.
+    Measured on this 2-core machine: on a quiet machine both cores give 1.4–1.9× from 2k columns
+    (paper-3, lane-keeping), but on quadrotor6 a 12k-column batch inside a search ran slower in
+    parallel while its 3k-column batch ran faster; while other jobs load the machine, the parallel
+    kernel waits for a preempted worker and runs 0.1–0.9× as fast. So both are timed (column-steps/s,
+    moving average) per size class (columns by powers of two), the first call of each untimed
+    (thread start-up, first dispatch), the faster is used, and the other is re-tried every
+    ``PROBE_EVERY`` batches of that class (a parallel probe under load may cost ≈10× a serial
+    batch, so probes are rare). Either gives the same bits.
     """
 
     PROBE_EVERY = 64
     GAIN = 1.2  # parallel must have been this much faster to be preferred
 
     def __init__(self) -> None:
-        self.rate = {False: 0.0, True: 0.0}
-        self.seen = {False: 0, True: 0}
-        self.warm = {False: False, True: False}  # a variant's first call is not timed (thread start-up, first dispatch)
-        self.calls = 0
+        self.rate: dict[tuple[int, bool], float] = {}
+        self.seen: dict[tuple[int, bool], int] = {}
+        self.warm: set[tuple[int, bool]] = set()
+        self.calls: dict[int, int] = {}
         self.force: bool | None = None  # the benchmark times each variant on its own
 
-    def parallel(self) -> bool:
+    @staticmethod
+    def size_class(columns: int) -> int:
+        return max(1, int(columns)).bit_length()
+
+    def parallel(self, columns: int) -> bool:
         if self.force is not None:
             return self.force
-        self.calls += 1
+        size = self.size_class(columns)
+        self.calls[size] = self.calls.get(size, 0) + 1
         for choice in (False, True):
-            if self.seen[choice] < 2:
+            if self.seen.get((size, choice), 0) < 2:
                 return choice
-        best = self.rate[True] > self.GAIN * self.rate[False]
-        return (not best) if self.calls % self.PROBE_EVERY == 0 else best
+        best = self.rate[(size, True)] > self.GAIN * self.rate[(size, False)]
+        return (not best) if self.calls[size] % self.PROBE_EVERY == 0 else best
 
-    def record(self, parallel: bool, rate: float) -> None:
-        if not self.warm[parallel]:
-            self.warm[parallel] = True
+    def record(self, columns: int, parallel: bool, rate: float) -> None:
+        key = (self.size_class(columns), parallel)
+        if key not in self.warm:
+            self.warm.add(key)
             return
-        old = self.rate[parallel]
-        self.rate[parallel] = rate if self.seen[parallel] == 0 else 0.7 * old + 0.3 * rate
-        self.seen[parallel] += 1
+        seen = self.seen.get(key, 0)
+        self.rate[key] = rate if seen == 0 else 0.7 * self.rate[key] + 0.3 * rate
+        self.seen[key] = seen + 1
 
 
 _CHOOSER = _ThreadChooser()
@@ -308,7 +317,7 @@ def _integrate_compiled(
         t0, final = 0.0, False
     threads = compiled.threads_for(count)
     ready = "advance_par" in kern.seconds or cold_parallel or compiled.is_cached(kern.key, "advance_par")
-    parallel = threads > 1 and ready and _CHOOSER.parallel() and _PARALLEL_LOCK.acquire(blocking=False)  # workqueue is not re-entrant
+    parallel = threads > 1 and ready and _CHOOSER.parallel(count) and _PARALLEL_LOCK.acquire(blocking=False)  # workqueue is not re-entrant
     try:
         if parallel:
             numba = compiled.numba_module()
@@ -329,7 +338,7 @@ def _integrate_compiled(
             if sampler is not None and sampler.poll is not None and done < steps:
                 sampler.poll()
         if threads > 1 and ready:
-            _CHOOSER.record(parallel, count * steps / max(time.perf_counter() - started, 1e-9))
+            _CHOOSER.record(count, parallel, count * steps / max(time.perf_counter() - started, 1e-9))
     finally:
         if parallel:
             numba.set_num_threads(saved)
