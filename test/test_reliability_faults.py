@@ -41,7 +41,7 @@ from rclpy.serialization import deserialize_message
 from rosbags.highlevel import AnyReader
 
 from rc_verifier.bagio import BagError, BagReader
-from rc_verifier.ros.harness import DomainLease, Session, VerifierClient, lease_domain
+from rc_verifier.ros.harness import DomainLease, Session, VerifierClient, lease_domain, wait_in_worker
 from rc_verifier.ros.harness import start_verifier as start
 from rc_verifier.ros.node import VerifierNode
 
@@ -357,8 +357,7 @@ def test_worker_killed_idle_during_a_goal_and_mid_run(session: Session) -> None:
     node.set_parameters([Parameter("eps", value=0.02)])
     client.wait_final(run_id=node._next_run, timeout=20.0)
     seq = client.send_params(["kp", "kd"], [1.0, 1.2])
-    running = client.wait_running(params_seq=seq)
-    client.wait_until(lambda: node._active == running.run_id, 10.0, "the worker to start the run")
+    running = wait_in_worker(node, client, seq)
     os.kill(node.worker.pid, signal.SIGKILL)  # type: ignore[arg-type]
     died = client.wait_final(params_seq=seq, timeout=10.0)
     assert died.verdict == VerificationStatus.ERROR and f"during run {running.run_id}" in died.detail, died.detail
@@ -371,8 +370,7 @@ def test_hung_worker_is_replaced_when_newer_input_arrives(session: Session) -> N
     """SIGSTOP the worker mid-run: newer input makes the run stale; after cancel_grace the worker is replaced and the input answered."""
     node, client = start(session, eps=0.02, run_on_start=False, cancel_grace=0.5)
     seq = client.send_params(["kp", "kd"], [1.0, 1.2])
-    running = client.wait_running(params_seq=seq)
-    client.wait_until(lambda: node._active == running.run_id, 10.0, "the worker to start the run")
+    wait_in_worker(node, client, seq)
     hung = node.worker.pid
     assert hung is not None
     os.kill(hung, signal.SIGSTOP)
@@ -395,8 +393,7 @@ def test_watchdog_replaces_a_hung_worker_without_newer_input(session: Session) -
     the timeout, and answers the next input; diagnostics and the summary count the timeout."""
     node, client = start(session, eps=0.02, run_on_start=False, run_timeout=1.0)
     seq = client.send_params(["kp", "kd"], [1.0, 1.2])  # about 7 s of work: far beyond the 1 s allowed
-    running = client.wait_running(params_seq=seq)
-    client.wait_until(lambda: node._active == running.run_id, 10.0, "the worker to start the run")
+    running = wait_in_worker(node, client, seq)
     hung = node.worker.pid
     assert hung is not None
     os.kill(hung, signal.SIGSTOP)
@@ -406,6 +403,8 @@ def test_watchdog_replaces_a_hung_worker_without_newer_input(session: Session) -
         assert f"run {running.run_id} exceeded run_timeout = 1 s" in msg.detail and "restarted" in msg.detail, msg.detail
         assert node.worker.restarts == 1 and node._counts["timeouts"] == 1 and node.worker.pid != hung
         wait_gone(hung, 2.0)
+        # the next run is a fresh worker's first (0.35 s here, over 1 s under make test's load): not a hang
+        assert node.set_parameters([Parameter("run_timeout", value=30.0)])[0].successful
         seq = client.send_params(["kp", "kd"], [-1.0, 0.0])
         assert client.wait_final(params_seq=seq, timeout=15.0).verdict == VerificationStatus.FALSIFIED
         client.wait_until(lambda: diag_values(client).get("timeouts") == "1", 5.0, "diagnostics counting the timeout")
