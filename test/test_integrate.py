@@ -59,9 +59,9 @@ def test_thread_chooser_times_each_variant_after_a_warm_up_call() -> None:
         for columns in (3000, 12000):
             parallel = chooser.parallel(columns)
             picks[columns].append(parallel)
-            key = (chooser.size_class(columns), parallel)
+            first = chooser.seen.get((chooser.size_class(columns), parallel), 0) == 0
             # the first call of each variant is slow (as a cold thread pool is): it must not count
-            chooser.record(columns, parallel, 1.0 if key not in chooser.warm else rates[(columns, parallel)])
+            chooser.record(columns, parallel, 1.0 if first else rates[(columns, parallel)])
     for columns in (3000, 12000):
         assert picks[columns][:6] == [False] * 3 + [True] * 3
     assert all(picks[3000][6:]) and not any(picks[12000][6:])

@@ -247,8 +247,7 @@ class _ThreadChooser:
 
     def __init__(self) -> None:
         self.rate: dict[tuple[int, bool], float] = {}
-        self.seen: dict[tuple[int, bool], int] = {}
-        self.warm: set[tuple[int, bool]] = set()
+        self.seen: dict[tuple[int, bool], int] = {}  # calls recorded, the untimed first one included
         self.calls: dict[int, int] = {}
         self.force: bool | None = None  # the benchmark times each variant on its own
 
@@ -262,19 +261,17 @@ class _ThreadChooser:
         size = self.size_class(columns)
         self.calls[size] = self.calls.get(size, 0) + 1
         for choice in (False, True):
-            if self.seen.get((size, choice), 0) < 2:
+            if self.seen.get((size, choice), 0) < 3:  # the warm-up call and two timed ones
                 return choice
         best = self.rate[(size, True)] > self.GAIN * self.rate[(size, False)]
         return (not best) if self.calls[size] % self.PROBE_EVERY == 0 else best
 
     def record(self, columns: int, parallel: bool, rate: float) -> None:
         key = (self.size_class(columns), parallel)
-        if key not in self.warm:
-            self.warm.add(key)
-            return
         seen = self.seen.get(key, 0)
-        self.rate[key] = rate if seen == 0 else 0.7 * self.rate[key] + 0.3 * rate
         self.seen[key] = seen + 1
+        if seen:  # the first call is not timed
+            self.rate[key] = rate if seen == 1 else 0.7 * self.rate[key] + 0.3 * rate
 
 
 _CHOOSER = _ThreadChooser()
