@@ -22,7 +22,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from rc_verifier_msgs.msg import VerificationStatus
 from rclpy.parameter import Parameter
 
-from rc_verifier.ros.harness import Session, VerifierClient
+from rc_verifier.ros.harness import Session, VerifierClient, wait_in_worker
 from rc_verifier.ros.harness import start_verifier as start
 from rc_verifier.ros.node import VerifierNode
 
@@ -120,8 +120,7 @@ def test_stale_run_is_cancelled_by_newer_input(session: Session) -> None:
     """A long run is superseded: the final status answers the newest seq, the stale verdict never appears."""
     node, client = start(session, **LONG)
     old = client.send_params(["kp", "kd"], [1.0, 1.2])  # several seconds at eps = 0.02
-    running = client.wait_running(params_seq=old)
-    client.wait_until(lambda: node._active == running.run_id, 10.0, "the worker to start the long run")
+    running = wait_in_worker(node, client, old)
     # the executor stays responsive during the run: a bad input is answered at once, the run goes on
     t0 = time.monotonic()
     bad = client.send_params(["kp"], [math.nan])
@@ -225,8 +224,7 @@ def test_worker_killed_gives_error_and_restarts(session: Session) -> None:
     """SIGKILL of the worker mid-run: ERROR for that run, a fresh worker, the next input is answered."""
     node, client = start(session, **LONG)
     seq = client.send_params(["kp", "kd"], [1.0, 1.2])
-    running = client.wait_running(params_seq=seq)
-    client.wait_until(lambda: node._active == running.run_id, 10.0, "the worker to start the run")
+    running = wait_in_worker(node, client, seq)
     old_pid = node.worker.pid
     assert old_pid is not None
     os.kill(old_pid, signal.SIGKILL)

@@ -26,7 +26,7 @@ from rclpy.parameter_client import AsyncParameterClient
 from rc_verifier.cli import main
 from rc_verifier.core.registry import get_problem
 from rc_verifier.core.verify import verify
-from rc_verifier.ros.harness import FINAL, Session, VerifierClient, stamp
+from rc_verifier.ros.harness import FINAL, Session, VerifierClient, stamp, wait_in_worker
 from rc_verifier.ros.harness import start_verifier as start
 from rc_verifier.ros.node import VerifierNode
 
@@ -178,8 +178,7 @@ def test_burst_during_a_run_is_coalesced_to_the_newest_input(session: Session) -
     """
     node, client = start(session, eps=0.02, run_on_start=False)
     long_seq = client.send_params(["kp", "kd"], VERIFIED_GAINS)  # about 7 s at eps = 0.02
-    running = client.wait_running(params_seq=long_seq)
-    client.wait_until(lambda: node._active == running.run_id, 10.0, "the worker to start the long run")
+    wait_in_worker(node, client, long_seq)
     mark = len(client.statuses)
     bad: set[int] = set()
     for i in range(40):

@@ -257,11 +257,10 @@ class Session:
                 close()
         self.executor.shutdown(timeout_sec=2.0)
         self._thread.join(timeout=2.0)
+        # rclpy's shutdown does not wait for a MultiThreadedExecutor's running callbacks (destroying a node
+        # under one is what must not happen), and leaves the exceptions of the last ones unretrieved
         errors: list[BaseException] = [] if self._spin_error is None else [self._spin_error]
-        if isinstance(self.executor, MultiThreadedExecutor):
-            # rclpy's shutdown does not wait for running callbacks (destroying a node under one is what
-            # must not happen), and leaves the exceptions of the last ones unretrieved
-            errors += join_callbacks(self.executor)
+        errors += join_callbacks(self.executor)
         for node in self.nodes:
             with contextlib.suppress(Exception):
                 node.destroy_node()
@@ -288,6 +287,13 @@ def start_verifier(session: Session, **params: Any) -> tuple[VerifierNode, Verif
     client = VerifierClient(session)
     client.wait_connected()
     return node, client
+
+
+def wait_in_worker(node: VerifierNode, client: VerifierClient, params_seq: int, timeout: float = 10.0) -> VerificationStatus:
+    """The RUNNING status of the run that answers ``params_seq``, once the node's worker has started it."""
+    running = client.wait_running(params_seq=params_seq)
+    client.wait_until(lambda: node.active_run == running.run_id, timeout, f"the worker to start run {running.run_id}")
+    return running
 
 
 def stamp(sec: int, nanosec: int = 0) -> Time:

@@ -982,6 +982,11 @@ class VerifierNode(Node):
     # -------------------------------------------------------------------------------- shutdown
 
     @property
+    def active_run(self) -> int | None:
+        """The run id the worker says it is working on (None when idle)."""
+        return self._active
+
+    @property
     def log_path(self) -> str:
         return self._log.path
 
