@@ -66,6 +66,7 @@ from rc_verifier.bagio import (
 from rc_verifier.core.errors import Cancelled, RCVerifierError
 from rc_verifier.core.problem import Problem
 from rc_verifier.inputs import Inputs, bounds_from_msg, effective, params_from_msg, to_float
+from rc_verifier.status_codes import RUNNING, VERDICT_CODES, VERDICT_LABELS
 
 SCHEMA_VERSION = 1
 NODE = "/rc_verifier"
@@ -76,10 +77,7 @@ DEFAULT_TOPICS = {
     "config": f"{NODE}/config",
 }
 TOPIC_TYPES = {"params": PARAMS_TYPE, "bounds": BOUNDS_TYPE, "status": STATUS_TYPE, "config": CONFIG_TYPE}
-#: VerificationStatus verdict constants (msg_defs/msg/VerificationStatus.msg)
-VERDICT_CODES = {"verified": 0, "falsified": 1, "inconclusive": 2, "over_budget": 3, "running": 4, "error": 5}
-LABELS = {code: name.upper() for name, code in VERDICT_CODES.items()}
-RUNNING = VERDICT_CODES["running"]
+LABELS = VERDICT_LABELS  # the name replay and plot have used
 
 
 class ReplayError(BagError):

@@ -18,6 +18,7 @@ from rc_verifier_msgs.msg import VerificationStatus, WitnessTrajectory
 from std_msgs.msg import Header
 
 from rc_verifier.inputs import NAN, InputFieldError, bounds_from_msg, params_from_msg, to_float
+from rc_verifier.status_codes import VERDICT_CODES, VERDICT_LABELS
 
 __all__ = [
     "NAN",
@@ -35,16 +36,6 @@ __all__ = [
     "witness_path",
 ]
 
-#: engine verdict (Verdict.value) -> VerificationStatus constant
-VERDICT_CODES: dict[str, int] = {
-    "verified": VerificationStatus.VERIFIED,
-    "falsified": VerificationStatus.FALSIFIED,
-    "inconclusive": VerificationStatus.INCONCLUSIVE,
-    "over_budget": VerificationStatus.OVER_BUDGET,
-    "running": VerificationStatus.RUNNING,
-    "error": VerificationStatus.ERROR,
-}
-VERDICT_LABELS: dict[int, str] = {code: name.upper() for name, code in VERDICT_CODES.items()}
 
 
 # ------------------------------------------------------------------------------------------ numbers
