@@ -136,11 +136,27 @@ class VerificationResult:
     checks: list[str] = field(default_factory=list)
     #: adaptive search only: how much of X_init × U is certified, at which depth, and what is still open
     coverage: dict[str, Any] | None = None
+    #: the method that produced this verdict ("uniform", "adaptive", "reach"); mode keeps the search's own name
+    method: str = ""
+    #: method="auto": every method tried, in order, with its time and outcome
+    attempts: list[dict[str, Any]] = field(default_factory=list)
 
     @property
     def claim(self) -> str:
         """One paragraph: what the verdict rests on, with its numbers."""
         parts = [self.message]
+        if self.attempts:
+            tried = "; ".join(
+                f"{a.get('method')}: {a.get('verdict')} in {float(a.get('wall_time', 0.0)):.3g} s" for a in self.attempts
+            )
+            parts.append(f"Methods tried (auto): {tried}.")
+        if self.mode == "reach":
+            cov = self.coverage or {}
+            parts.append(
+                f"Set-based reachability (docs/reach.md): proven lower bound of g = {cov.get('g_lower_bound', self.robustness)}; "
+                f"{'; '.join(self.checks)}"
+            )
+            return " ".join(parts)
         if self.mode == "adaptive":
             cov = self.coverage or {}
             parts.append(
@@ -205,6 +221,8 @@ class VerificationResult:
             "problem_summary": self.problem_summary,
             "checks": self.checks,
             "coverage": self.coverage,
+            "method": self.method or ("adaptive" if self.mode == "adaptive" else "reach" if self.mode == "reach" else "uniform"),
+            "attempts": self.attempts,
         }
 
 
