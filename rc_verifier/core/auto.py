@@ -1,0 +1,234 @@
+"""method="auto": the default that decides. Probe for a counterexample, then prove with the method that pays.
+
+Order, each under what is left of one time limit:
+
+1. the uniform RC search (the paper's method), but only when its predicted work is small
+   (it is complete on its grid, so it falsifies and verifies at once: the node's gain updates
+   on the paper problems and lane-keeping stay at tens of milliseconds);
+2. the robustness-guided falsification probe (``falsify.probe``): a genuine witness ends the run;
+3. set-based reachability (``reach``, zonotopes with validated remainders): linear in the
+   number of disturbance segments, the method that proves the nonlinear 4–12 state models;
+4. the adaptive search (local bounds, refinement), which may also find a counterexample;
+5. the uniform search again at the full budget, if that budget admits it;
+6. a last, longer probe with whatever time remains.
+
+Every method that runs is listed in ``result.attempts`` (method, verdict, time, message). An error
+inside a method is one attempt with verdict "error" and its one-line cause; auto moves on.
+Only sound methods can make the verdict ``verified``; only a reference-confirmed witness ``falsified``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from typing import Any
+
+from .dynamics import SymbolicDynamics
+from .errors import Cancelled, InputError, RCVerifierError
+from .falsify import probe
+from .problem import Problem
+from .result import Verdict, VerificationResult
+
+#: seconds a run of auto may take when the caller gives no time limit
+DEFAULT_TIME_LIMIT = 120.0
+#: predicted segments up to which the uniform search runs first (well under a second here)
+CHEAP_UNIFORM = 2.0e6
+#: the uniform search goes first only up to this many states: its set-up (interval Lipschitz bounds,
+#: transformation search) alone takes seconds on 12 states, and its work grows like e^{L·T} anyway
+FIRST_UNIFORM_MAX_STATES = 4
+#: the first probe's share of the time limit, and its cap in seconds
+PROBE_SHARE, PROBE_CAP = 0.1, 5.0
+#: reach's share of what is left after the probe (the adaptive search gets the rest)
+REACH_SHARE = 0.6
+
+
+def _attempt(method: str, result: VerificationResult | None, started: float, message: str | None = None) -> dict[str, Any]:
+    verdict = "error" if result is None else result.verdict.value
+    robustness = None if result is None or not math.isfinite(result.robustness) else float(result.robustness)
+    return {
+        "method": method,
+        "verdict": verdict,
+        "wall_time": round(time.perf_counter() - started, 6),
+        "robustness": robustness,
+        "message": message if message is not None else (result.message if result is not None else ""),
+    }
+
+
+def _scaled(progress: Callable[[float, int], None] | None, lo: float, hi: float) -> Callable[[float, int], None] | None:
+    if progress is None:
+        return None
+
+    def report(fraction: float, count: int) -> None:
+        progress(lo + (hi - lo) * max(0.0, min(1.0, float(fraction))), count)
+
+    return report
+
+
+def verify_auto(
+    problem: Problem,
+    eps: float,
+    *,
+    budget: float,
+    time_limit: float | None = None,
+    stop_at_first: bool = True,
+    cancel: Callable[[], bool] | None = None,
+    progress: Callable[[float, int], None] | None = None,
+    run: Callable[..., VerificationResult],
+) -> VerificationResult:
+    """Decide with the cheapest method that can; ``run`` is ``verify.verify`` (a method by name).
+
+    Raises InputError only when every method refused the problem for the same kind of reason
+    (bad input), Cancelled when cancelled.
+    """
+    started = time.perf_counter()
+    limit = DEFAULT_TIME_LIMIT if time_limit is None else float(time_limit)
+    deadline = started + limit
+    attempts: list[dict[str, Any]] = []
+    errors: list[str] = []
+    best: VerificationResult | None = None  # the most informative undecided result so far
+    symbolic = isinstance(problem.dynamics, SymbolicDynamics)
+
+    def left() -> float:
+        return deadline - time.perf_counter()
+
+    def finish(result: VerificationResult, how: str) -> VerificationResult:
+        result.method = result.method or how
+        result.attempts = attempts
+        result.wall_time = time.perf_counter() - started
+        if result.verdict is Verdict.VERIFIED:
+            result.message = f"{result.message} [auto: decided by {how}]"
+        return result
+
+    def keep(result: VerificationResult) -> None:
+        nonlocal best
+        if best is None or (math.isfinite(result.robustness) and not math.isfinite(best.robustness)):
+            best = result
+        elif result.verdict is Verdict.INCONCLUSIVE and best.verdict is Verdict.OVER_BUDGET:
+            best = result
+
+    def attempt(method: str, share_hi: float, **kwargs: Any) -> VerificationResult | None:
+        if cancel is not None and cancel():
+            raise Cancelled()
+        t0 = time.perf_counter()
+        try:
+            result = run(problem, eps, method=method, cancel=cancel, progress=_scaled(progress, share_hi - 0.25, share_hi), **kwargs)
+        except Cancelled:
+            raise
+        except RCVerifierError as exc:
+            errors.append(f"{method}: {exc}")
+            attempts.append(_attempt(method, None, t0, f"{method}: {exc}"))
+            return None
+        except Exception as exc:  # one method's failure must not end auto: reported, not hidden
+            errors.append(f"{method}: internal error {type(exc).__name__}: {exc}")
+            attempts.append(_attempt(method, None, t0, f"{method}: internal error {type(exc).__name__}: {exc}"))
+            return None
+        result.method = result.method or method
+        attempts.append(_attempt(method, result, t0))
+        return result
+
+    # 1. the uniform search, when it is predicted cheap
+    uniform_predicted = math.inf
+    first = None
+    if problem.n <= FIRST_UNIFORM_MAX_STATES:
+        first = attempt("uniform", 0.25, budget=min(budget, CHEAP_UNIFORM), time_limit=max(0.5, left()), stop_at_first=stop_at_first)
+    if first is not None:
+        uniform_predicted = float(first.counts.get("predicted_segments", math.inf) or math.inf)
+        if first.verdict in (Verdict.VERIFIED, Verdict.FALSIFIED):
+            return finish(first, "uniform")
+        keep(first)
+
+    # 2. the falsification probe
+    if left() > 0.05:
+        t0 = time.perf_counter()
+        try:
+            found = probe(problem, time_limit=min(PROBE_CAP, PROBE_SHARE * limit, max(0.0, left())), cancel=cancel)
+        except Cancelled:
+            raise
+        except RCVerifierError as exc:
+            errors.append(f"probe: {exc}")
+            attempts.append({"method": "probe", "verdict": "error", "wall_time": time.perf_counter() - t0, "robustness": None,
+                             "message": f"probe: {exc}"})
+            found = None
+        if found is not None:
+            attempts.append({
+                "method": "probe", "verdict": "falsified" if found.witness else "no counterexample",
+                "wall_time": round(found.wall_time, 6), "robustness": found.best_g if math.isfinite(found.best_g) else None,
+                "message": found.message,
+            })
+            if found.witness is not None:
+                return finish(_falsified(problem, eps, found, first), "probe")
+
+    # 3. set-based reachability, 4. the adaptive search
+    if symbolic:
+        for method, share in (("reach", REACH_SHARE), ("adaptive", 1.0)):
+            if left() <= 0.2:
+                break
+            slice_s = left() * share if method == "reach" else left() * 0.8
+            result = attempt(method, 0.75 if method == "reach" else 0.9, budget=budget, time_limit=max(0.2, slice_s),
+                             stop_at_first=stop_at_first)
+            if result is None:
+                continue
+            if result.verdict in (Verdict.VERIFIED, Verdict.FALSIFIED):
+                return finish(result, method)
+            keep(result)
+
+    # 5. the uniform search at the full budget, if that admits it
+    if (first is None or min(budget, CHEAP_UNIFORM) < uniform_predicted <= budget) and left() > 0.2:
+        result = attempt("uniform", 0.95, budget=budget, time_limit=max(0.2, left()), stop_at_first=stop_at_first)
+        if result is not None:
+            if result.verdict in (Verdict.VERIFIED, Verdict.FALSIFIED):
+                return finish(result, "uniform")
+            keep(result)
+
+    # 6. a last probe with what is left
+    if left() > 0.5:
+        t0 = time.perf_counter()
+        try:
+            found = probe(problem, time_limit=max(0.0, left() - 0.1), seed=1, cancel=cancel)
+        except RCVerifierError as exc:
+            found = None
+            errors.append(f"probe: {exc}")
+        if found is not None:
+            attempts.append({
+                "method": "probe", "verdict": "falsified" if found.witness else "no counterexample",
+                "wall_time": round(found.wall_time, 6), "robustness": found.best_g if math.isfinite(found.best_g) else None,
+                "message": found.message,
+            })
+            if found.witness is not None:
+                return finish(_falsified(problem, eps, found, first), "probe")
+
+    if best is None:
+        if errors:
+            raise InputError("no method could run: " + "; ".join(errors))
+        best = VerificationResult(verdict=Verdict.INCONCLUSIVE, message="", problem=problem.name, mode="auto", eps=eps,
+                                  params=dict(problem.params), input_box=problem.input_box.to_list(),
+                                  problem_summary=problem.summary())
+    out = best
+    tried = ", ".join(f"{a['method']} ({a['verdict']})" for a in attempts)
+    reason = "time limit reached" if left() <= 0.5 else "no method decided"
+    out.verdict = Verdict.INCONCLUSIVE
+    out.message = f"inconclusive: {reason} after {time.perf_counter() - started:.3g} s of {limit:g} s; tried {tried}. Last: {out.message}"
+    return finish(out, out.method or "auto")
+
+
+def _falsified(problem: Problem, eps: float, found: Any, first: VerificationResult | None) -> VerificationResult:
+    """A result around the probe's genuine witness (robustness is the witness's g)."""
+    w = found.witness
+    return VerificationResult(
+        verdict=Verdict.FALSIFIED,
+        message=(
+            f"falsified: {found.message}; re-simulated with the reference integrator (DOP853, rtol 1e-11): g = {w.g:.6g} < 0"
+        ),
+        problem=problem.name,
+        mode="probe",
+        eps=eps,
+        robustness=float(w.g),
+        witness=w,
+        params=dict(problem.params),
+        input_box=problem.input_box.to_list(),
+        problem_summary=problem.summary(),
+        counts={"segments": found.segments, "chains": found.trajectories, "rounds": found.rounds},
+        method="probe",
+        lipschitz_source="not needed: a falsification rests only on the re-simulated witness",
+    )
