@@ -381,7 +381,8 @@ def plot_bag(bag: Path, out: Path) -> str:
     from matplotlib.patches import Patch
 
     from rc_verifier.bagio import BagReader
-    from rc_verifier.replay import RUNNING, resolve_topics
+    from rc_verifier.replay import resolve_topics
+    from rc_verifier.status_codes import is_running
 
     reader = BagReader(bag)
     topics, _ = resolve_topics(reader, {})
@@ -389,7 +390,7 @@ def plot_bag(bag: Path, out: Path) -> str:
         raise PlotError(f"{bag}: no VerificationStatus topic to draw; `rc-verifier replay {bag}` writes a bag with statuses")
     start = reader.start_ns
     statuses = [((r.time_ns - start) / 1e9, reader.decode(r)) for r in reader.records if r.topic == topics["status"]]
-    final = [(t, s) for t, s in statuses if int(s.verdict) != RUNNING]
+    final = [(t, s) for t, s in statuses if not is_running(int(s.verdict), s.verdict_label)]  # label: old logs too
     if not final:
         raise PlotError(f"{bag}: no final status on {topics['status']} to draw")
     end = max((r.time_ns - start) / 1e9 for r in reader.records)

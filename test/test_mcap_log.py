@@ -23,6 +23,8 @@ from rc_verifier_msgs.msg import ControllerParams, VerificationStatus
 from rclpy.parameter import Parameter
 from rclpy.serialization import deserialize_message
 from rosbags.highlevel import AnyReader
+from rosbags.interfaces import QosDurability, QosHistory, QosLiveliness, QosReliability
+from rosbags.rosbag2.metadata import parse_qos
 
 from rc_verifier.core.registry import get_problem
 from rc_verifier.ros.harness import Session, VerifierClient, next_domain_id
@@ -68,7 +70,7 @@ def test_definitions_are_complete() -> None:
         "MSG: builtin_interfaces/msg/Time",
         "MSG: rc_verifier_msgs/msg/WitnessTrajectory",
     ]
-    assert "uint8 RUNNING=4" in blocks[0]
+    assert "uint8 RUNNING=5" in blocks[0] and "uint8 UNKNOWN=0" in blocks[0]
 
 
 def test_node_log_reads_back_and_matches_published(tmp_path: Path) -> None:
@@ -111,6 +113,16 @@ def test_node_log_reads_back_and_matches_published(tmp_path: Path) -> None:
         summary = reader.get_summary()
         assert summary is not None and summary.statistics is not None  # finalized: summary and footer written
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        channels = {c.topic: c for c in summary.channels.values()}
+    # every channel says what QoS was offered, as rosbag2 writes it: playing the log back re-latches ~/status
+    qos = {topic: parse_qos(c.metadata["offered_qos_profiles"]) for topic, c in channels.items()}
+    status_qos = qos["/rc_verifier/status"]
+    assert len(status_qos) == 1 and status_qos[0].durability == QosDurability.TRANSIENT_LOCAL
+    assert status_qos[0].reliability == QosReliability.RELIABLE and status_qos[0].depth == 1
+    assert status_qos[0].history == QosHistory.KEEP_LAST and status_qos[0].liveliness == QosLiveliness.AUTOMATIC
+    assert qos["/rc_verifier/witness_path"][0].durability == QosDurability.TRANSIENT_LOCAL
+    assert qos["/rc_verifier/controller_params"][0].durability == QosDurability.VOLATILE
+    assert qos["/rc_verifier/controller_params"][0].depth == 10
     problem = meta["rc_verifier.problem"]
     assert json.loads(problem["config"]) == get_problem("lane-keeping").config
     assert problem["problem"] == "lane-keeping" and float(problem["eps"]) == 0.2 and problem["mode"] == "tree"

@@ -198,20 +198,39 @@ def test_schema(msg_type: type) -> None:
 
 
 def test_verdict_constants() -> None:
-    """The verdict constants have their documented values."""
+    """The verdict constants have their documented values; 0 is UNKNOWN, so a zeroed message is no proof."""
     expected = {
-        "VERIFIED": 0,
-        "FALSIFIED": 1,
-        "INCONCLUSIVE": 2,
-        "OVER_BUDGET": 3,
-        "RUNNING": 4,
-        "ERROR": 5,
+        "UNKNOWN": 0,
+        "VERIFIED": 1,
+        "FALSIFIED": 2,
+        "INCONCLUSIVE": 3,
+        "OVER_BUDGET": 4,
+        "RUNNING": 5,
+        "ERROR": 6,
     }
     for name, value in expected.items():
         assert getattr(VerificationStatus, name) == value, name
     # The message may be built with any of them.
     for value in expected.values():
         assert VerificationStatus(verdict=value).verdict == value
+    assert VerificationStatus().verdict == VerificationStatus.UNKNOWN != VerificationStatus.VERIFIED
+
+
+def test_status_codes_table_equals_message() -> None:
+    """rc_verifier.status_codes (read by replay without ROS) is exactly the generated message's constants."""
+    from rc_verifier import status_codes
+
+    constants = {
+        name: value for name, value in vars(VerificationStatus).items() if name.isupper() and isinstance(value, int)
+    }
+    constants = {k: v for k, v in constants.items() if not k.startswith("_")}
+    assert {name.upper(): code for name, code in status_codes.VERDICT_CODES.items()} == constants
+    assert status_codes.VERDICT_LABELS == {v: k for k, v in constants.items()}
+    assert status_codes.RUNNING == VerificationStatus.RUNNING and status_codes.UNKNOWN == 0
+    # a recorded label is authoritative: a log with the old numbering (RUNNING was 4) still reads right
+    assert status_codes.label_of(4, "RUNNING") == "RUNNING" and status_codes.is_running(4, "RUNNING")
+    assert not status_codes.is_running(VerificationStatus.RUNNING, "ERROR")
+    assert status_codes.label_of(VerificationStatus.FALSIFIED) == "FALSIFIED" and status_codes.label_of(99) == "UNKNOWN"
 
 
 def test_status_round_trip() -> None:

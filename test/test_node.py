@@ -90,8 +90,12 @@ def test_running_then_verdict_with_witness(session: Session) -> None:
     values = {kv.key: kv.value for kv in diag.values}
     assert diag.level == DiagnosticStatus.OK
     assert float(values["last_run_duration_s"]) > 0 and values["log"].startswith("disabled")
-    stale = [a for a in client.diagnostics if a.status[0].level == DiagnosticStatus.STALE]
-    assert stale, "diagnostics are STALE while a run is in progress"
+    # a re-run keeps the last verdict's level and says so: never STALE (aggregators grey a STALE node out)
+    rerun_after_verified, rerun_after_falsified = diag_for(client, 2, "RUNNING"), diag_for(client, 3, "RUNNING")
+    assert rerun_after_verified.level == DiagnosticStatus.OK and rerun_after_falsified.level == DiagnosticStatus.ERROR
+    assert rerun_after_falsified.message.startswith("re-verifying") and "last verdict FALSIFIED (run 2)" in rerun_after_falsified.message
+    assert not [a for a in client.diagnostics if a.status[0].level == DiagnosticStatus.STALE]
+    assert diag.hardware_id.endswith("/lane-keeping") and diag.hardware_id != "/lane-keeping"
 
 
 def test_late_subscriber_gets_latched_verdict(session: Session) -> None:

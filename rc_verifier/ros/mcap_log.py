@@ -6,7 +6,9 @@ for some of our types (e.g. 8 extra bytes after WitnessTrajectory's final bool),
 those ("CDR message size mismatch"). The full message definitions are embedded (dependencies after
 80 '=' and ``MSG:`` lines), so rosbags/Foxglove decode our custom types without our package. The
 chunk size is 1 byte, so every message closes its own chunk and the file is flushed after each one:
-a node that is killed leaves every message logged so far in complete chunks. A failing log
+a node that is killed leaves every message logged so far in complete chunks. Every channel carries
+``offered_qos_profiles`` the way rosbag2 (Jazzy, metadata version 9) writes it, so that ``ros2 bag
+play`` re-latches ``~/status`` (TRANSIENT_LOCAL) as the node offered it. A failing log
 (unwritable dir, disk full) never raises into the node: it disables itself and reports ``error``
 for diagnostics and statuses.
 """
@@ -24,6 +26,7 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import IO, Any
 
+import yaml
 from mcap.writer import CompressionType
 from mcap_ros2.writer import Schema, Writer
 
@@ -109,6 +112,32 @@ def msgtype_of(msg: Any) -> str:
     return f"{module[0]}/{module[1]}/{type(msg).__name__}"
 
 
+# ------------------------------------------------------------------------------------------ QoS
+
+#: rmw's RMW_DURATION_INFINITE as rosbag2 writes it (deadline, lifespan, liveliness lease of a default profile)
+INFINITE = {"sec": 9223372036, "nsec": 854775807}
+
+
+def qos_profile_yaml(history: str, depth: int, reliability: str, durability: str) -> str:
+    """``offered_qos_profiles`` of one publisher, as rosbag2 writes it: a YAML list of profiles, policy names in lower case.
+
+    ``history`` etc. are rmw policy names ('keep_last', 'reliable', 'transient_local'); deadline,
+    lifespan and liveliness are rmw's defaults (infinite, automatic), which the node never changes.
+    """
+    profile = {
+        "history": history.lower(),
+        "depth": int(depth),
+        "reliability": reliability.lower(),
+        "durability": durability.lower(),
+        "deadline": dict(INFINITE),
+        "lifespan": dict(INFINITE),
+        "liveliness": "automatic",
+        "liveliness_lease_duration": dict(INFINITE),
+        "avoid_ros_namespace_conventions": False,
+    }
+    return yaml.safe_dump([profile], sort_keys=False).strip()
+
+
 # ------------------------------------------------------------------------------------------ the log
 
 
@@ -135,6 +164,7 @@ class RunLog:
         self._writer: Writer | None = None
         self._stream: IO[bytes] | None = None
         self._schemas: dict[str, Schema] = {}
+        self._qos: dict[str, str] = {}  # topic -> offered_qos_profiles YAML
         self._closed = False
         self._opener = opener or (lambda p: open(p, "xb"))
         if log_dir:
@@ -190,6 +220,26 @@ class RunLog:
             self._schemas[msgtype] = self._writer.register_msgdef(msgtype, full_definition(msgtype))
         return self._schemas[msgtype]
 
+    def set_qos(self, topic: str, offered_qos_profiles: str) -> None:
+        """The QoS the node offers (or expects) on ``topic`` (:func:`qos_profile_yaml`); the channel carries it."""
+        with self._lock:
+            self._qos[topic] = offered_qos_profiles
+
+    def _channel(self, topic: str, schema: Schema) -> None:
+        """Register ``topic``'s channel with its ``offered_qos_profiles`` before mcap_ros2 would register a bare one.
+
+        mcap_ros2's Writer has no parameter for channel metadata; it looks channels up in ``_channel_ids``
+        (mcap-ros2-support 0.5), so registering the channel there first is what adds the metadata.
+        """
+        assert self._writer is not None
+        ids: dict[str, int] = self._writer._channel_ids
+        if topic in ids:
+            return
+        metadata = {"offered_qos_profiles": self._qos[topic]} if topic in self._qos else {}
+        ids[topic] = self._writer._writer.register_channel(
+            topic=topic, message_encoding="cdr", schema_id=schema.id, metadata=metadata
+        )
+
     def write(self, topic: str, msg: Any, stamp_ns: int | None = None) -> bool:
         """Log ``msg`` on ``topic``; ``stamp_ns`` (e.g. its header stamp) is the publish time. False if not logged."""
         with self._lock:
@@ -198,6 +248,7 @@ class RunLog:
             try:
                 now = time.time_ns()
                 schema = self._schema(msgtype_of(msg))
+                self._channel(topic, schema)
                 self._writer.write_message(topic, schema, msg, now, stamp_ns or now, self.messages)
                 assert self._stream is not None
                 self._stream.flush()  # the chunk is complete (CHUNK_SIZE): hand it to the OS now

@@ -36,6 +36,7 @@ import math
 import multiprocessing.util
 import os
 import signal
+import socket
 import sys
 import threading
 import time
@@ -74,7 +75,7 @@ from rc_verifier.inputs import Inputs, effective
 
 from . import convert
 from .convert import InputFieldError
-from .mcap_log import RunLog
+from .mcap_log import RunLog, qos_profile_yaml
 from .worker import SLOT_GOAL, SLOT_TOPIC, Job, Reply, WorkerHandle
 
 NODE_NAME = "rc_verifier"
@@ -108,14 +109,22 @@ RUN_PARAMS = (
     "disturbance.lower",
     "disturbance.upper",
 )
+#: diagnostics level of each final status; RUNNING keeps the level of the last run's outcome (see diagnostics())
 DIAG_LEVEL = {
+    VerificationStatus.UNKNOWN: DiagnosticStatus.WARN,
     VerificationStatus.VERIFIED: DiagnosticStatus.OK,
     VerificationStatus.FALSIFIED: DiagnosticStatus.ERROR,
     VerificationStatus.INCONCLUSIVE: DiagnosticStatus.WARN,
     VerificationStatus.OVER_BUDGET: DiagnosticStatus.WARN,
-    VerificationStatus.RUNNING: DiagnosticStatus.STALE,
     VerificationStatus.ERROR: DiagnosticStatus.ERROR,
 }
+#: diagnostics level while the first run is still going: not a proof yet, but not stale data either
+NO_VERDICT_LEVEL = DiagnosticStatus.WARN
+
+
+def qos_yaml(qos: QoSProfile) -> str:
+    """A profile as the log's ``offered_qos_profiles`` (rosbag2's format): playback then re-latches ~/status."""
+    return qos_profile_yaml(qos.history.name, qos.depth, qos.reliability.name, qos.durability.name)
 
 
 class ConfigError(RCVerifierError):
@@ -274,6 +283,7 @@ class VerifierNode(Node):
         self._active: int | None = None  # run the worker says it is working on
         self._last_status: VerificationStatus | None = None
         self._last_verdict: VerificationStatus | None = None  # last run that ended in a verdict
+        self._last_outcome: VerificationStatus | None = None  # last topic run's final status: verdict or run error
         self._last_duration = math.nan
         self._counts = {"runs_started": 0, "verdicts": 0, "cancelled": 0, "input_errors": 0, "run_errors": 0, "goals": 0, "timeouts": 0}
         self._progress = (0.0, 0)
@@ -307,6 +317,15 @@ class VerifierNode(Node):
             cancel_callback=self._on_cancel,
             callback_group=self._goal_group,
         )
+        for topic, qos in (
+            (self._status_pub.topic_name, LATCHED),
+            (self._path_pub.topic_name, LATCHED),
+            (self._config_pub.topic_name, LATCHED),
+            (self._params_sub.topic_name, INPUTS),
+            (self._bounds_sub.topic_name, INPUTS),
+            (self._goal_topic, INPUTS),
+        ):
+            self._log.set_qos(topic, qos_yaml(qos))
         self._poll_timer = self.create_timer(CHECK_PERIOD_S, self._poll, callback_group=self._group)  # stale runs, a lost wake-up
         self._diag_timer = self.create_timer(1.0, self._publish_diagnostics, callback_group=self._group)
         self.add_pre_set_parameters_callback(self._pre_set_parameters)
@@ -708,6 +727,7 @@ class VerifierNode(Node):
         """Publish the verdict (or the run's error) of the current topic run, its witness and diagnostics."""
         msg = self._status_for(run, reply)
         self._last_duration = reply.wall_time
+        self._last_outcome = msg
         witness = None
         if reply.kind == "result" and reply.result is not None:
             self._counts["verdicts"] += 1
@@ -827,7 +847,7 @@ class VerifierNode(Node):
         with self._lock:
             st = self._last_status
             active = self._runs.get(self._active) if self._active is not None else None
-            level = DIAG_LEVEL.get(st.verdict, DiagnosticStatus.STALE) if st is not None else DiagnosticStatus.STALE
+            level, summary = self._diag_level_and_summary(st)
             s, i = self._settings, self._inputs
             values = {
                 "verdict": st.verdict_label if st else "NONE",
@@ -850,24 +870,45 @@ class VerifierNode(Node):
                 **{k: str(v) for k, v in self._counts.items()},
             }
             stamp = self.get_clock().now().to_msg()
-            summary = st.detail if st else "no run yet"
             verification = DiagnosticStatus(
                 level=level,
                 name=f"{NODE_NAME}: verification",
-                hardware_id=s.problem.name,
-                message=f"{values['verdict']}: {summary[:200]}",
+                hardware_id=self._hardware_id(),
+                message=summary[:300],
                 values=[KeyValue(key=k, value=v) for k, v in values.items()],
             )
             log = DiagnosticStatus(
                 level=DiagnosticStatus.ERROR if self._log.error else DiagnosticStatus.OK,
                 name=f"{NODE_NAME}: run log",
-                hardware_id=s.problem.name,
+                hardware_id=self._hardware_id(),
                 message=self._log.status,
                 values=[KeyValue(key="path", value=self._log.path), KeyValue(key="messages", value=str(self._log.messages))],
             )
         array = DiagnosticArray(status=[verification, log])
         array.header.stamp = stamp
         return array
+
+    def _diag_level_and_summary(self, st: VerificationStatus | None) -> tuple[bytes, str]:
+        """Level and message of the verification diagnostic.
+
+        A run in flight keeps the level of the last run's outcome and says "re-verifying": a routine re-run
+        must not grey the node out (STALE) in every aggregator; before the first outcome it is WARN (no proof yet).
+        """
+        if st is None:
+            return NO_VERDICT_LEVEL, "NONE: no run yet"
+        if st.verdict != VerificationStatus.RUNNING:
+            return DIAG_LEVEL.get(st.verdict, DiagnosticStatus.ERROR), f"{st.verdict_label}: {st.detail}"
+        last = self._last_outcome
+        if last is None:
+            return NO_VERDICT_LEVEL, f"verifying (no verdict yet): {st.detail}"
+        return (
+            DIAG_LEVEL.get(last.verdict, DiagnosticStatus.ERROR),
+            f"re-verifying: {st.detail}; last verdict {last.verdict_label} (run {last.run_id}): {last.detail}",
+        )
+
+    def _hardware_id(self) -> str:
+        """The host and problem the verdict is about: aggregators group statuses by hardware_id."""
+        return f"{socket.gethostname()}/{self._settings.problem.name}"
 
     def _publish_diagnostics(self) -> None:
         if not self._closed:
@@ -1165,8 +1206,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     Exit codes: 0 after a signal (within 2 s, the MCAP log finalized), 2 for a bad configuration or
     unparsable ROS arguments (one line on stderr), 1 if the shutdown hangs past SHUTDOWN_DEADLINE_S.
     """
-    # DDS must not leave the machine unless asked to: LOCALHOST unless the range is set explicitly
-    os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    # The environment is the user's: ROS_AUTOMATIC_DISCOVERY_RANGE / ROS_DOMAIN_ID are never changed here
+    # (a robot's controller may run on another host). Tests, demos, benches and CI set loopback discovery.
     stop = StopSignals().install()  # before rclpy.init: from here on a signal only sets stop.event
     try:
         try:
