@@ -1,0 +1,307 @@
+"""The segment loop: propagate one zonotope per part over every segment, bound the spec on every
+step's time-interval enclosure, and split the initial box where a part cannot be proven.
+
+Each part is an independent task (an initial sub-box); the parts cover X_init, so the proven lower
+bound of g is the minimum over the parts (docs/reach.md).
+"""
+
+from __future__ import annotations
+
+import math
+import time as _time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ..errors import Cancelled, InputError
+from ..problem import Problem
+from ..result import Verdict, VerificationResult
+from . import enclosure
+from .model import Model, build_model
+from .specbound import PredicateBound, compile_spec, lower_bound
+from .zonotope import Zonotope, reduce_girard, safe_up
+
+DEFAULTS: dict[str, Any] = {
+    "max_step": 0.02,  # largest time step (s); the segment is cut into 2^p equal steps
+    "max_order": 30,  # generators per dimension kept by Girard's reduction
+    "max_parts": 64,  # most initial sub-boxes (splitting)
+    "max_halvings": 6,  # a step that cannot be validated is halved at most this often
+}
+
+
+class _Stop(Exception):
+    """Time limit or budget reached (not an error: the result says how far the run got)."""
+
+
+@dataclass
+class PartResult:
+    """What one initial sub-box proves."""
+
+    lo: np.ndarray
+    hi: np.ndarray
+    bound: float = -math.inf  # proven lower bound of g over the part (−inf: none)
+    atoms: list[float] = field(default_factory=list)
+    tightest_time: float = math.nan
+    tightest_atom: int = -1
+    reason: str = ""
+    time_reached: float = 0.0
+    steps: int = 0
+    max_generators: int = 0
+    max_remainder: float = 0.0
+    sensitivity: np.ndarray | None = None
+
+
+@dataclass
+class _Run:
+    problem: Problem
+    model: Model
+    preds: list[PredicateBound]
+    opts: dict[str, Any]
+    deadline: float
+    cancel: Callable[[], bool] | None
+    progress: Callable[[float, int], None] | None
+    budget: float | None
+    steps: int = 0
+    last_progress: float = 0.0
+    done_fraction: float = 0.0
+
+    def tick(self, part_fraction: float, weight: float) -> None:
+        self.steps += 1
+        if self.cancel is not None and self.cancel():
+            raise Cancelled("reach: cancelled")
+        now = _time.monotonic()
+        if now > self.deadline:
+            raise _Stop("time limit")
+        if self.budget is not None and self.steps > self.budget:
+            raise _Stop("budget")
+        if self.progress is not None and now - self.last_progress >= 0.5:
+            self.last_progress = now
+            self.progress(min(1.0, self.done_fraction + weight * part_fraction), self.steps)
+
+
+def _widen_time(t: float) -> tuple[float, float]:
+    """Float step times are products k·dt + j·h; 1e-12 relative covers their rounding."""
+    m = 1e-12 * (1.0 + abs(t))
+    return t - m, t + m
+
+
+def _substeps(dt: float, max_step: float) -> int:
+    """Smallest power of two p with dt / p ≤ max_step: dt / 2^j is exact, so the steps sum to dt."""
+    p = 1
+    while dt / p > max_step and p < 2**20:
+        p *= 2
+    return p
+
+
+def run_part(run: _Run, lo: np.ndarray, hi: np.ndarray, weight: float) -> PartResult:
+    """Propagate the part X_0 = [lo, hi]; a failure is a reason, never an exception."""
+    prob, model = run.problem, run.model
+    n, m = model.n, model.m
+    res = PartResult(lo, hi)
+    q = len(run.preds)
+    running = np.array([math.inf if p.kind == "always" else -math.inf for p in run.preds])
+    where_t = np.full(q, math.nan)
+    c0 = 0.5 * (lo + hi)
+    r0 = safe_up(np.maximum(hi - c0, c0 - lo))
+    z = Zonotope(c0, np.diag(r0)).drop_zero()
+    xlo, xhi = prob.state_box.lower, prob.state_box.upper
+    ulo, uhi = prob.input_box.lower, prob.input_box.upper
+    uc = 0.5 * (ulo + uhi)
+    ur = safe_up(np.maximum(uhi - uc, uc - ulo))
+    dt, horizon = prob.dt, prob.horizon
+    ns = _substeps(dt, float(run.opts["max_step"]))
+    h = dt / ns
+    phi = np.eye(n)  # product of the linear parts: sensitivity of x to x0 (for splitting)
+    max_order = float(run.opts["max_order"])
+    total = dt * horizon
+    for k in range(horizon):
+        if m:
+            g = np.zeros((n + m, z.g.shape[1] + m))
+            g[:n, : z.g.shape[1]] = z.g
+            g[n:, z.g.shape[1]:] = np.diag(ur)
+            z = Zonotope(np.concatenate([z.c, uc]), g).drop_zero()
+        # a stack of (start offset in steps of h/2^depth, depth) still to cover
+        pending: list[tuple[float, int]] = [(k * dt + j * h, 0) for j in reversed(range(ns))]
+        while pending:
+            t0, depth = pending.pop()
+            hh = h / 2**depth
+            run.tick((t0 - 0.0) / total, weight)
+            try:
+                st = enclosure.step(model, z, hh)
+            except enclosure.StepFailure as exc:
+                if depth >= int(run.opts["max_halvings"]):
+                    res.reason = f"step at t = {t0:.4g} not validated with h = {hh:.3g}: {exc}"
+                    res.time_reached = t0
+                    res.sensitivity = phi
+                    return res
+                pending.append((t0 + hh / 2, depth + 1))
+                pending.append((t0, depth + 1))
+                continue
+            res.steps += 1
+            res.max_remainder = max(res.max_remainder, st.remainder)
+            alo, ahi = st.apriori_lo[:n], st.apriori_hi[:n]
+            if np.any(alo < xlo) or np.any(ahi > xhi):
+                bad = [prob.state_names[i] for i in np.flatnonzero((alo < xlo) | (ahi > xhi))]
+                res.reason = (f"the enclosure leaves the state box X in {bad} at t ∈ [{t0:.4g}, {t0 + hh:.4g}]: "
+                              "cannot verify under this problem's assumptions")
+                res.time_reached = t0
+                res.sensitivity = phi
+                return res
+            t_lo, _ = _widen_time(t0)
+            _, t_hi = _widen_time(t0 + hh)
+            during = st.during.project(slice(0, n))
+            for a, pb in enumerate(run.preds):
+                if pb.kind == "final":
+                    continue
+                lb = lower_bound(pb, during, alo, ahi, t_lo, t_hi)
+                if pb.kind == "always" and lb < running[a]:
+                    running[a], where_t[a] = lb, t0
+                elif pb.kind == "eventually" and lb > running[a]:
+                    running[a], where_t[a] = lb, t0
+            # sensitivity (for choosing a split direction only; not part of the proof)
+            phi = st.linear[:n, :n] @ phi
+            z = reduce_girard(st.end, max_order)
+            res.max_generators = max(res.max_generators, z.g.shape[1])
+            res.time_reached = t0 + hh
+        if m:
+            z = z.project(slice(0, n))
+    zlo, zhi = z.box()
+    tf_lo, tf_hi = _widen_time(total)
+    for a, pb in enumerate(run.preds):
+        if pb.kind == "final":
+            running[a] = lower_bound(pb, z.project(slice(0, n)), zlo[:n], zhi[:n], tf_lo, tf_hi)
+            where_t[a] = total
+    res.atoms = [float(v) for v in running]
+    res.bound = float(prob.spec.combine(running.reshape(-1, 1))[0])
+    if not math.isfinite(res.bound) and res.bound > 0:
+        res.bound = math.inf
+    idx = int(np.argmin(running)) if q else -1
+    res.tightest_atom, res.tightest_time = idx, float(where_t[idx]) if q else math.nan
+    res.sensitivity = phi
+    res.time_reached = total
+    if not res.bound > 0:
+        res.reason = f"proven lower bound of g is {res.bound:.4g} ≤ 0"
+    return res
+
+
+def _split(part: PartResult) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] | None:
+    """Bisect along the initial coordinate whose width, carried by the linear part, is largest."""
+    w = part.hi - part.lo
+    if not np.any(w > 0):
+        return None
+    sens = np.abs(part.sensitivity).sum(axis=0) if part.sensitivity is not None else np.ones_like(w)
+    j = int(np.argmax(w * (sens + 1e-12)))
+    mid = 0.5 * (part.lo[j] + part.hi[j])
+    if not (part.lo[j] < mid < part.hi[j]):
+        return None
+    hi1 = part.hi.copy()
+    hi1[j] = mid
+    lo2 = part.lo.copy()
+    lo2[j] = mid
+    return (part.lo.copy(), hi1), (lo2, part.hi.copy())
+
+
+def verify_reach_impl(problem: Problem, eps: float, time_limit: float | None, budget: float | None,
+                      cancel: Callable[[], bool] | None, progress: Callable[[float, int], None] | None,
+                      options: dict[str, Any]) -> VerificationResult:
+    start = _time.monotonic()
+    unknown = set(options) - set(DEFAULTS)
+    if unknown:
+        raise InputError(f"reach: unknown option(s) {sorted(unknown)}; known: {sorted(DEFAULTS)}")
+    opts = {**DEFAULTS, **options}
+    for key, value in opts.items():
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+            raise InputError(f"reach: option {key} must be a positive number, got {value!r}")
+    if not isinstance(eps, (int, float)) or not math.isfinite(eps) or eps <= 0:
+        raise InputError(f"eps must be a positive number, got {eps!r}")
+    if time_limit is not None and not (math.isfinite(time_limit) and time_limit > 0):
+        raise InputError(f"time limit must be a positive number of seconds, got {time_limit!r}")
+    if budget is not None and not (math.isfinite(budget) and budget > 0):
+        raise InputError(f"budget must be a positive number, got {budget!r}")
+    model = build_model(problem)
+    preds = compile_spec(problem.spec, list(problem.dynamics.states))  # type: ignore[attr-defined]
+    deadline = start + time_limit if time_limit is not None else math.inf
+    run = _Run(problem, model, preds, opts, deadline, cancel, progress, budget)
+    queue: list[tuple[np.ndarray, np.ndarray, float]] = [(problem.initial_box.lower.copy(), problem.initial_box.upper.copy(), 1.0)]
+    finished: list[PartResult] = []
+    failed: PartResult | None = None
+    stopped = ""
+    splits = 0
+    last: PartResult | None = None
+    with np.errstate(all="ignore"):
+        try:
+            while queue:
+                lo, hi, weight = queue.pop()
+                part = run_part(run, lo, hi, weight)
+                last = part
+                if part.bound > 0:
+                    finished.append(part)
+                    run.done_fraction += weight
+                    continue
+                halves = _split(part) if len(finished) + len(queue) + 2 <= int(opts["max_parts"]) else None
+                if halves is None:
+                    failed = part
+                    break
+                splits += 1
+                for a, b in halves[::-1]:
+                    queue.append((a, b, weight / 2))
+        except _Stop as exc:
+            stopped = str(exc)
+    wall = _time.monotonic() - start
+    parts_total = len(finished) + len(queue) + (1 if failed is not None else 0) + (1 if stopped else 0)
+    proven = failed is None and not stopped and not queue
+    if proven:
+        bound = min(p.bound for p in finished)
+    elif failed is not None and all(math.isfinite(p.bound) for p in [*finished, failed]) and not queue:
+        bound = min(p.bound for p in [*finished, failed])
+    else:
+        bound = -math.inf
+    tight = min(finished + ([failed] if failed is not None else []), key=lambda p: p.bound, default=last)
+    atom_label = ""
+    if tight is not None and tight.tightest_atom >= 0:
+        atom_label = problem.spec.atoms[tight.tightest_atom].describe()
+    coverage = {
+        "method": "reach: zonotopes, conservative linearisation with interval Lagrange remainder (docs/reach.md)",
+        "g_lower_bound": bound,
+        "tightest": {"time": tight.tightest_time if tight else math.nan, "predicate": atom_label},
+        "steps": run.steps,
+        "max_generators": max((p.max_generators for p in finished + ([last] if last else [])), default=0),
+        "splits": splits,
+        "parts_total": parts_total,
+        "parts_proven": len(finished),
+        "proven_fraction": run.done_fraction,
+        "remainder": max((p.max_remainder for p in finished + ([last] if last else [])), default=0.0),
+        "time_reached": last.time_reached if last else 0.0,
+        "horizon_time": problem.dt * problem.horizon,
+        "options": opts,
+    }
+    checks = [
+        "dynamics: symbolic; f, its Jacobian, Hessians and J·f enclosed by outward-rounded interval arithmetic (core/interval.py)",
+        "a-priori enclosure of every step by the Picard–Lindelöf test box(Z) + [0, h]·F(T) ⊆ T",
+        "Lagrange remainder ½(z−z*)ᵀH(ξ)(z−z*) over hull(T, z*); e^{Ah} and ∫e^{As}ds by Taylor series with rigorous tail",
+        "float rounding of every product that could shrink a set is added as a box (docs/reach.md, Rounding)",
+        "inputs: any value in U, constant on each segment of length dt, independent across segments",
+        "every step's a-priori box lies in the state box X (else: cannot verify)",
+        "spec bounded over continuous time on every step's time-interval enclosure; final at T",
+        "no a-posteriori error estimate is used",
+    ]
+    if proven:
+        verdict = Verdict.VERIFIED
+        message = (f"reach: proven g ≥ {bound:.6g} > 0 for every trajectory ({len(finished)} part(s), "
+                   f"{run.steps} steps, tightest at t = {coverage['tightest']['time']:.4g} on {atom_label})")
+    elif stopped:
+        message = (f"reach: stopped at the {stopped} after {run.steps} steps; {len(finished)} of {parts_total} part(s) "
+                   f"proven ({100 * run.done_fraction:.3g} % of X_init), last part reached t = {coverage['time_reached']:.4g}")
+        verdict = Verdict.INCONCLUSIVE
+    else:
+        verdict = Verdict.INCONCLUSIVE
+        why = failed.reason if failed is not None else "no part"
+        message = f"reach: cannot prove the spec ({why}); {len(finished)} part(s) proven, {splits} split(s)"
+    return VerificationResult(
+        verdict=verdict, message=message, problem=problem.name, mode="reach", eps=float(eps),
+        robustness=bound, budget=budget, wall_time=wall, params=dict(problem.params),
+        input_box=problem.input_box.to_list(), problem_summary=problem.summary(), checks=checks,
+        coverage=coverage, counts={"steps": run.steps, "parts": parts_total},
+    )

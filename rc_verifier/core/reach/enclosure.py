@@ -1,0 +1,151 @@
+"""One validated step of conservative linearisation (Althoff 2008) over [t, t + h].
+
+For z(t) ∈ Z the step returns (i) a box T ⊇ z([t, t+h]) from the Picard–Lindelöf test,
+(ii) a zonotope ⊇ z(t + h) and (iii) a zonotope plus box ⊇ z(τ) for every τ ∈ [t, t+h]
+(for the spec). docs/reach.md proves each inclusion; no a-posteriori error estimate is used.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..interval import IntervalDomainError
+from .linear import linear_flow
+from .model import Model
+from .zonotope import U, Zonotope, abs_rowsum, safe_up
+
+#: test hook: the Lagrange remainder is multiplied by this (1.0; a test halves it to show it is caught)
+REMAINDER_SCALE = 1.0
+
+
+@dataclass
+class Step:
+    """What one step proves."""
+
+    end: Zonotope  # ⊇ z(t + h)
+    apriori_lo: np.ndarray  # T ⊇ z([t, t + h])
+    apriori_hi: np.ndarray
+    during: Zonotope  # ⊇ z(τ) for τ ∈ [t, t + h] (with `during_box` added)
+    remainder: float  # largest Lagrange-remainder radius (for the certificate)
+    linear: np.ndarray  # Ê ≈ e^{Ah} (for choosing split directions only)
+
+
+class StepFailure(Exception):
+    """This step size cannot be validated (Picard test failed, series too large, domain error)."""
+
+
+def _mid_rad(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    mid = 0.5 * (lo + hi)
+    rad = safe_up(np.maximum(hi - mid, mid - lo))
+    return mid, rad
+
+
+def _point(fn, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    col = z.reshape(-1, 1)
+    lo, hi = fn(col, col)
+    return lo[:, 0], hi[:, 0]
+
+
+def apriori(model: Model, blo: np.ndarray, bhi: np.ndarray, h: float, tries: int = 10) -> tuple[np.ndarray, np.ndarray]:
+    """A box T with T = box(Z) + [0, h] F(R) ⊆ R: then every solution from box(Z) stays in T on [0, h]."""
+    n = model.n
+    width = bhi - blo
+    rlo, rhi = blo.copy(), bhi.copy()
+    for k in range(tries):
+        flo, fhi = _box(model, rlo, rhi)
+        tlo = blo.copy()
+        thi = bhi.copy()
+        tlo[:n] = np.nextafter(blo[:n] + np.nextafter(h * np.minimum(flo, 0.0), -np.inf), -np.inf)
+        thi[:n] = np.nextafter(bhi[:n] + np.nextafter(h * np.maximum(fhi, 0.0), np.inf), np.inf)
+        if not (np.all(np.isfinite(tlo)) and np.all(np.isfinite(thi))):
+            break
+        if np.all(tlo >= rlo) and np.all(thi <= rhi):
+            return tlo, thi
+        grow = 0.1 * (thi - tlo) + 1e-12 * (1.0 + np.abs(thi) + np.abs(tlo)) + 1e-3 * width * (k > 3)
+        rlo = np.minimum(rlo, tlo - grow)
+        rhi = np.maximum(rhi, thi + grow)
+    raise StepFailure("a-priori enclosure (Picard test) failed")
+
+
+def _box(model: Model, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    flo, fhi = model.f(lo.reshape(-1, 1), hi.reshape(-1, 1))
+    return flo[:, 0], fhi[:, 0]
+
+
+def step(model: Model, z: Zonotope, h: float) -> Step:
+    """Enclose one step of size h from z (raises StepFailure)."""
+    try:
+        return _step(model, z, h)
+    except (IntervalDomainError, FloatingPointError, OverflowError, np.linalg.LinAlgError) as exc:
+        raise StepFailure(f"enclosure failed: {exc}") from None
+
+
+def _step(model: Model, z: Zonotope, h: float) -> Step:
+    n, big = model.n, model.dim
+    c, g = z.c, z.g
+    blo, bhi = z.box()
+    # linearisation point: the Euler midpoint from the centre (any point works; it lies in T)
+    fclo, fchi = _point(model.f, c)
+    zs = c.copy()
+    zs[:n] = c[:n] + 0.5 * h * (0.5 * (fclo + fchi))
+    tlo, thi = apriori(model, blo, bhi, h)
+    hlo, hhi = np.minimum(tlo, zs), np.maximum(thi, zs)  # hull(T, z*): convex, holds every segment [z*, z]
+    # f(z*) and J(z*), enclosed
+    fslo, fshi = _point(model.f, zs)
+    vc = np.zeros(big)
+    vr = np.zeros(big)
+    vc[:n], vr[:n] = _mid_rad(fslo, fshi)
+    jlo, jhi = _point(model.jac, zs)
+    jlo = jlo.reshape(n, big)
+    jhi = jhi.reshape(n, big)
+    a = np.zeros((big, big))
+    a[:n] = 0.5 * (jlo + jhi)
+    da = safe_up(np.maximum(jhi - a[:n], a[:n] - jlo))
+    dist = safe_up(np.maximum(np.abs(hhi - zs), np.abs(zs - hlo)))  # |z − z*| ≤ dist on hull(T, z*)
+    # f(z) = f(z*) + A (z − z*) + (J(z*) − A)(z − z*) + ½ (z − z*)ᵀ H(ξ) (z − z*)
+    lag = np.zeros(n)
+    if model.hess is not None and model.hess_index.size:
+        hl, hh = model.hess(hlo.reshape(-1, 1), hhi.reshape(-1, 1))
+        mag = np.maximum(np.abs(hl[:, 0]), np.abs(hh[:, 0]))
+        i, ia, ib = model.hess_index.T
+        weight = np.where(ia == ib, 0.5, 1.0)
+        np.add.at(lag, i, mag * dist[ia] * dist[ib] * weight)
+        lag = safe_up(lag) * REMAINDER_SCALE
+    lin_err = safe_up(da @ dist)
+    vr[:n] = safe_up(vr[:n] + lin_err + lag)
+    if not (np.all(np.isfinite(vr)) and np.all(np.isfinite(a))):
+        raise StepFailure("remainder is not finite")
+    flow = linear_flow(a, h)
+    if flow is None:
+        raise StepFailure("‖A h‖ too large for the validated series")
+    d = c - zs
+    gsum = abs_rowsum(g)
+    absd = safe_up(np.abs(d) * (1 + 2 * U))
+    gamma = 4.0 * (big + 8) * U
+    # end of step: z(h) ∈ z* + e^{Ah}(Z − z*) + P vc ± Pabs vr
+    new_c = zs + flow.e @ d + flow.p @ vc
+    new_g = flow.e @ g
+    ae = np.abs(flow.e)
+    err = flow.e_err @ (absd + gsum) + flow.p_err @ np.abs(vc) + flow.pabs @ vr
+    err = err + gamma * (np.abs(zs) + ae @ (absd + gsum) + np.abs(flow.p) @ np.abs(vc) + np.abs(new_c))
+    end = Zonotope(new_c, new_g).add_box(safe_up(err))
+    # during the step: z(τ) ∈ z* + (I + τA) d0 + τ(vc ± vr) + [0, τ²/2] F2(T), τ ∈ [0, h]
+    f2lo = np.zeros(big)
+    f2hi = np.zeros(big)
+    lo2, hi2 = model.f2(tlo.reshape(-1, 1), thi.reshape(-1, 1))
+    f2lo[:n] = np.minimum(lo2[:, 0], 0.0)
+    f2hi[:n] = np.maximum(hi2[:, 0], 0.0)
+    q = 0.25 * h * h
+    mid_m = np.eye(big) + (0.5 * h) * a
+    dur_c = zs + mid_m @ d + (0.5 * h) * vc + q * (f2lo + f2hi)
+    dur_g = np.hstack([mid_m @ g, (0.5 * h) * vc.reshape(-1, 1)])
+    aa = np.abs(a)
+    dur_r = (0.5 * h) * (aa @ (absd + gsum)) + h * vr + q * (f2hi - f2lo)
+    dur_r = dur_r + gamma * (np.abs(zs) + np.abs(mid_m) @ (absd + gsum) + h * np.abs(vc) + np.abs(dur_c)
+                             + q * (np.abs(f2lo) + np.abs(f2hi)))
+    if not (np.all(np.isfinite(end.c)) and np.all(np.isfinite(end.g)) and np.all(np.isfinite(dur_r))):
+        raise StepFailure("enclosure is not finite")
+    during = Zonotope(dur_c, dur_g).add_box(safe_up(dur_r))
+    return Step(end=end, apriori_lo=tlo, apriori_hi=thi, during=during, remainder=float(lag.max()) if lag.size else 0.0, linear=flow.e)

@@ -1,0 +1,90 @@
+"""The problem's right-hand side compiled once into interval evaluators: f, its Jacobian, its
+Hessians (for the Lagrange remainder) and ż̈ = J f (for the time-interval enclosure).
+
+The state of the reach method is z = (x, u): the segment's input is a constant extra coordinate
+(u̇ = 0), so dependencies between x and u inside a segment are kept by the zonotope.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import sympy
+
+from ..dynamics import SymbolicDynamics
+from ..errors import ProblemError
+from ..interval import IntervalFunction, UnsupportedExpression
+from ..problem import Problem
+
+
+@dataclass
+class Model:
+    """Interval evaluators over z = (x, u) (N = n + m symbols)."""
+
+    n: int
+    m: int
+    symbols: list[sympy.Symbol]
+    f: IntervalFunction
+    jac: IntervalFunction
+    #: non-zero Hessian entries (i, a, b) with a ≤ b, and their evaluator
+    hess_index: np.ndarray
+    hess: IntervalFunction | None
+    f2: IntervalFunction
+    exprs: list[sympy.Expr] = field(repr=False, default_factory=list)
+
+    @property
+    def dim(self) -> int:
+        return self.n + self.m
+
+
+#: keyed by the dynamics object's id; the value keeps the object alive so the id is never reused
+_CACHE: dict[tuple, tuple[object, Model]] = {}
+
+
+def _exact(value: float) -> sympy.Rational:
+    """A parameter value as the exact rational of its binary64 (no decimal re-reading)."""
+    return sympy.Rational(float(value))
+
+
+def build_model(problem: Problem) -> Model:
+    """Compile (cached per dynamics, parameters and names) the interval evaluators."""
+    dyn = problem.dynamics
+    if not isinstance(dyn, SymbolicDynamics):
+        raise ProblemError(f"problem {problem.name!r}: method reach needs symbolic dynamics (sympy expressions)")
+    key = (id(dyn), tuple(sorted(problem.params.items())))
+    hit = _CACHE.get(key)
+    if hit is not None:
+        return hit[1]
+    subs = {p: _exact(problem.params[str(p)]) for p in dyn.params}
+    exprs = [sympy.sympify(e).xreplace(subs) for e in dyn.rhs]
+    symbols = list(dyn.states) + list(dyn.inputs)
+    n, m = len(dyn.states), len(dyn.inputs)
+    big = n + m
+    try:
+        jac = [[sympy.diff(e, s) for s in symbols] for e in exprs]
+        hidx: list[tuple[int, int, int]] = []
+        hexprs: list[sympy.Expr] = []
+        for i in range(n):
+            for a in range(big):
+                if jac[i][a] == 0:
+                    continue
+                for b in range(a, big):
+                    d = sympy.diff(jac[i][a], symbols[b])
+                    if d != 0:
+                        hidx.append((i, a, b))
+                        hexprs.append(d)
+        f2 = [sum((jac[i][j] * exprs[j] for j in range(n)), sympy.Integer(0)) for i in range(n)]
+        model = Model(
+            n=n, m=m, symbols=symbols,
+            f=IntervalFunction(exprs, symbols),
+            jac=IntervalFunction([d for row in jac for d in row], symbols),
+            hess_index=np.array(hidx, dtype=np.int64).reshape(-1, 3),
+            hess=IntervalFunction(hexprs, symbols) if hexprs else None,
+            f2=IntervalFunction(f2, symbols),
+            exprs=exprs,
+        )
+    except UnsupportedExpression as exc:
+        raise ProblemError(f"problem {problem.name!r}: method reach cannot enclose the dynamics: {exc}") from None
+    _CACHE[key] = (dyn, model)
+    return model

@@ -1,0 +1,85 @@
+"""Lower bounds of each spec predicate h(x, time) over a set enclosure and a time interval.
+
+Every predicate gets the centred form h(c) + ∇h(B)·(x − c) with the interval gradient over the enclosure's box B (for an affine h the gradient
+is a point and this is the zonotope's exact support function), intersected with (i.e. the larger of it and) the natural interval extension over B.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import sympy
+
+from ..errors import ProblemError
+from ..interval import IntervalDomainError, IntervalFunction, UnsupportedExpression
+from ..spec import TIME, Spec
+from .zonotope import Zonotope, safe_up
+
+
+@dataclass
+class PredicateBound:
+    """Compiled pieces of one atom's predicate."""
+
+    label: str
+    kind: str
+    value: IntervalFunction  # h over (x, time)
+    grad: IntervalFunction | None  # ∇_x h over (x, time); None when not available
+    coords: np.ndarray  # state indices h depends on
+
+
+def compile_spec(spec: Spec, states: list[sympy.Symbol]) -> list[PredicateBound]:
+    """One PredicateBound per atom, in the spec's atom order."""
+    out = []
+    symbols = [*list(states), TIME]
+    for atom in spec.atoms:
+        expr = atom.predicate.expr
+        try:
+            value = IntervalFunction([expr], symbols)
+        except UnsupportedExpression as exc:
+            raise ProblemError(f"spec {atom.describe()}: method reach cannot enclose it: {exc}") from None
+        coords = np.array([i for i, s in enumerate(states) if s in expr.free_symbols], dtype=np.int64)
+        grads = [sympy.diff(expr, s) for s in states]
+        grad = None
+        try:
+            grad = IntervalFunction(grads, symbols)
+        except UnsupportedExpression:
+            grad = None
+        out.append(PredicateBound(atom.predicate.label, atom.kind, value, grad, coords))
+    return out
+
+
+def _time_cols(lo: np.ndarray, hi: np.ndarray, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray]:
+    return (np.append(lo, np.nextafter(t0, -np.inf)).reshape(-1, 1),
+            np.append(hi, np.nextafter(t1, np.inf)).reshape(-1, 1))
+
+
+def lower_bound(pb: PredicateBound, z: Zonotope, box_lo: np.ndarray, box_hi: np.ndarray, t0: float, t1: float) -> float:
+    """A lower bound of h(x, τ) over x ∈ z ∩ [box_lo, box_hi], τ ∈ [t0, t1] (x-part only; n coordinates)."""
+    zlo, zhi = z.box()
+    lo = np.maximum(zlo, box_lo)
+    hi = np.minimum(zhi, box_hi)
+    if np.any(lo > hi):  # cannot happen for valid enclosures; stay sound by using the box alone
+        lo, hi = box_lo, box_hi
+    # the mean-value segment [c, x] must lie in the gradient's box: include the centre
+    lo = np.minimum(lo, z.c)
+    hi = np.maximum(hi, z.c)
+    try:
+        vlo, _ = pb.value(*_time_cols(lo, hi, t0, t1))
+        best = float(vlo[0, 0])
+        if pb.grad is not None:
+            # centred form about c: h(x) ≥ h(c) + min_{x ∈ Z} gm·(x − c) − gr·|x − c|_box
+            c = z.c
+            clo, _ = pb.value(*_time_cols(c, c, t0, t1))
+            glo, ghi = pb.grad(*_time_cols(lo, hi, t0, t1))
+            glo, ghi = glo[:, 0], ghi[:, 0]
+            if np.all(np.isfinite(glo)) and np.all(np.isfinite(ghi)):
+                gm = 0.5 * (glo + ghi)
+                gr = safe_up(np.maximum(ghi - gm, gm - glo))
+                shifted = Zonotope(np.zeros_like(c), z.g)
+                dev = safe_up(np.maximum(np.abs(hi - c), np.abs(c - lo)))
+                centred = float(clo[0, 0]) + shifted.support_lower(gm) - float(safe_up(gr @ dev))
+                best = max(best, float(np.nextafter(centred, -np.inf)))
+    except IntervalDomainError:
+        return -np.inf
+    return best if np.isfinite(best) else -np.inf
