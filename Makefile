@@ -11,22 +11,31 @@ export ROS_DOMAIN_ID ?= 61
 
 STAMP_PY := $(VENV)/.stamp-python
 STAMP_MSGS := $(VENV)/.stamp-msgs
+# the wheels' exported CMake targets, repaired (scripts/build_msgs.sh --fix-targets); redone after any
+# pip install into the venv (it changes site-packages), so that a plain `colcon build --paths . msg_defs` works
+STAMP_TARGETS := $(VENV)/.stamp-cmake-targets
+SITE_PACKAGES := $(wildcard $(VENV)/lib/python3*/site-packages)
 MSG_SOURCES := $(wildcard msg_defs/msg/*.msg msg_defs/srv/*.srv msg_defs/action/*.action) \
-	msg_defs/CMakeLists.txt msg_defs/package.xml package.xml scripts/build_msgs.sh scripts/fix_wheel_targets.cmake
+	msg_defs/CMakeLists.txt msg_defs/package.xml package.xml scripts/build_msgs.sh
 
 .PHONY: setup test demo lint bench stress clean
 
-setup: $(STAMP_MSGS)
+setup: $(STAMP_MSGS) $(STAMP_TARGETS)
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade "pip>=23.2" "setuptools>=68" wheel
 
-$(STAMP_PY): setup.py setup.cfg | $(PY)
+$(STAMP_PY): setup.py setup.cfg package.xml | $(PY)
 	$(PY) -m pip install --quiet -e '.[ros,dev]'
 	touch $@
 
-$(STAMP_MSGS): $(STAMP_PY) $(MSG_SOURCES)
+$(STAMP_TARGETS): $(STAMP_PY) $(SITE_PACKAGES) scripts/build_msgs.sh
+	bash scripts/build_msgs.sh --fix-targets $(VENV)
+	touch $@
+
+# order-only on the repair: build_msgs.sh repairs the targets itself; a later repair needs no rebuild
+$(STAMP_MSGS): $(STAMP_PY) $(MSG_SOURCES) | $(STAMP_TARGETS)
 	bash scripts/build_msgs.sh $(VENV)
 	touch $@
 

@@ -5,11 +5,23 @@ All Python dependencies are declared here, once, with version ranges:
 from PyPI (see ``../shared/notes/ros2-from-pypi.md``), ``dev`` the test tools.
 """
 
+import os
+import xml.etree.ElementTree as ET
 from glob import glob
 
 from setuptools import find_packages, setup
 
 PACKAGE = "rc_verifier"
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def package_version() -> str:
+    """The one version string of the package: ``<version>`` of package.xml (what rosdep, colcon and bloom read)."""
+    version = ET.parse(os.path.join(HERE, "package.xml")).getroot().findtext("version")
+    if not version or not version.strip():
+        raise SystemExit("setup.py: package.xml has no <version>")
+    return version.strip()
+
 
 ENGINE_REQUIRES = [
     "numpy>=1.26,<3",
@@ -71,7 +83,7 @@ BENCH_REQUIRES: list[str] = []
 
 setup(
     name=PACKAGE,
-    version="0.1.0",
+    version=package_version(),
     packages=find_packages(exclude=["test", "test.*", "bench", "bench.*"]),
     # the built-in problem files, and a copy of the message definitions for replay without ROS
     package_data={"rc_verifier": ["msg/*.msg"], "rc_verifier.core.problems": ["*.yaml"]},
@@ -89,9 +101,15 @@ setup(
     maintainer_email="dev@rc-verifier.example.com",
     description="Sampling-based falsification and resolution-complete verification of controllers.",
     license="Apache-2.0",
+    # ament_python executables: setup.cfg's install_scripts puts them in lib/rc_verifier, where
+    # `ros2 run rc_verifier <name>` and the launch file's executable="node" look (colcon, setup.py install).
+    # A wheel install (pip, pip -e) puts them in <prefix>/bin; scripts/build_msgs.sh adds lib/rc_verifier/
+    # launchers to the venv so that it is a ROS prefix too.
     entry_points={
         "console_scripts": [
             "rc-verifier = rc_verifier.cli:main",
+            "node = rc_verifier.ros.node:main",
+            "example_controller = rc_verifier.ros.example_controller:main",
         ],
     },
 )

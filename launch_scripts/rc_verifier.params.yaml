@@ -1,8 +1,11 @@
 # Parameters of the rc_verifier node (installed to share/rc_verifier/config/).
 # Run: .venv/lib/rc_verifier/node --ros-args --params-file launch_scripts/rc_verifier.params.yaml
-rc_verifier:
+# or, after colcon: install/rc_verifier/lib/rc_verifier/node --ros-args -r __ns:=/ns --params-file ...
+# The key /** matches the node under any name and namespace (a key `rc_verifier:` would match only
+# the node /rc_verifier, so a namespace or a renamed node would silently get the defaults).
+/**:
   ros__parameters:
-    problem: lane-keeping          # a registered problem (rc-verifier list)
+    problem: lane-keeping          # a registered problem (rc-verifier problems)
     eps: 0.2                       # resolution ε (> 0); the problem's default is 0.2
     mode: ""                       # "" = the problem's default (tree), or tree / grid / adaptive (docs/adaptive.md)
     budget: 2.0e+7                 # work budget in simulated segments

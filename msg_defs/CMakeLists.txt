@@ -1,10 +1,18 @@
 # rc_verifier_msgs: ROS 2 interfaces of rc_verifier (messages + the Verify action).
-# Built by scripts/build_msgs.sh (plain cmake into the venv) or by colcon;
-# both pass scripts/fix_wheel_targets.cmake as CMAKE_PROJECT_INCLUDE.
+# Built by scripts/build_msgs.sh (plain cmake into the venv) or by colcon
+# (`colcon build --paths . msg_defs` from the repository root, the venv activated).
 cmake_minimum_required(VERSION 3.16)
 project(rc_verifier_msgs)
 
 find_package(ament_cmake REQUIRED)
+# rosidl finds its type supports through the environment variable AMENT_PREFIX_PATH, which a ROS
+# setup.bash sets. A venv holding the ROS 2 wheels from PyPI is a ROS prefix that nothing puts there;
+# when the variable is empty, use the prefix that ament_cmake was found in (a no-op where ROS is sourced).
+if("$ENV{AMENT_PREFIX_PATH}" STREQUAL "")
+  get_filename_component(_rcv_prefix "${ament_cmake_DIR}/../../.." ABSOLUTE)
+  set(ENV{AMENT_PREFIX_PATH} "${_rcv_prefix}")
+  message(STATUS "AMENT_PREFIX_PATH is empty: using ${_rcv_prefix}, the prefix of ament_cmake")
+endif()
 find_package(rosidl_default_generators REQUIRED)
 find_package(std_msgs REQUIRED)
 find_package(builtin_interfaces REQUIRED)

@@ -1,36 +1,63 @@
-"""colcon builds both packages of this repository against the venv's ROS wheels.
+"""A ROS user's colcon build of this repository, exactly as the README shows it, and the node it installs.
 
-Runs ``colcon build --paths . msg_defs`` from the repository root with every
-colcon directory (build, install, log) in pytest's tmp_path, so the repository
-and the venv are left as they were. Takes about 20 s on 2 cores.
+A clean copy of the repository (the files git tracks, plus new ones it does not ignore) gets a
+``.venv`` link to this venv (what ``make setup`` leaves in a clone), and a shell with nothing ROS
+sourced runs :data:`COLCON_COMMAND` in it, the README's command word for word: no extra CMake
+arguments, so the venv's exported CMake targets must have been repaired by ``make setup``. The
+build runs once per module (about 1-2 min on 2 cores); every check of the installed tree reuses it,
+among them ``install/rc_verifier/lib/rc_verifier/node`` started as its own process with a
+parameter file and a namespace, which must answer on its namespaced topics with the file's values.
 """
 
 from __future__ import annotations
 
-import importlib.util
+import contextlib
+import glob
 import os
+import re
+import shutil
+import signal
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 VENV = Path(sys.prefix)
-FIX = REPO / "scripts" / "fix_wheel_targets.cmake"
 PYVER = f"python{sys.version_info.major}.{sys.version_info.minor}"
-TIMEOUT_S = 300
+TIMEOUT_S = 600
+#: the command the README gives, from the repository root of a clone after `make setup`
+COLCON_COMMAND = "source .venv/bin/activate && colcon build --paths . msg_defs"
+#: what a shell has after sourcing a ROS setup file or activating a venv: none of it may leak into the build
+SOURCED = (
+    "AMENT_PREFIX_PATH",
+    "CMAKE_PREFIX_PATH",
+    "COLCON_PREFIX_PATH",
+    "PYTHONPATH",
+    "PYTHONHOME",
+    "LD_LIBRARY_PATH",
+    "VIRTUAL_ENV",
+    "VIRTUAL_ENV_PROMPT",
+    "ROS_DISTRO",
+    "ROS_VERSION",
+    "ROS_PYTHON_VERSION",
+    "_ROS_WHEELS_BOOTSTRAP_COMPLETE",
+)
+#: the file's ε for the process test: not the node's default (0.2), so only the file can have set it
+FILE_EPS = 0.25
+NAMESPACE = "/ns"
 
 
-def colcon_env() -> dict[str, str]:
-    """Environment for colcon: the venv as ROS/CMake prefix, DDS kept off the network."""
-    env = dict(os.environ)
-    for var in ("AMENT_PREFIX_PATH", "CMAKE_PREFIX_PATH"):
-        env[var] = os.pathsep.join(p for p in (str(VENV), env.get(var, "")) if p)
-    env["PATH"] = os.pathsep.join((str(VENV / "bin"), env.get("PATH", "")))
-    if env.get("ROS_AUTOMATIC_DISCOVERY_RANGE") not in ("LOCALHOST", "OFF"):
-        env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "OFF"
-    env.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
+def fresh_shell_env(domain_id: int | None = None) -> dict[str, str]:
+    """The environment of a new login shell: nothing ROS or venv sourced, DDS on the loopback only."""
+    env = {k: v for k, v in os.environ.items() if k not in SOURCED and not k.startswith("COLCON_")}
+    venv_bin = str(VENV / "bin")
+    env["PATH"] = os.pathsep.join(p for p in env.get("PATH", "/usr/bin:/bin").split(os.pathsep) if p != venv_bin)
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    if domain_id is not None:
+        env["ROS_DOMAIN_ID"] = str(domain_id)
     return env
 
 
@@ -39,35 +66,35 @@ def tail(text: str, lines: int = 60) -> str:
     return "\n".join(text.splitlines()[-lines:])
 
 
-@pytest.fixture(scope="module")
-def colcon_install(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Run colcon build once for the module; return its install base."""
-    if importlib.util.find_spec("colcon_core") is None:
-        pytest.skip(
-            "colcon is not importable in this interpreter (pip install -e '.[ros]')"
-        )
-    colcon = VENV / "bin" / "colcon"
-    assert colcon.is_file(), f"colcon_core is importable but {colcon} is missing"
-    assert FIX.is_file(), f"{FIX} is missing"
-    base = tmp_path_factory.mktemp("colcon")
-    cmd = [
-        str(colcon),
-        "--log-base", str(base / "log"),
-        "build",
-        "--paths", ".", "msg_defs",
-        "--build-base", str(base / "build"),
-        "--install-base", str(base / "install"),
-        "--event-handlers", "console_direct-",
-        "--cmake-args",
-        f"-DCMAKE_PROJECT_INCLUDE={FIX}",
-        f"-DPython3_EXECUTABLE={sys.executable}",
-        "-DBUILD_TESTING=OFF",
-        "-DCMAKE_BUILD_TYPE=Release",
-    ]  # fmt: skip
-    proc = subprocess.run(
-        cmd,
+def clean_copy(dest: Path) -> Path:
+    """Copy what a clone of the working tree holds (tracked files and new, not ignored ones) to ``dest``."""
+    listed = subprocess.run(
+        ["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"],
         cwd=REPO,
-        env=colcon_env(),
+        capture_output=True,
+        check=True,
+    ).stdout.decode()
+    for rel in filter(None, listed.split("\0")):
+        src = REPO / rel
+        if src.is_file():  # a tracked file deleted in the working tree is not in a clone of it either
+            (dest / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(src, dest / rel)
+    (dest / ".venv").symlink_to(VENV)
+    return dest
+
+
+@pytest.fixture(scope="module")
+def clone(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The colcon-built clean copy of the repository (build/, install/ and log/ inside it)."""
+    if shutil.which("colcon", path=str(VENV / "bin")) is None:
+        pytest.skip("colcon is not installed in this venv (make setup)")
+    if shutil.which("cmake") is None:
+        pytest.skip("cmake is not on PATH (apt-get install cmake g++)")
+    root = clean_copy(tmp_path_factory.mktemp("clone"))
+    proc = subprocess.run(
+        ["bash", "-c", COLCON_COMMAND],
+        cwd=root,
+        env=fresh_shell_env(),
         stdin=subprocess.DEVNULL,
         capture_output=True,
         text=True,
@@ -76,10 +103,27 @@ def colcon_install(tmp_path_factory: pytest.TempPathFactory) -> Path:
     )
     output = proc.stdout + proc.stderr
     assert proc.returncode == 0, (
-        f"colcon build failed (rc={proc.returncode}):\n{tail(output)}"
+        f"`{COLCON_COMMAND}` failed (rc={proc.returncode}); has `make setup` repaired the venv's "
+        f"CMake targets?\n{tail(output)}"
     )
     assert "2 packages finished" in output, tail(output)
-    return base / "install"
+    return root
+
+
+@pytest.fixture(scope="module")
+def colcon_install(clone: Path) -> Path:
+    """The install base of that build."""
+    return clone / "install"
+
+
+def sourced(clone: Path, command: str) -> list[str]:
+    """``command`` in a shell of ``clone`` that activated the venv and sourced the colcon install."""
+    return ["bash", "-c", f"source .venv/bin/activate && source install/setup.bash && {command}"]
+
+
+def test_readme_gives_the_tested_command() -> None:
+    """The command this module runs is the one the README tells a ROS user to type."""
+    assert COLCON_COMMAND in (REPO / "README.md").read_text(encoding="utf-8")
 
 
 @pytest.mark.parametrize("pkg", ["rc_verifier_msgs", "rc_verifier"])
@@ -87,9 +131,7 @@ def test_package_built(colcon_install: Path, pkg: str) -> None:
     """colcon discovered, built and installed the package (its own prefix, isolated layout)."""
     prefix = colcon_install / pkg
     assert (prefix / "share" / "colcon-core" / "packages" / pkg).is_file()
-    assert (
-        prefix / "share" / "ament_index" / "resource_index" / "packages" / pkg
-    ).is_file()
+    assert (prefix / "share" / "ament_index" / "resource_index" / "packages" / pkg).is_file()
     assert (prefix / "share" / pkg / "package.xml").is_file()
     assert (prefix / "share" / pkg / "package.sh").is_file()
 
@@ -103,64 +145,104 @@ def test_msgs_installed(colcon_install: Path) -> None:
     assert list(pkg_dir.glob("rc_verifier_msgs_s__rosidl_typesupport_c*.so"))
     assert (prefix / "lib" / "librc_verifier_msgs__rosidl_generator_py.so").is_file()
     share = prefix / "share" / "rc_verifier_msgs"
-    for rel in (
-        "msg/VerificationStatus.msg",
-        "msg/WitnessTrajectory.msg",
-        "action/Verify.action",
-    ):
+    for rel in ("msg/VerificationStatus.msg", "msg/WitnessTrajectory.msg", "action/Verify.action"):
         assert (share / rel).is_file(), rel
     groups = prefix / "share" / "ament_index" / "resource_index" / "rosidl_interfaces"
     assert "action/Verify.action" in (groups / "rc_verifier_msgs").read_text()
 
 
-def test_msgs_importable_from_install(colcon_install: Path) -> None:
-    """The colcon-built rc_verifier_msgs (not the venv's copy) imports and has the action."""
-    prefix = colcon_install / "rc_verifier_msgs"
-    env = colcon_env()
-    env["PYTHONPATH"] = os.pathsep.join(
-        p
-        for p in (
-            str(prefix / "lib" / PYVER / "site-packages"),
-            env.get("PYTHONPATH", ""),
-        )
-        if p
-    )
-    env["LD_LIBRARY_PATH"] = os.pathsep.join(
-        p for p in (str(prefix / "lib"), env.get("LD_LIBRARY_PATH", "")) if p
-    )
+def test_sourced_install_imports_its_own_packages(clone: Path, tmp_path: Path) -> None:
+    """After ``source install/setup.bash`` both packages, and the action, import from install/, not the venv or the source."""
     code = (
-        "import rc_verifier_msgs\n"
+        "import rc_verifier, rc_verifier_msgs\n"
         "from rc_verifier_msgs.msg import VerificationStatus\n"
         "from rc_verifier_msgs.action import Verify\n"
-        "assert VerificationStatus.OVER_BUDGET == 3\n"
+        "assert VerificationStatus().verdict == VerificationStatus.UNKNOWN\n"
         "assert 'status' in Verify.Result.get_fields_and_field_types()\n"
+        "print(rc_verifier.__file__)\n"
         "print(rc_verifier_msgs.__file__)\n"
     )
+    script = tmp_path / "where.py"  # a script outside the clone: its directory, not the clone, is sys.path[0]
+    script.write_text(code)
     proc = subprocess.run(
-        [sys.executable, "-c", code],
-        env=env,
+        sourced(clone, f"python {script}"),
+        cwd=clone,
+        env=fresh_shell_env(),
         capture_output=True,
         text=True,
         timeout=60,
         check=False,
     )
-    assert proc.returncode == 0, proc.stderr
-    assert Path(proc.stdout.strip()).resolve().is_relative_to(prefix.resolve()), (
-        proc.stdout
-    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    ours, msgs = (Path(line).resolve() for line in proc.stdout.split())
+    assert ours.is_relative_to((clone / "install" / "rc_verifier").resolve()), ours
+    assert msgs.is_relative_to((clone / "install" / "rc_verifier_msgs").resolve()), msgs
 
 
 def test_rc_verifier_installed(colcon_install: Path) -> None:
-    """The ament_python package put its scripts in lib/<pkg> (what `ros2 run` looks in)."""
+    """The ament_python package put its executables in lib/rc_verifier (where `ros2 run` and the launch file look)."""
     prefix = colcon_install / "rc_verifier"
     exe_dir = prefix / "lib" / "rc_verifier"
     assert exe_dir.is_dir()
-    assert (exe_dir / "rc-verifier").is_file(), sorted(
-        p.name for p in exe_dir.iterdir()
-    )
-    assert (
-        prefix / "lib" / PYVER / "site-packages" / "rc_verifier" / "__init__.py"
-    ).is_file()
+    names = sorted(p.name for p in exe_dir.iterdir())
+    for exe in ("node", "example_controller", "rc-verifier"):
+        assert (exe_dir / exe).is_file() and os.access(exe_dir / exe, os.X_OK), names
+    assert (prefix / "lib" / PYVER / "site-packages" / "rc_verifier" / "__init__.py").is_file()
     installed = (prefix / "share" / "rc_verifier" / "package.xml").read_text()
     assert installed == (REPO / "package.xml").read_text()
+    share = prefix / "share" / "rc_verifier"
+    assert (share / "launch" / "rc_verifier.launch.py").is_file()
+    assert (share / "config" / "rc_verifier.params.yaml").is_file()
     assert not (prefix / "bin").exists(), "scripts must go to lib/rc_verifier, not bin"
+
+
+def _shm() -> set[str]:
+    return set(glob.glob("/dev/shm/fastrtps_*") + glob.glob("/dev/shm/sem.fastrtps_*"))
+
+
+def test_installed_node_with_params_file_and_namespace(clone: Path, tmp_path: Path) -> None:
+    """``install/rc_verifier/lib/rc_verifier/node -r __ns:=/ns --params-file F``: its statuses come on
+    /ns/rc_verifier/status and carry F's ε (not the default); SIGINT ends it with status 0."""
+    from rc_verifier_msgs.msg import VerificationStatus
+
+    from rc_verifier.ros.harness import Session, VerifierClient, lease_domain
+
+    source = (clone / "install" / "rc_verifier" / "share" / "rc_verifier" / "config" / "rc_verifier.params.yaml").read_text()
+    params_text, n = re.subn(r"(?m)^(\s+eps:\s*)[0-9.eE+-]+", rf"\g<1>{FILE_EPS}", source)
+    assert n == 1, "the installed params file has no single eps line"
+    assert yaml.safe_load(params_text)["/**"]["ros__parameters"]["eps"] == FILE_EPS
+    params = tmp_path / "params.yaml"
+    params.write_text(params_text)
+
+    lease = lease_domain()  # the node process and the session share it; released by session.close()
+    shm_before = _shm()
+    out = (tmp_path / "node.log").open("w")
+    exe = "install/rc_verifier/lib/rc_verifier/node"
+    cmd = sourced(clone, f"exec {exe} --ros-args -r __ns:={NAMESPACE} --params-file {params}")
+    proc = subprocess.Popen(cmd, cwd=clone, env=fresh_shell_env(lease.domain_id), stdout=out, stderr=subprocess.STDOUT)
+    killed = False
+    session = Session(lease, discovery="LOCALHOST")
+    try:
+        client = VerifierClient(session, target=f"{NAMESPACE}/rc_verifier")
+        client.wait_connected(timeout=30.0)
+        first = client.wait_final(run_id=1, timeout=30.0)
+        assert first.eps == pytest.approx(FILE_EPS), (first.eps, first.detail)
+        assert first.problem == "lane-keeping" and list(first.input_upper) == [0.3]
+        assert first.verdict != VerificationStatus.ERROR, first.detail
+        proc.send_signal(signal.SIGINT)
+        try:
+            code = proc.wait(timeout=10.0)
+        except subprocess.TimeoutExpired:
+            pytest.fail("the installed node did not exit within 10 s of SIGINT")
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            killed = True
+            proc.wait()
+        session.close()
+        out.close()
+        if killed:  # a SIGKILLed participant cannot remove its shared-memory files
+            for path in _shm() - shm_before:
+                with contextlib.suppress(OSError):
+                    os.unlink(path)
+    assert code == 0, (tmp_path / "node.log").read_text()
