@@ -252,7 +252,7 @@ def test_launch_file_and_params_yaml(session: Session) -> None:
     assert "parameters" in keywords
 
     data = yaml.safe_load((REPO / "launch_scripts" / "rc_verifier.params.yaml").read_text(encoding="utf-8"))
-    params = data["rc_verifier"]["ros__parameters"]
+    params = (data.get("/**") or data["rc_verifier"])["ros__parameters"]  # keyed /** (any name and namespace)
 
     def flatten(d: dict, prefix: str = "") -> dict[str, Any]:
         out: dict[str, Any] = {}

@@ -67,6 +67,7 @@ from rclpy.utilities import get_default_context
 from std_msgs.msg import String
 
 from rc_verifier import __version__
+from rc_verifier.core import problem_file
 from rc_verifier.core.errors import RCVerifierError
 from rc_verifier.core.problem import MODES, Problem
 from rc_verifier.core.registry import get_problem, problem_names
@@ -75,6 +76,7 @@ from rc_verifier.inputs import Inputs, effective
 
 from . import convert
 from .convert import InputFieldError
+from .follow import ControllerFollower, FollowError, gain_value, parse_map
 from .mcap_log import RunLog, qos_profile_yaml
 from .worker import SLOT_GOAL, SLOT_TOPIC, Job, Reply, WorkerHandle
 
@@ -169,6 +171,29 @@ def _descriptor(
     return d
 
 
+#: the values the ``mode`` parameter takes besides '' (the problem's default): the one place they are listed
+MODE_CHOICES: tuple[str, ...] = (*MODES, "adaptive")
+#: the ``mode`` parameter's default: '' = the problem's own default mode
+DEFAULT_MODE = ""
+
+
+def check_mode(mode: Any, what: str = "parameter mode") -> str:
+    """A mode parameter (or goal field) value, checked; ConfigError names it. The one validation of the mode."""
+    if mode not in ("", *MODE_CHOICES):
+        raise ConfigError(f"{what}: must be '' (problem default) or one of {', '.join(MODE_CHOICES)}, got {mode!r}")
+    return str(mode)
+
+
+def load_problem_file(path: str) -> Problem:
+    """The ``problem_file`` parameter's problem: YAML only, parsed by the problem-file whitelist (it cannot run code)."""
+    if path.endswith(".py"):
+        raise ConfigError(f"parameter problem_file: {path!r} is a Python file; the node reads YAML problem files only")
+    try:
+        return problem_file.load_problem_file(path)
+    except RCVerifierError as exc:
+        raise ConfigError(f"parameter problem_file: {exc}") from None
+
+
 def _finite_positive(name: str, value: Any) -> float:
     try:
         number = float(value)
@@ -179,17 +204,18 @@ def _finite_positive(name: str, value: Any) -> float:
     return number
 
 
-def settings_from(values: dict[str, Any]) -> Settings:
-    """Validate parameter values (name -> value) into Settings; ConfigError names the bad parameter."""
+def settings_from(values: dict[str, Any], lookup: Callable[[str], Problem] = get_problem) -> Settings:
+    """Validate parameter values (name -> value) into Settings; ConfigError names the bad parameter.
+
+    ``lookup`` finds a problem by name: the registry, or the node's problem file first (see VerifierNode._lookup).
+    """
     name = values["problem"]
     try:
-        problem = get_problem(name)
+        problem = lookup(name)
     except RCVerifierError as exc:
         raise ConfigError(f"parameter problem: {exc}") from None
     eps = _finite_positive("eps", values["eps"])
-    mode = values["mode"]
-    if mode not in ("", *MODES, "adaptive"):
-        raise ConfigError(f"parameter mode: must be '' (problem default) or one of {', '.join((*MODES, 'adaptive'))}, got {mode!r}")
+    mode = check_mode(values["mode"])
     budget = _finite_positive("budget", values["budget"])
     names, vals = list(values["controller.names"]), list(values["controller.values"])
     params: dict[str, float] = {}
@@ -274,8 +300,9 @@ class VerifierNode(Node):
         except ParameterException as exc:  # a start-up override of the wrong type or outside its range
             text, _, name = str(exc).rpartition(": ")  # rclpy formats it as "<message>: <parameter>"
             raise ConfigError(f"parameter {name}: {text or exc}") from None
-        self._settings = settings_from(self._param_values())  # ConfigError: the caller reports it and exits
+        self._settings = settings_from(self._param_values(), self._lookup)  # ConfigError: the caller reports it and exits
         self._inputs = Inputs()
+        self._follower: ControllerFollower | None = None
         self._params_rx = 0  # every ControllerParams received gets the next seq (bad ones too)
         self._bounds_rx = 0
         self._next_run = 0
@@ -295,7 +322,8 @@ class VerifierNode(Node):
         self._group = MutuallyExclusiveCallbackGroup()  # all state changes, in order
         # the worker's reply pump wakes the executor through this guard condition: no polling delay
         self._wake = self.create_guard_condition(self._poll, callback_group=self._group)
-        self._worker = WorkerHandle(self._settings.problem.name, notify=self._wake.trigger)
+        warm = None if self._file_problem is not None else self._settings.problem.name  # a file problem is built per job
+        self._worker = WorkerHandle(warm, notify=self._wake.trigger)
 
         self._goal_group = ReentrantCallbackGroup()  # goals wait on the worker, concurrently
         self._status_pub = self.create_publisher(VerificationStatus, self._param("status_topic"), LATCHED)
@@ -317,6 +345,16 @@ class VerifierNode(Node):
             cancel_callback=self._on_cancel,
             callback_group=self._goal_group,
         )
+        controller = str(self._param("controller_node") or "")
+        if controller:
+            self._follower = ControllerFollower(
+                self,
+                controller,
+                self._controller_map(self._settings.problem),
+                self._on_followed,
+                group=self._group,
+                on_state=self._publish_diagnostics,
+            )
         for topic, qos in (
             (self._status_pub.topic_name, LATCHED),
             (self._path_pub.topic_name, LATCHED),
@@ -367,12 +405,24 @@ class VerifierNode(Node):
     # ------------------------------------------------------------------------------ parameters
 
     def _declare_parameters(self) -> None:
+        path = self.declare_parameter(
+            "problem_file",
+            "",
+            _descriptor(
+                "YAML problem file read at start-up (parsed by the problem-file whitelist: it cannot run code); "
+                "its problem is the default of 'problem'. '' = none",
+                read_only=True,
+            ),
+        ).value
+        self._file_problem = load_problem_file(path) if path else None
         names = ", ".join(problem_names())
         problem = self.declare_parameter(
-            "problem", "lane-keeping", _descriptor("registered verification problem", constraints=f"one of: {names}")
+            "problem",
+            self._file_problem.name if self._file_problem is not None else "lane-keeping",
+            _descriptor("verification problem: a registered one, or the problem_file's", constraints=f"registered: {names}"),
         ).value
         try:
-            base = get_problem(problem)
+            base = self._lookup(problem)
         except RCVerifierError as exc:
             raise ConfigError(f"parameter problem: {exc}") from None
         self.declare_parameter(
@@ -380,7 +430,9 @@ class VerifierNode(Node):
             float(base.default_eps or 0.0),
             _descriptor("resolution ε of the ε-relaxed problem (> 0); defaults to the problem's", lo=0.0, hi=1.0e6),
         )
-        self.declare_parameter("mode", "", _descriptor("search mode", constraints="'' (problem default), 'tree', 'grid' or 'adaptive'"))
+        self.declare_parameter(
+            "mode", DEFAULT_MODE, _descriptor("search mode", constraints=f"'' (problem default) or one of {', '.join(MODE_CHOICES)}")
+        )
         self.declare_parameter(
             "budget",
             float(DEFAULT_BUDGET),
@@ -431,6 +483,24 @@ class VerifierNode(Node):
             self.declare_parameter(name, default, _descriptor(text, read_only=True))
         self.declare_parameter("run_on_start", True, _descriptor("verify the configured defaults at start-up", read_only=True))
         self.declare_parameter(
+            "controller_node",
+            "",
+            _descriptor(
+                "controller node to follow (e.g. /lane_controller): its parameters are read at start-up, then followed on "
+                "/parameter_events; each change is an input like a ControllerParams message. '' = none",
+                read_only=True,
+            ),
+        )
+        self.declare_parameter(
+            "controller_map",
+            Parameter.Type.STRING_ARRAY,
+            _descriptor(
+                "names of the problem's parameters on the controller node: 'problem_param:=controller_param' entries; "
+                "unlisted parameters keep their names",
+                read_only=True,
+            ),
+        )
+        self.declare_parameter(
             "cancel_grace",
             2.0,
             _descriptor(
@@ -447,6 +517,20 @@ class VerifierNode(Node):
                 hi=1.0e6,
             ),
         )
+
+    def _lookup(self, name: str) -> Problem:
+        """A problem by name: the problem file's (a fresh copy), else the registry's."""
+        file_problem = getattr(self, "_file_problem", None)
+        if file_problem is not None and name == file_problem.name:
+            return file_problem.with_params({})
+        return get_problem(name)
+
+    def _controller_map(self, problem: Problem) -> dict[str, str]:
+        """The controller_map for ``problem``'s parameters; ConfigError names the bad entry."""
+        try:
+            return parse_map(list(self._param("controller_map")), list(problem.params))
+        except ValueError as exc:
+            raise ConfigError(f"parameter controller_map: {exc}") from None
 
     def _param(self, name: str) -> Any:
         try:
@@ -465,7 +549,7 @@ class VerifierNode(Node):
         if new is None or new.value == self._settings.problem.name:
             return params
         try:
-            problem = get_problem(new.value)
+            problem = self._lookup(new.value)
         except RCVerifierError:
             return params  # the on-set callback rejects it with the reason
         defaults = {
@@ -493,7 +577,9 @@ class VerifierNode(Node):
             if p.name in proposed:
                 proposed[p.name] = [] if p.value is None else p.value
         try:
-            settings_from(proposed)
+            settings = settings_from(proposed, self._lookup)
+            if self._param("controller_node"):
+                self._controller_map(settings.problem)  # the map must fit the new problem's parameters
         except ConfigError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         return SetParametersResult(successful=True)
@@ -504,10 +590,12 @@ class VerifierNode(Node):
             return
         with self._lock:
             old = self._settings.problem.name
-            self._settings = settings_from(self._param_values())
+            self._settings = settings_from(self._param_values(), self._lookup)
             if self._settings.problem.name != old:
                 # messages for the old problem do not apply to the new one; their seqs go on counting
                 self._inputs = Inputs()
+                if self._follower is not None:
+                    self._follower.retarget(self._controller_map(self._settings.problem))
             reason = f"parameters {', '.join(changed)} changed"
             self._log_config(reason, starts_run=True)
             self._start_run(reason)
@@ -544,16 +632,51 @@ class VerifierNode(Node):
                 return
             self._params_rx += 1
             seq, stamp = self._params_rx, convert.ns_from_stamp(msg.header.stamp)
-            self._log.write(self._params_sub.topic_name, msg, stamp)
-            p = self._settings.problem
-            try:
+            self._take_params(msg, seq, stamp, f"ControllerParams #{seq}")
+
+    def _take_params(self, msg: ControllerParams, seq: int, stamp: int, reason: str, *, source: str = "") -> None:
+        """Log, validate and take a ControllerParams (received, or made from the followed controller's parameters)."""
+        self._log.write(self._params_sub.topic_name, msg, stamp)
+        p = self._settings.problem
+        try:
+            values = {}
+            if len(msg.names) or len(msg.values) or not source:  # followed: none of its gains set = the defaults
                 values = convert.params_from_msg(msg.names, msg.values, list(p.params), p.name)
-                p.with_params({**p.params, **self._settings.params, **values})  # the engine's own checks
-            except RCVerifierError as exc:
-                self._reject(exc, params=(seq, stamp))
+            p.with_params({**p.params, **self._settings.params, **values})  # the engine's own checks
+        except RCVerifierError as exc:
+            self._reject(RCVerifierError(f"{source}: {exc}") if source else exc, params=(seq, stamp))
+            return
+        self._inputs = replace(self._inputs, params=values, params_seq=seq, params_stamp=stamp)
+        self._start_run(reason)
+
+    def _on_followed(self, values: dict[str, Any], reason: str) -> None:
+        """The followed controller's parameters changed (or were read): one input, like a ControllerParams message.
+
+        The message is built here (and logged on the params topic, so that replay reproduces the run); a value
+        that is no gain (a string, NaN) is answered ERROR naming the controller's parameter, and logged as NaN.
+        """
+        with self._lock:
+            follower = self._follower
+            if self._closed or follower is None:
                 return
-            self._inputs = replace(self._inputs, params=values, params_seq=seq, params_stamp=stamp)
-            self._start_run(f"ControllerParams #{seq}")
+            self._params_rx += 1
+            seq, stamp = self._params_rx, self.get_clock().now().nanoseconds
+            mapping = follower.mapping
+            gains: dict[str, float] = {}
+            error: FollowError | None = None
+            for ours, raw in values.items():
+                try:
+                    gains[ours] = gain_value(raw, follower.controller, mapping.get(ours, ours), ours)
+                except FollowError as exc:
+                    error = error or exc
+                    gains[ours] = math.nan
+            msg = ControllerParams(names=list(gains), values=list(gains.values()))
+            msg.header.stamp = convert.stamp_from_ns(stamp)
+            if error is not None:
+                self._log.write(self._params_sub.topic_name, msg, stamp)
+                self._reject(error, params=(seq, stamp))
+                return
+            self._take_params(msg, seq, stamp, f"{reason} #{seq}", source=follower.controller)
 
     def _on_bounds(self, msg: DisturbanceBounds) -> None:
         with self._lock:
@@ -603,7 +726,11 @@ class VerifierNode(Node):
     def _job_for(self, run_id: int, slot: int, settings: Settings | None = None, inputs: Inputs | None = None) -> Job:
         s = settings or self._settings
         params, names, lower, upper = effective(s, inputs or self._inputs)
-        return Job(run_id, s.problem.name, params, names, lower, upper, s.eps, s.mode or s.problem.default_mode, s.budget, slot)
+        file_problem = self._file_problem
+        config = s.problem.config if file_problem is not None and s.problem.name == file_problem.name else None
+        return Job(
+            run_id, s.problem.name, params, names, lower, upper, s.eps, s.mode or s.problem.default_mode, s.budget, slot, config
+        )
 
     def _start_run(self, reason: str) -> None:
         """Submit a run of the current settings and inputs; the previous topic run goes stale."""
@@ -884,9 +1011,42 @@ class VerifierNode(Node):
                 message=self._log.status,
                 values=[KeyValue(key="path", value=self._log.path), KeyValue(key="messages", value=str(self._log.messages))],
             )
-        array = DiagnosticArray(status=[verification, log])
+            statuses = [verification, log]
+            if self._follower is not None:
+                statuses.append(self._follow_diagnostic())
+        array = DiagnosticArray(status=statuses)
         array.header.stamp = stamp
         return array
+
+    def _follow_diagnostic(self) -> DiagnosticStatus:
+        """The followed controller: connected (OK), or waiting / lost / missing parameters (WARN), never a crash."""
+        assert self._follower is not None
+        f = self._follower.state()
+        text = {
+            "waiting": "not found yet: waiting for it to appear (its gains are not followed meanwhile)",
+            "reading": "found: reading its parameters",
+            "connected": "connected: following its parameters",
+            "lost": "lost (node gone or restarting): the last values stay in use until it is back",
+        }[f.state]
+        if f.missing:
+            text += f"; it has no {', '.join(self._follower.mapping[m] for m in f.missing)}: the defaults apply"
+        level = DiagnosticStatus.OK if f.state == "connected" and not f.missing else DiagnosticStatus.WARN
+        values = {
+            "controller_node": f.controller,
+            "state": f.state,
+            "followed": ", ".join(f"{ours}<-{theirs}" for ours, theirs in self._follower.mapping.items()),
+            "values": ", ".join(f"{k}={v!r}" for k, v in f.values.items()),
+            "missing": ", ".join(f.missing),
+            "appearances": str(f.appearances),
+            "parameter_events": str(f.events),
+        }
+        return DiagnosticStatus(
+            level=level,
+            name=f"{NODE_NAME}: controller",
+            hardware_id=self._hardware_id(),
+            message=f"{f.controller}: {text}",
+            values=[KeyValue(key=k, value=v) for k, v in values.items()],
+        )
 
     def _diag_level_and_summary(self, st: VerificationStatus | None) -> tuple[bytes, str]:
         """Level and message of the verification diagnostic.
@@ -931,7 +1091,7 @@ class VerifierNode(Node):
         s, inputs = self._settings, self._inputs
         if goal.problem and goal.problem != s.problem.name:
             try:
-                problem = get_problem(goal.problem)
+                problem = self._lookup(goal.problem)
             except RCVerifierError as exc:
                 raise InputFieldError("Verify.Goal.problem", str(exc)) from None
             s = Settings(problem, float(problem.default_eps or 0.0), "", s.budget, {}, {})
@@ -941,8 +1101,8 @@ class VerifierNode(Node):
                 raise InputFieldError("Verify.Goal.eps", f"{goal.eps!r} is not a finite number")
             s = Settings(s.problem, float(goal.eps), s.mode, s.budget, s.params, s.bounds)
         if goal.mode:
-            if goal.mode not in (*MODES, "adaptive"):
-                raise InputFieldError("Verify.Goal.mode", f"must be empty or one of {', '.join((*MODES, 'adaptive'))}, got {goal.mode!r}")
+            if goal.mode not in MODE_CHOICES:
+                raise InputFieldError("Verify.Goal.mode", f"must be empty or one of {', '.join(MODE_CHOICES)}, got {goal.mode!r}")
             s = Settings(s.problem, s.eps, goal.mode, s.budget, s.params, s.bounds)
         p = s.problem
         params, bounds = dict(inputs.params), dict(inputs.bounds)

@@ -13,6 +13,7 @@ is stale and cancels itself the next time the engine calls the cancel hook. The 
 from __future__ import annotations
 
 import contextlib
+import json
 import multiprocessing as mp
 import os
 import queue
@@ -56,6 +57,7 @@ class Job:
     mode: str | None
     budget: float
     slot: int = SLOT_TOPIC
+    config: dict[str, Any] | None = None  # a problem file's mapping (the node's problem_file); None: registered ``problem``
 
 
 @dataclass(frozen=True)
@@ -81,12 +83,30 @@ def _parent_alive() -> bool:
     return parent is None or parent.is_alive()
 
 
+#: problems built from a problem file's mapping in this worker, by the mapping's JSON (building one compiles it)
+_FILE_PROBLEMS: dict[str, Any] = {}
+
+
+def _problem_of(job: Job) -> Any:
+    """The job's problem: registered by name, or built from the problem file's mapping (the same whitelist parser)."""
+    from rc_verifier.core.registry import get_problem
+
+    if job.config is None:
+        return get_problem(job.problem)
+    from rc_verifier.core.problem_file import problem_from_config
+
+    key = json.dumps(job.config, sort_keys=True, default=str)
+    if key not in _FILE_PROBLEMS:
+        _FILE_PROBLEMS.clear()  # one problem file per node: keep one
+        _FILE_PROBLEMS[key] = problem_from_config(job.config, f"problem file of {job.problem}")
+    return _FILE_PROBLEMS[key].with_params({})
+
+
 def run_job(job: Job, cancel: Callable[[], bool], progress: Callable[[float, int], None]) -> dict[str, Any]:
     """Build the problem of ``job`` and verify it; engine errors propagate (the caller words them)."""
-    from rc_verifier.core.registry import get_problem
     from rc_verifier.core.verify import verify
 
-    problem = get_problem(job.problem).with_params(job.params)
+    problem = _problem_of(job).with_params(job.params)
     if job.input_names:
         problem = problem.with_input_box(job.lower, job.upper, job.input_names)
     result = verify(problem, job.eps, mode=job.mode or None, budget=job.budget, cancel=cancel, progress=progress)
