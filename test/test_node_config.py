@@ -86,3 +86,58 @@ def test_config_topic_recorder_and_replay(tmp_path: Path, capsys: pytest.Capture
     assert code == 0, out
     assert "check: all 4 replayed verdicts match the recorded ones" in out
     assert "ControllerParams.values[0] (kp): inf is not a finite number" in out
+
+
+def _my_lane_file(tmp_path: Path) -> Path:
+    """lane-keeping under another name: a user's own system, not registered anywhere."""
+    import yaml
+
+    from rc_verifier.core.registry import get_problem
+
+    config = dict(get_problem("lane-keeping").config)
+    config["name"] = "my-lane"
+    path = tmp_path / "my_lane.yaml"
+    path.write_text(yaml.safe_dump(config), encoding="utf-8")
+    return path
+
+
+def test_problem_file_parameter(session: Session, tmp_path: Path) -> None:
+    """problem_file: a YAML problem read at start-up is the node's problem; its runs go to the worker by mapping."""
+    path = _my_lane_file(tmp_path)
+    node = session.add(
+        VerifierNode(
+            context=session.context,
+            parameter_overrides=[
+                Parameter("problem_file", value=str(path)),
+                Parameter("disturbance.lower", value=[-0.3]),
+                Parameter("disturbance.upper", value=[0.3]),
+            ],
+        )
+    )
+    client = VerifierClient(session)
+    client.wait_connected()
+    first = client.wait_final(run_id=1)
+    assert first.problem == "my-lane" and first.verdict == VerificationStatus.VERIFIED, first.detail
+    assert node.get_parameter("problem").value == "my-lane"
+    unstable = client.wait_final(params_seq=client.send_params(["kp", "kd"], [0.0, -1.0]))
+    assert unstable.problem == "my-lane" and unstable.verdict == VerificationStatus.FALSIFIED, unstable.detail
+
+
+@pytest.mark.parametrize(
+    ("name", "text", "words"),
+    [
+        ("missing.yaml", None, "does not exist"),
+        ("evil.py", "raise SystemExit('ran code')", "Python file"),
+        ("broken.yaml", "name: [", "not valid YAML"),
+    ],
+)
+def test_problem_file_errors(session: Session, tmp_path: Path, name: str, text: str | None, words: str) -> None:
+    """A bad problem_file is a ConfigError naming the parameter (main prints one line, exit 2); a .py never runs."""
+    from rc_verifier.ros.node import ConfigError
+
+    path = tmp_path / name
+    if text is not None:
+        path.write_text(text, encoding="utf-8")
+    with pytest.raises(ConfigError) as caught:
+        VerifierNode(context=session.context, parameter_overrides=[Parameter("problem_file", value=str(path))])
+    assert str(caught.value).startswith("parameter problem_file: ") and words in str(caught.value), caught.value
