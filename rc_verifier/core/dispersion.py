@@ -27,6 +27,13 @@ from .rc import RCCoefficients, rc_coefficients
 #: grow with it in the transformed coordinates, and are then multiplied by λ.
 MAX_CONDITION = 1.0e4
 
+#: up to this many diagonal entries (n + m) the transformation search runs Nelder–Mead from five
+#: starts with 150·(n+m) iterations each (every shipped problem); beyond, its cost grew as
+#: (n+m)³ (40 states, 8 inputs: 40–80 s before the first integration), so it is capped
+FULL_SEARCH_DIMS = 16
+#: elementary operations a capped search may spend (≈ 1–2 s on a 2-core machine)
+TRANSFORM_SEARCH_WORK = 4.0e7
+
 #: θ splits the RC budget between the state term (θ) and the input term (1 − θ).
 _THETAS = 1.0 / (1.0 + np.exp(-np.linspace(-14.0, 14.0, 1201)))
 #: a coarser split for the transformation search, whose objective only needs to be smooth
@@ -106,6 +113,9 @@ def log_work(
         log_sx = axis_log_counts(w_init, ax, cells=False)
         log_su = axis_log_counts(w_in, au, cells=False)
         log_c = axis_log_counts(w_state, ax, cells=True)
+        if problem.horizon > EXACT_SUM_HORIZON:
+            segments, nodes = _closed_form_work(log_sx, log_su, log_c if mode == "grid" else None, problem.horizon)
+            return segments, nodes, log_c
         k_seg = np.arange(problem.horizon, dtype=np.float64)[:, None]
         k_node = np.arange(problem.horizon + 1, dtype=np.float64)[:, None]
         per_depth_nodes = log_sx[None, :] + k_node * log_su[None, :]
@@ -115,6 +125,55 @@ def log_work(
         expanded = per_depth_nodes[: len(k_seg)]
         segments = _log_sum_exp(expanded) + log_su
     return segments, nodes, log_c
+
+
+#: horizons up to this sum the per-depth counts term by term (the plans of every shipped problem,
+#: bit for bit); longer ones use the closed form, whose memory and time do not grow with K (a
+#: horizon of 1e9 would otherwise allocate K × 1201 floats, 9.6 TB)
+EXACT_SUM_HORIZON = 256
+
+
+def _log_geometric(b: np.ndarray, count: np.ndarray) -> np.ndarray:
+    """log Σ_{k=0}^{count−1} e^{b k} for b ≥ 0 (element-wise; −inf where count ≤ 0, inf where b is)."""
+    b = np.asarray(b, dtype=np.float64)
+    count = np.asarray(count, dtype=np.float64)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        small = b < 1e-12
+        bc = b * count
+        direct = np.log(np.expm1(np.minimum(bc, 700.0)) / np.expm1(np.where(small, 1.0, b)))
+        # e^{b N}(1 − e^{−bN}) / (e^{b}(1 − e^{−b})), for large b·N
+        big = b * (count - 1) + np.log1p(-np.exp(-bc)) - np.log1p(-np.exp(-np.where(small, 1.0, b)))
+        out = np.where(small, np.log(count), np.where(bc < 30.0, direct, big))
+        out = np.where(count <= 0, -np.inf, out)
+        return np.where(np.isinf(b) & (count > 1), np.inf, out)
+
+
+def _closed_form_work(
+    log_sx: np.ndarray, log_su: np.ndarray, log_c: np.ndarray | None, horizon: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """log segments and log nodes of :func:`log_work` without a per-depth array.
+
+    Depth k holds S_x·S_u^k nodes (tree), capped at the cell count C in the grid: the first
+    k* + 1 depths (S_x S_u^k ≤ C) are a geometric sum, the rest C each.
+    """
+    a, b = log_sx, log_su
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+
+        def total(depths: int) -> np.ndarray:
+            if log_c is None:
+                return a + _log_geometric(b, np.full_like(a, float(depths)))
+            # depths 0..k* uncapped (a + k b ≤ c), the others capped at c
+            room = np.where(b > 0, np.floor((log_c - a) / np.where(b > 0, b, 1.0)), np.where(a <= log_c, np.inf, -1.0))
+            uncapped = np.clip(room + 1.0, 0.0, float(depths))
+            uncapped = np.where(np.isnan(uncapped), 0.0, uncapped)
+            head = np.where(uncapped > 0, np.minimum(a, log_c) + _log_geometric(b, uncapped), -np.inf)
+            rest = float(depths) - uncapped
+            tail = np.where(rest > 0, log_c + np.log(np.maximum(rest, 1.0)), -np.inf)
+            return np.logaddexp(head, tail)
+
+        nodes = total(horizon + 1)
+        segments = total(horizon) + b
+    return segments, nodes
 
 
 def make_plan(problem: Problem, transform: Transform, alpha_x: float, alpha_u: float, mode: str) -> SamplingPlan:
@@ -333,8 +392,23 @@ def _search_transform(
     starts.append(np.concatenate([-0.5 * np.log(row / row.max()), np.zeros(m)]))
     starts += [rng.normal(0.0, 2.0, n + m) for _ in range(2)]
     best_z, best_val = starts[0], objective(starts[0], smooth=False)
-    for z0 in starts:
-        res = minimize(objective, z0, method="Nelder-Mead", options={"maxiter": 150 * (n + m), "xatol": 1e-2, "fatol": 1e-3})
+    dims = n + m
+    if dims <= FULL_SEARCH_DIMS:
+        runs = [(z0, 150 * dims, None) for z0 in starts]
+    else:
+        # a large problem: the deterministic starts, then one Nelder–Mead run from the best of them,
+        # its evaluations capped by a work model (each one costs ≈ dims² + |θ|·dims operations)
+        for z0 in starts[1:3]:
+            val = objective(z0, smooth=False)
+            if val < best_val - 1e-9:
+                best_z, best_val = z0, val
+        evals = int(TRANSFORM_SEARCH_WORK / (dims * dims + _THETAS_COARSE.size * dims))
+        runs = [(best_z, evals, evals)] if evals > 2 * (dims + 1) else []
+    for z0, maxiter, maxfev in runs:
+        options = {"maxiter": maxiter, "xatol": 1e-2, "fatol": 1e-3}
+        if maxfev is not None:
+            options["maxfev"] = maxfev
+        res = minimize(objective, z0, method="Nelder-Mead", options=options)
         val = objective(res.x, smooth=False)
         if val < best_val - 1e-9:
             best_z, best_val = res.x, val
