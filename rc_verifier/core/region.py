@@ -1,0 +1,501 @@
+"""Certified gain regions: a SIVIA-style paving of a parameter box into verified, falsified and undecided boxes.
+
+Each box is one independent task (``decide_box``): the swept parameters become uncertain constants
+(``uncertain.py``: states with zero derivative whose initial box is the box), a deterministic
+falsification probe looks for a genuine witness, then a proof is tried over the whole box. A box is
+
+* **verified** only when the proof covers every parameter value in it (and every disturbance in the box);
+* **falsified** when a reference-confirmed witness starts at a parameter value inside it (stored);
+* **undecided** otherwise.
+
+Undecided and falsified boxes are bisected, level by level, until the depth or the time runs out
+(a falsified box may hold safe values too: refining it locates the edge).
+
+Every task's outcome depends only on its box and the settings (the probe has a fixed seed and a fixed
+number of candidates, the proof a budget counted in work, not seconds), and the levels are merged in
+the order of the boxes' paths, so any runner — serial here, Dask in ``rc_verifier/distributed.py``
+— gives the same paving. This module imports no Dask and no ROS.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from functools import lru_cache
+from typing import Any, Protocol
+
+import numpy as np
+
+from . import reference
+from .errors import Cancelled, InputError, NumericalError, RCVerifierError
+from .problem import Problem
+from .problem_file import problem_from_config
+from .uncertain import PARAM_PAD, parameter_point, restrict, uncertain_problem
+
+REGION_SCHEMA_VERSION = 1
+KIND = "rc_verifier.region"
+METHODS = ("reach", "uniform")
+VERDICTS = ("verified", "falsified", "undecided")
+
+
+@dataclass(frozen=True)
+class RegionSettings:
+    """What each box task does; all counted in work (steps, segments, candidates), never in seconds."""
+
+    eps: float | None = None
+    #: "reach" (zonotope reachability, the method that proves boxes of parameters) or "uniform" (the RC search)
+    method: str = "reach"
+    #: reach: most enclosure steps per box; uniform: most segments per box
+    budget: float = 400.0
+    #: falsification probe: candidates per round and rounds (fixed: deterministic), fixed seed
+    probe_batch: int = 256
+    probe_rounds: int = 3
+    seed: int = 0
+    #: the parameter states' X is their box widened by this fraction of its width per side
+    pad: float = PARAM_PAD
+
+    def check(self) -> None:
+        if self.method not in METHODS:
+            raise InputError(f"region method must be one of {METHODS}, got {self.method!r}")
+        if not (isinstance(self.budget, (int, float)) and math.isfinite(self.budget) and self.budget > 0):
+            raise InputError(f"region budget must be a positive number, got {self.budget}")
+        if self.eps is not None and not (math.isfinite(self.eps) and self.eps > 0):
+            raise InputError(f"eps must be > 0, got {self.eps}")
+        if self.probe_batch < 1 or self.probe_rounds < 0:
+            raise InputError("probe batch must be ≥ 1 and probe rounds ≥ 0")
+
+
+# ---------------------------------------------------------------------------------------- the task
+
+
+def _canonical(value: Any) -> str:
+    return json.dumps(value, sort_keys=True, separators=(",", ":"))
+
+
+@lru_cache(maxsize=4)
+def _extended(config_json: str, ranges_json: str, inputs_json: str) -> Problem:
+    """The extended problem for a region, built once per process (a few at most: memory stays bounded)."""
+    cfg = json.loads(config_json)
+    ranges = json.loads(ranges_json)
+    base = problem_from_config(cfg, f"region {cfg.get('name', 'problem')}")
+    ext = uncertain_problem(base, ranges)
+    inputs = json.loads(inputs_json)
+    if inputs:
+        names = list(inputs)
+        ext = ext.with_input_box([inputs[k][0] for k in names], [inputs[k][1] for k in names], names)
+    return ext
+
+
+def _probe(problem: Problem, settings: RegionSettings) -> tuple[Any, float, int]:
+    """A deterministic falsification probe: fixed candidates and rounds, confirmed by the reference integrator.
+
+    The same idea as ``falsify.probe`` (robustness-guided, batched, box-normalised perturbations), with
+    a stopping rule in work (rounds × batch) instead of wall time, so that every box's verdict is
+    reproducible on any worker. Returns (witness or None, least sampled g, simulated chains).
+    """
+    from .falsify import ELITE, _Scorer, _steps  # the engine's batched scorer; the reference integrator judges
+
+    rng = np.random.default_rng(settings.seed)
+    p = problem
+    n, m, k_seg = p.n, p.m, p.horizon
+    dims = n + k_seg * m
+    x_lo, x_w = p.initial_box.lower, p.initial_box.widths
+    u_lo, u_w = p.input_box.lower, p.input_box.widths
+    scorer = _Scorer(p, _steps(p))
+    batch = settings.probe_batch
+
+    def decode(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        x0 = x_lo[:, None] + x_w[:, None] * z[:n]
+        u = u_lo[None, :, None] + u_w[None, :, None] * z[n:].reshape(k_seg, m, z.shape[1])
+        return x0, u
+
+    # round 0: centre, all corners of the (n + m)-dimensional box with constant inputs, random bang-bang, uniform
+    const = np.array(np.meshgrid(*[[0.0, 1.0]] * (n + m), indexing="ij")).reshape(n + m, -1)
+    if const.shape[1] > batch:
+        const = const[:, rng.permutation(const.shape[1])[:batch]]
+    const_z = np.concatenate([const[:n], np.tile(const[n:], (k_seg, 1))], axis=0) if m else const[:n]
+    z = np.concatenate([np.full((dims, 1), 0.5), const_z, rng.integers(0, 2, size=(dims, batch // 2)).astype(float),
+                        rng.random((dims, batch // 4))], axis=1)
+    best_z, best_g = np.empty((dims, 0)), np.empty(0)
+    chains, sigma = 0, 0.25
+    checked: set[bytes] = set()
+    for _round in range(settings.probe_rounds + 1):
+        x0, u = decode(z)
+        try:
+            g = scorer.simulate(x0, u, math.inf)
+        except (FloatingPointError, OverflowError, ValueError) as exc:
+            raise NumericalError(f"region probe: simulation failed ({exc})") from None
+        chains += z.shape[1]
+        all_z, all_g = np.concatenate([best_z, z], axis=1), np.concatenate([best_g, g])
+        order = np.argsort(all_g, kind="stable")[:ELITE]
+        best_z, best_g = all_z[:, order], all_g[order]
+        for j in range(best_z.shape[1]):
+            if best_g[j] > 0 and best_g[j] >= 0.05 * (1.0 + abs(best_g[0])):
+                break
+            key = best_z[:, j].tobytes()
+            if key in checked:
+                continue
+            checked.add(key)
+            x0j, uj = decode(best_z[:, j : j + 1])
+            inputs = [uj[i, :, 0] for i in range(k_seg)] if m else [np.zeros(0) for _ in range(k_seg)]
+            try:
+                w = reference.witness(p.spec, scorer.preds, scorer.f, p.state_names, p.input_names, x0j[:, 0], inputs,
+                                      p.dt, [0.0] * len(scorer.atoms))
+            except NumericalError:
+                continue
+            # an ``eventually`` atom's sampled max may miss a peak: only always/final specs are judged here
+            if w.genuine and not any(a.kind == "eventually" for a in scorer.atoms):
+                return w, float(best_g[0]), chains
+        parents = best_z[:, rng.integers(0, best_z.shape[1], size=batch * 3 // 4)]
+        child = np.clip(parents + sigma * rng.standard_normal(parents.shape), 0.0, 1.0)
+        child = np.where(rng.random(child.shape) < 0.2, np.round(child), child)
+        z = np.concatenate([child, rng.random((dims, batch // 4))], axis=1)
+        sigma = max(0.01, sigma * 0.7)
+    return None, float(best_g[0]) if best_g.size else math.inf, chains
+
+
+def _prove(problem: Problem, eps: float, settings: RegionSettings) -> tuple[str, Any, str, dict[str, Any]]:
+    """(verdict, witness or None, message, counts) of one proof attempt over the whole box."""
+    if settings.method == "reach":
+        from .reach import verify_reach
+
+        result = verify_reach(problem, eps, budget=settings.budget)
+    else:
+        from .verify import verify
+
+        result = verify(problem, eps, budget=settings.budget, method="uniform")
+    verdict = result.verdict.value
+    witness = result.witness if verdict == "falsified" and result.witness is not None and result.witness.genuine else None
+    if verdict == "verified":
+        return "verified", None, result.message, dict(result.counts)
+    if witness is not None:
+        return "falsified", witness, result.message, dict(result.counts)
+    return "undecided", None, result.message, dict(result.counts)
+
+
+def decide_box(task: Mapping[str, Any]) -> dict[str, Any]:
+    """Decide one box. ``task`` is JSON-able: config, ranges, inputs, box, path, settings (see ``make_task``).
+
+    Pure in its task: the same task gives the same answer on any process. Errors inside the engine
+    make the box undecided with the one-line cause (they never end the paving).
+    """
+    started = time.perf_counter()
+    settings = RegionSettings(**task["settings"])
+    box = {k: (float(v[0]), float(v[1])) for k, v in task["box"].items()}
+    out: dict[str, Any] = {"path": task["path"], "params": {k: [lo, hi] for k, (lo, hi) in box.items()},
+                           "verdict": "undecided", "point": None, "witness": None, "method": None, "message": ""}
+    try:
+        ext = _extended(_canonical(task["config"]), _canonical(task["ranges"]), _canonical(task.get("inputs") or {}))
+        problem = restrict(ext, box, settings.pad)
+        eps = settings.eps if settings.eps is not None else (problem.default_eps or 0.1)
+        names = list(box)
+        witness = None
+        chains = 0
+        if settings.probe_rounds >= 0:
+            witness, _least, chains = _probe(problem, settings)
+        if witness is not None:
+            out.update(verdict="falsified", method="probe",
+                       message=f"genuine witness found by the deterministic probe ({chains} chains): g = {witness.g:.6g} < 0")
+        else:
+            verdict, witness, message, _counts = _prove(problem, eps, settings)
+            out.update(verdict=verdict, method=settings.method, message=message)
+        if out["verdict"] == "falsified" and witness is not None:
+            point = parameter_point(problem, names, witness.initial_state)
+            out["point"] = point
+            out["witness"] = _original_witness(witness, names)
+    except Cancelled:
+        raise
+    except RCVerifierError as exc:
+        out.update(verdict="undecided", message=f"error: {exc}")
+    except Exception as exc:  # one box's failure must not end the paving: reported in the box
+        out.update(verdict="undecided", message=f"internal error {type(exc).__name__}: {exc}")
+    out["wall_time"] = time.perf_counter() - started
+    return out
+
+
+def _original_witness(witness: Any, params: Sequence[str]) -> dict[str, Any]:
+    """The witness as ``verify`` writes it, over the original states (the parameter states dropped)."""
+    d = witness.to_dict()
+    keep = [i for i, name in enumerate(d["state_names"]) if name not in params]
+    d["state_names"] = [d["state_names"][i] for i in keep]
+    d["states"] = [[row[i] for i in keep] for row in d["states"]]
+    d["initial_state"] = [d["initial_state"][i] for i in keep]
+    return d
+
+
+# ---------------------------------------------------------------------------------------- the paving
+
+
+class Runner(Protocol):
+    """Runs box tasks (serially, or on a cluster); calls ``on_done`` with each result as it arrives."""
+
+    name: str
+
+    def run(self, tasks: list[dict[str, Any]], on_done: Callable[[dict[str, Any]], None]) -> list[dict[str, Any]]: ...
+
+
+class SerialRunner:
+    """One task after another in this process."""
+
+    name = "serial"
+
+    def run(self, tasks: list[dict[str, Any]], on_done: Callable[[dict[str, Any]], None]) -> list[dict[str, Any]]:
+        out = []
+        for task in tasks:
+            result = decide_box(task)
+            on_done(result)
+            out.append(result)
+        return out
+
+
+@dataclass
+class RegionRequest:
+    """A region run: the problem (as its config), the swept ranges, the disturbance box, the settings."""
+
+    config: dict[str, Any]
+    ranges: dict[str, tuple[float, float]]
+    inputs: dict[str, tuple[float, float]] = field(default_factory=dict)
+    settings: RegionSettings = field(default_factory=RegionSettings)
+    depth: int = 4
+    time_limit: float | None = None
+
+    @staticmethod
+    def of(problem: Problem, ranges: Mapping[str, Sequence[float]], inputs: Mapping[str, Sequence[float]] | None = None,
+           **kwargs: Any) -> RegionRequest:
+        """Validate everything up front (one InputError naming the field) and keep only JSON-able data."""
+        if problem.config is None:
+            raise InputError(f"problem {problem.name!r} has no problem file: a region needs one (--problem-file)")
+        clean = {str(k): (float(v[0]), float(v[1])) for k, v in ranges.items()}
+        in_clean = {str(k): (float(v[0]), float(v[1])) for k, v in (inputs or {}).items()}
+        request = RegionRequest(dict(problem.config), clean, in_clean, **kwargs)
+        request.settings.check()
+        if not isinstance(request.depth, int) or request.depth < 0:
+            raise InputError(f"depth must be a non-negative integer, got {request.depth}")
+        if request.time_limit is not None and not (math.isfinite(request.time_limit) and request.time_limit > 0):
+            raise InputError(f"time limit must be a finite number of seconds > 0, got {request.time_limit}")
+        # builds the extended problem once here: bad names or bounds fail before any task is shipped
+        _extended(_canonical(request.config), _canonical(request.ranges_json()), _canonical(request.inputs_json()))
+        return request
+
+    def ranges_json(self) -> dict[str, list[float]]:
+        return {k: [lo, hi] for k, (lo, hi) in self.ranges.items()}
+
+    def inputs_json(self) -> dict[str, list[float]]:
+        return {k: [lo, hi] for k, (lo, hi) in self.inputs.items()}
+
+    def task(self, path: str, box: Mapping[str, tuple[float, float]]) -> dict[str, Any]:
+        return {"config": self.config, "ranges": self.ranges_json(), "inputs": self.inputs_json(), "path": path,
+                "box": {k: [lo, hi] for k, (lo, hi) in box.items()}, "settings": asdict(self.settings)}
+
+
+def bisect(box: Mapping[str, tuple[float, float]], ranges: Mapping[str, tuple[float, float]]) -> list[dict[str, tuple[float, float]]]:
+    """Two halves along the widest side relative to the full range (ties: the first parameter)."""
+    widest = max(ranges, key=lambda k: ((box[k][1] - box[k][0]) / (ranges[k][1] - ranges[k][0]), -list(ranges).index(k)))
+    lo, hi = box[widest]
+    mid = 0.5 * (lo + hi)
+    return [{**box, widest: (lo, mid)}, {**box, widest: (mid, hi)}]
+
+
+def _volume(box: Mapping[str, Sequence[float]], ranges: Mapping[str, tuple[float, float]]) -> float:
+    return math.prod((box[k][1] - box[k][0]) / (ranges[k][1] - ranges[k][0]) for k in ranges)
+
+
+def _path_key(path: str) -> tuple[int, str]:
+    return (len(path), path)
+
+
+def pave(
+    request: RegionRequest,
+    runner: Runner | None = None,
+    *,
+    progress: Callable[[dict[str, Any]], None] | None = None,
+) -> dict[str, Any]:
+    """Pave the parameter box level by level; returns the region JSON (``region_json``'s layout).
+
+    Ctrl-C (KeyboardInterrupt) ends the run with the boxes decided so far and ``partial: true``; a
+    time limit is checked between levels (a level already started is finished, so that the paving stays
+    the same for the same number of levels).
+    """
+    runner = runner or SerialRunner()
+    started = time.perf_counter()
+    final: dict[str, dict[str, Any]] = {}
+    level: dict[str, dict[str, tuple[float, float]]] = {"": dict(request.ranges)}
+    stats = {"tasks": 0, "task_time": 0.0, "levels": 0}
+    partial, reason = False, ""
+    done_in_level: dict[str, dict[str, Any]] = {}
+    counts = {v: 0 for v in VERDICTS}
+
+    def on_done(result: dict[str, Any]) -> None:
+        done_in_level[result["path"]] = result
+        stats["tasks"] += 1
+        stats["task_time"] += float(result.get("wall_time", 0.0))
+        counts[result["verdict"]] += 1
+        if progress is not None:
+            progress({"done": stats["tasks"], "level": stats["levels"], "level_size": len(level),
+                      "level_done": len(done_in_level), "counts": dict(counts)})
+
+    depth = 0
+    try:
+        while level:
+            if request.time_limit is not None and time.perf_counter() - started > request.time_limit and depth > 0:
+                partial, reason = True, f"time limit of {request.time_limit:g} s reached before level {depth}"
+                break
+            paths = sorted(level, key=_path_key)
+            done_in_level = {}
+            stats["levels"] = depth
+            runner.run([request.task(p, level[p]) for p in paths], on_done)
+            nxt: dict[str, dict[str, tuple[float, float]]] = {}
+            for path in paths:
+                result = done_in_level[path]
+                # a falsified box may hold safe values too: it is bisected like an undecided one, so the red
+                # area shrinks to the depth's resolution around the witnesses and the edge shows
+                if result["verdict"] != "verified" and depth < request.depth:
+                    for i, child in enumerate(bisect(level[path], request.ranges)):
+                        nxt[path + str(i)] = child
+                else:
+                    final[path] = result
+            level, depth = nxt, depth + 1
+    except KeyboardInterrupt:
+        partial, reason = True, "interrupted (Ctrl-C): the boxes decided so far are kept"
+    if partial:
+        for path, box in level.items():  # what this level had not decided stays undecided, as it is
+            result = done_in_level.get(path)
+            if result is not None and result["verdict"] != "undecided":
+                final[path] = result
+            else:
+                final[path] = {"path": path, "params": {k: [lo, hi] for k, (lo, hi) in box.items()}, "verdict": "undecided",
+                               "point": None, "witness": None, "method": None, "message": reason or "not decided"}
+    wall = time.perf_counter() - started
+    return region_json(request, final, partial=partial, reason=reason, runner=runner.name, wall=wall, stats=stats)
+
+
+def region_json(request: RegionRequest, final: Mapping[str, dict[str, Any]], *, partial: bool, reason: str, runner: str,
+                wall: float, stats: Mapping[str, Any]) -> dict[str, Any]:
+    """The region file: boxes sorted by path, verdict fractions, and what they rest on; timings apart."""
+    boxes = []
+    by = {v: 0 for v in VERDICTS}
+    volume = {v: 0.0 for v in VERDICTS}
+    for path in sorted(final, key=_path_key):
+        r = final[path]
+        box = {"params": r["params"], "verdict": r["verdict"], "point": r["point"], "witness": r["witness"],
+               "path": path, "depth": len(path), "method": r.get("method"), "message": r.get("message", "")}
+        boxes.append(box)
+        by[r["verdict"]] += 1
+        volume[r["verdict"]] += _volume(r["params"], request.ranges)
+    cfg = request.config
+    eps = request.settings.eps if request.settings.eps is not None else cfg.get("eps")
+    fixed = {k: v for k, v in (cfg.get("params") or {}).items() if k not in request.ranges}
+    current = {k: v for k, v in (cfg.get("params") or {}).items() if k in request.ranges}
+    tasks = int(stats.get("tasks", 0))
+    return {
+        "schema_version": REGION_SCHEMA_VERSION,
+        "kind": KIND,
+        "problem": cfg.get("name"),
+        "eps": eps,
+        "ranges": request.ranges_json(),
+        "inputs": request.inputs_json() or _default_inputs(cfg),
+        "fixed_params": fixed,
+        "current": current,
+        "depth": request.depth,
+        "settings": asdict(request.settings),
+        "boxes": boxes,
+        "counts": by,
+        "certified_fraction": volume["verified"],
+        "falsified_fraction": volume["falsified"],
+        "undecided_fraction": volume["undecided"],
+        "partial": partial,
+        "partial_reason": reason,
+        "claim": (
+            "A verified box is proven for every parameter value in it (the parameters are uncertain constants: states "
+            f"with zero derivative, proof by {request.settings.method}) and every disturbance in the input box. A falsified "
+            "box holds a parameter value (point) whose witness the reference integrator (DOP853) re-simulates below 0; other "
+            "values in it may be safe. falsified_fraction is the area of such boxes, not of unsafe gains."
+        ),
+        "timing": {"runner": runner, "wall_time": wall, "tasks": tasks, "task_time": float(stats.get("task_time", 0.0)),
+                   "tasks_per_second": tasks / wall if wall > 0 else None},
+    }
+
+
+def _default_inputs(cfg: Mapping[str, Any]) -> dict[str, list[float]]:
+    out = {}
+    for k, v in (cfg.get("inputs") or {}).items():
+        bounds = v.get("default", v.get("range")) if isinstance(v, Mapping) else v
+        out[k] = [float(bounds[0]), float(bounds[1])] if isinstance(bounds, (list, tuple)) else [float(bounds)] * 2
+    return out
+
+
+def deterministic_part(region: Mapping[str, Any]) -> dict[str, Any]:
+    """The region without its timings and per-box wall times: what must match across runners."""
+    out = {k: v for k, v in region.items() if k != "timing"}
+    return json.loads(json.dumps(out, sort_keys=True))
+
+
+# ---------------------------------------------------------------------------------------- lookup
+
+
+def lookup(region_json: Mapping[str, Any], params: Mapping[str, float], input_box: Any, problem_name: str,
+           eps: float | None = None) -> dict[str, Any] | None:
+    """The box of a region that soundly decides this query, or None (the caller then verifies as usual).
+
+    A **verified** box is returned when the query's swept parameters lie in it (closed box), its other
+    parameters equal the region's fixed ones, and the query's disturbance box lies inside the region's
+    (a proof for every disturbance in a larger box covers a smaller one). A **falsified** box is returned
+    only for its own witness point, when the witness's inputs lie in the query's disturbance box. ``eps``
+    does not enter: a verified box is a proof of the spec itself, a witness is re-simulated below 0.
+    ``input_box``: {name: [lo, hi]} or [[lo, hi], ...] in the region's input order.
+    """
+    del eps  # neither verdict depends on it (see above); accepted so the node can pass what it has
+    if not isinstance(region_json, Mapping) or region_json.get("kind") != KIND:
+        return None
+    if region_json.get("problem") != problem_name:
+        return None
+    region_inputs = region_json.get("inputs") or {}
+    query_inputs = _as_input_dict(input_box, list(region_inputs))
+    if query_inputs is None or set(query_inputs) != set(region_inputs):
+        return None
+    ranges = region_json.get("ranges") or {}
+    try:
+        values = {k: float(params[k]) for k in ranges}
+    except (KeyError, TypeError, ValueError):
+        return None
+    for k, v in (region_json.get("fixed_params") or {}).items():
+        if k in params and float(params[k]) != float(v):
+            return None
+    if any(k not in ranges and k not in (region_json.get("fixed_params") or {}) for k in params):
+        return None
+    inside_inputs = all(region_inputs[k][0] <= query_inputs[k][0] and query_inputs[k][1] <= region_inputs[k][1]
+                        for k in region_inputs)
+    for box in region_json.get("boxes", []):
+        if box.get("verdict") == "verified" and inside_inputs:
+            if all(box["params"][k][0] <= values[k] <= box["params"][k][1] for k in ranges):
+                return dict(box)
+        elif box.get("verdict") == "falsified" and box.get("point") and box.get("witness"):
+            if all(float(box["point"][k]) == values[k] for k in ranges):
+                w = box["witness"]
+                names = list(w.get("input_names", []))
+                seq = np.asarray(w.get("input_sequence", []), dtype=float).reshape(-1, len(names)) if names else np.zeros((0, 0))
+                if all(query_inputs[n][0] <= seq[:, i].min() and seq[:, i].max() <= query_inputs[n][1]
+                       for i, n in enumerate(names) if seq.size):
+                    return dict(box)
+    return None
+
+
+def _as_input_dict(input_box: Any, names: list[str]) -> dict[str, tuple[float, float]] | None:
+    try:
+        if isinstance(input_box, Mapping):
+            return {str(k): (float(v[0]), float(v[1])) for k, v in input_box.items()}
+        rows = list(input_box)
+        if len(rows) != len(names):
+            return None
+        return {n: (float(r[0]), float(r[1])) for n, r in zip(names, rows)}
+    except (TypeError, ValueError, IndexError):
+        return None
+
+
+__all__ = [
+    "KIND", "METHODS", "REGION_SCHEMA_VERSION", "RegionRequest", "RegionSettings", "Runner", "SerialRunner", "bisect",
+    "decide_box", "deterministic_part", "lookup", "pave", "region_json",
+]

@@ -1,0 +1,118 @@
+"""The Dask adapter: region box tasks on a LocalCluster (default) or an existing Dask cluster.
+
+Dask's scheduler does the placement, retries and worker-loss recovery: a task whose worker dies is
+rescheduled on another (up to ``distributed.scheduler.allowed-failures`` times), and since every task
+is pure in its box (``region.decide_box``) the redone task gives the same answer. Tasks carry the
+problem's JSON config, not pickled sympy objects; each worker process builds and caches the extended
+problem once (``region._extended``, a small LRU cache).
+
+Dask is optional (``pip install rc_verifier[distributed]``): ``available()`` says whether it imports.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Callable
+from typing import Any
+
+from .core.errors import RCVerifierError
+from .core.region import decide_box
+
+#: environment variable naming an existing scheduler (like --scheduler)
+SCHEDULER_ENV = "RC_VERIFIER_SCHEDULER"
+#: seconds to wait for a scheduler before saying it cannot be reached
+CONNECT_TIMEOUT = 10.0
+
+
+class SchedulerError(RCVerifierError):
+    """The Dask scheduler cannot be reached, or the cluster cannot start."""
+
+
+def available() -> bool:
+    """True when dask.distributed imports (the ``distributed`` extra is installed)."""
+    try:
+        import distributed  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _key(task: dict[str, Any]) -> str:
+    """A Dask key from the task's content: the same box gives the same key (Dask dedupes, never mixes)."""
+    digest = hashlib.sha1(json.dumps(task, sort_keys=True).encode()).hexdigest()[:16]
+    return f"rc-box-{task['path'] or 'root'}-{digest}"
+
+
+class DaskRunner:
+    """Runs box tasks on Dask; a context manager that owns the LocalCluster it starts (not a remote one)."""
+
+    def __init__(self, scheduler: str | None = None, workers: int | None = None, connect_timeout: float = CONNECT_TIMEOUT,
+                 threads_per_worker: int = 1) -> None:
+        if not available():
+            raise SchedulerError("Dask is not installed: pip install 'rc_verifier[distributed]' (or run without --scheduler)")
+        self.scheduler = scheduler or os.environ.get(SCHEDULER_ENV) or None
+        self.workers = workers
+        self.connect_timeout = connect_timeout
+        self.threads_per_worker = threads_per_worker
+        self.cluster: Any = None
+        self.client: Any = None
+        self.name = "dask"
+
+    def __enter__(self) -> DaskRunner:
+        import dask
+        from distributed import Client, LocalCluster
+
+        try:
+            if self.scheduler:
+                with dask.config.set({"distributed.comm.timeouts.connect": f"{self.connect_timeout}s"}):
+                    self.client = Client(self.scheduler, timeout=f"{self.connect_timeout}s")
+                self.name = f"dask scheduler {self.scheduler}"
+            else:
+                n = self.workers or max(1, os.cpu_count() or 1)
+                # loopback only, no dashboard: nothing leaves this machine
+                self.cluster = LocalCluster(n_workers=n, threads_per_worker=self.threads_per_worker, processes=True,
+                                            host="127.0.0.1", dashboard_address=None, silence_logs=50)
+                self.client = Client(self.cluster)
+                self.name = f"dask LocalCluster ({n} workers)"
+        except (OSError, TimeoutError) as exc:
+            self.close()
+            where = self.scheduler or "LocalCluster"
+            first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+            raise SchedulerError(f"cannot reach the Dask scheduler at {where}: {first}") from None
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        for thing in (self.client, self.cluster):
+            if thing is not None:
+                try:
+                    thing.close()
+                except Exception:  # closing must not hide the run's own outcome
+                    pass
+        self.client = self.cluster = None
+
+    def run(self, tasks: list[dict[str, Any]], on_done: Callable[[dict[str, Any]], None]) -> list[dict[str, Any]]:
+        """Submit all tasks, report each as it finishes; results in task order (the caller sorts anyway)."""
+        from distributed import as_completed
+
+        if self.client is None:
+            raise SchedulerError("the Dask runner is not started (use it as a context manager)")
+        futures = [self.client.submit(decide_box, task, key=_key(task), pure=False, retries=2) for task in tasks]
+        results: dict[str, dict[str, Any]] = {}
+        try:
+            for future in as_completed(futures):
+                result = future.result()
+                results[result["path"]] = result
+                on_done(result)
+        except KeyboardInterrupt:
+            for f in futures:
+                f.cancel()
+            raise
+        return [results[t["path"]] for t in tasks]
+
+
+__all__ = ["CONNECT_TIMEOUT", "SCHEDULER_ENV", "DaskRunner", "SchedulerError", "available"]
