@@ -12,17 +12,27 @@ Torn files: rosbags refuses an MCAP file without a footer (a killed recorder or 
 file is read record by record up to the cut (``mcap.stream_reader.StreamReader``, chunk CRCs
 checked): every message before it is kept, and :attr:`BagReader.truncation` says where it stopped.
 A chunk whose CRC fails counts as the cut: what follows a corrupted chunk is not trusted either.
+
+Confinement: every file a bag directory's metadata.yaml names (``relative_file_paths``,
+``files[].path``), and metadata.yaml itself, must resolve (symlinks followed) to a file inside the
+bag directory; anything else is refused before any storage file is opened, so a bag cannot make the
+reader open (or report on) a file outside itself.
+
+Consistency: rosbags reads a directory bag's topics from metadata.yaml and silently skips the stored
+messages whose topic, type, type hash or QoS differ from that listing (and every stored topic it does
+not list). :attr:`BagReader.damage` names, per topic, every message that metadata.yaml lists but that
+was not read, and every stored topic it omits, so that a caller never works on part of a bag unaware.
 """
 
 from __future__ import annotations
 
 import json
 import shutil
-from collections.abc import Collection, Iterable, Sequence
+from collections.abc import Collection, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 from importlib import resources
-from pathlib import Path
+from pathlib import Path, PurePath
 from typing import Any
 
 import yaml
@@ -204,8 +214,69 @@ def _scan_mcap(path: Path, keep_messages: bool) -> _Scan:
     return scan
 
 
+def _inside(root: Path, candidate: Path) -> bool:
+    """True if ``candidate`` (symlinks followed, ``..`` resolved) is ``root`` or below it; ``root`` is resolved."""
+    try:
+        return candidate.resolve().is_relative_to(root)
+    except (OSError, RuntimeError, ValueError):  # a symlink loop, a name the OS refuses
+        return False
+
+
+def _named_files(info: Any) -> list[tuple[str, Any]]:
+    """(where in metadata.yaml, value) of every file path a rosbag2 metadata mapping names."""
+    out: list[tuple[str, Any]] = []
+    if not isinstance(info, dict):
+        return out
+    rel = info.get("relative_file_paths") or []
+    for i, entry in enumerate(rel if isinstance(rel, list) else [rel]):
+        out.append((f"relative_file_paths[{i}]", entry))
+    files = info.get("files") or []
+    for i, entry in enumerate(files if isinstance(files, list) else [files]):
+        if isinstance(entry, dict) and "path" in entry:
+            out.append((f"files[{i}].path", entry["path"]))
+    return out
+
+
+def check_confined(path: Path) -> None:
+    """Refuse a bag directory whose metadata.yaml, or a file it names, resolves to outside the directory.
+
+    Why: metadata.yaml is data from whoever recorded (or edited) the bag; a ``../../etc/passwd`` entry or a
+    symlink out of the bag would make the reader open, and its error messages describe, a file the user
+    never gave. Both the path as written and the one rosbags opens (the bag directory / the entry's last
+    component) must stay inside. Nothing but metadata.yaml is read before this check passes.
+    """
+    if not path.is_dir():
+        return  # a bare .mcap / .db3 file: the user named it
+    root = path.resolve()
+    meta = path / "metadata.yaml"
+    if meta.is_symlink() or meta.exists():
+        if not _inside(root, meta) or not meta.resolve().is_file():
+            raise BagError(f"{path}: metadata.yaml resolves to {meta.resolve()}, not a file inside the bag directory; refusing to read it")
+        try:
+            doc = yaml.safe_load(meta.read_text(encoding="utf-8"))
+        except Exception:
+            doc = None  # not YAML: the reader says so; it names no file to open
+        info = doc.get("rosbag2_bagfile_information") if isinstance(doc, dict) else None
+        for where, entry in _named_files(info):
+            if not isinstance(entry, str) or not entry or "\x00" in entry:
+                raise BagError(f"{path}: metadata.yaml {where} is {entry!r}, not a file name; refusing the bag")
+            for candidate in (path / entry, path / PurePath(entry).name):
+                if not _inside(root, candidate) or candidate.resolve() == root:
+                    raise BagError(
+                        f"{path}: metadata.yaml {where} {entry!r} resolves to {candidate.resolve()}, outside the bag "
+                        "directory; refusing to open it"
+                    )
+    for storage in sorted([*path.glob("*.mcap"), *path.glob("*.db3")]):
+        if not _inside(root, storage):
+            raise BagError(f"{path}: {storage.name} is a link to {storage.resolve()}, outside the bag directory; refusing to open it")
+
+
 def _mcap_files(path: Path) -> list[Path]:
-    """The MCAP files of a bag: the file itself, or those metadata.yaml lists (else every *.mcap in the dir)."""
+    """The MCAP files of a bag: the file itself, or those metadata.yaml lists (else every *.mcap in the dir).
+
+    A listed file is looked up by its last component in the bag directory, as rosbags does (older
+    rosbag2 versions wrote ``bagname/bagname_0.mcap``); :func:`check_confined` has vetted both forms.
+    """
     if path.is_file():
         return [path] if path.suffix == ".mcap" else []
     meta = path / "metadata.yaml"
@@ -214,7 +285,7 @@ def _mcap_files(path: Path) -> list[Path]:
             info = yaml.safe_load(meta.read_text(encoding="utf-8"))["rosbag2_bagfile_information"]
             if info.get("storage_identifier") != "mcap":
                 return []
-            return [path / rel for rel in info.get("relative_file_paths", [])]
+            return [path / PurePath(rel).name for rel in info.get("relative_file_paths", [])]
         except Exception:
             pass
     return sorted(path.glob("*.mcap"))
@@ -240,7 +311,10 @@ class BagReader:
     """A rosbag2 bag (directory with metadata.yaml, mcap or sqlite3) or a bare .mcap file, read fully on open.
 
     ``topics``: name -> :class:`Topic`; ``metadata``: MCAP metadata records (name, mapping) in file
-    order; ``truncation``: set when an MCAP file was torn (its complete part is read).
+    order; ``truncation``: set when an MCAP file was torn (its complete part is read); ``damage``:
+    topic -> one sentence, for every topic of which fewer messages were read than the bag lists, or
+    that a storage file holds but metadata.yaml omits (see the module docstring). Callers decide
+    what damage matters to them; the replay refuses it on every topic it uses.
     """
 
     def __init__(self, path: str | Path, topics: Collection[str] | None = None) -> None:
@@ -248,6 +322,7 @@ class BagReader:
         self.topics: dict[str, Topic] = {}
         self.metadata: list[tuple[str, dict[str, str]]] = []
         self.truncation: Truncation | None = None
+        self.damage: dict[str, str] = {}
         self.storage = ""
         self._records: list[Record] = []
         self._embedded: dict[str, Any] = {}
@@ -264,6 +339,7 @@ class BagReader:
             raise BagError(f"{path}: not a rosbag2 bag (no metadata.yaml and no .mcap file in it)")
         if path.is_file() and path.suffix not in (".mcap", ".db3"):
             raise BagError(f"{path}: not a bag (expected a rosbag2 directory, a .mcap or a .db3 file)")
+        check_confined(path)  # before any storage file is opened
         self.storage = _storage_of(path)
         try:
             self._open_rosbags(wanted)
@@ -274,6 +350,7 @@ class BagReader:
             files = _mcap_files(path)
             if not files:
                 raise BagError(f"{path}: cannot read the bag: {first}") from None
+            self.topics, self._records, self._embedded, self.damage = {}, [], {}, {}  # nothing half-read is kept
             self._open_torn(files, wanted, first)
         files = _mcap_files(path) if self.truncation is None else []
         for file in files:  # MCAP metadata records (rosbags does not expose them)
@@ -299,9 +376,58 @@ class BagReader:
                 self.topics[conn.topic] = Topic(conn.topic, conn.msgtype, count, text, fmt, conn.digest or "", _qos_of(conn))
             self._embedded = dict(reader.typestore.fielddefs)  # from the bag's definitions (else our fallback)
             conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
+            read: dict[str, int] = {}
             if conns:
                 for i, (conn, t, raw) in enumerate(reader.messages(connections=conns)):
                     self._records.append(Record(conn.topic, conn.msgtype, int(t), bytes(raw), i))
+                    read[conn.topic] = read.get(conn.topic, 0) + 1
+            self._check_consistency(reader, {c.topic for c in conns}, read)
+
+    def _check_consistency(self, reader: Any, checked: set[str], read: Mapping[str, int]) -> None:
+        """Fill :attr:`damage`: listed messages that were not read, stored topics that are not listed.
+
+        The listing is metadata.yaml for a directory bag (else the file's own summary); the storage
+        connections are each storage file's own topics table or channels. A type that differs between
+        the two is named, since it is the usual reason rosbags skips a topic's messages.
+        """
+        listed_by = "metadata.yaml" if self.path.is_dir() else f"the summary of {self.path.name}"
+        stored: dict[str, list[tuple[str, str, int]]] = {}  # topic -> (file, type, messages)
+        for sub in getattr(reader, "readers", []):
+            for storage in getattr(getattr(sub, "storage", None), "storages", None) or []:
+                for c in getattr(storage, "connections", []):
+                    stored.setdefault(c.topic, []).append((Path(str(storage.path)).name, c.msgtype, int(c.msgcount)))
+        for topic in sorted(checked):
+            info = self.topics[topic]
+            got = read.get(topic, 0)
+            if got >= info.count:
+                continue
+            held = stored.get(topic, [])
+            other = sorted({f"{typ} in {file}" for file, typ, _ in held if typ != info.msgtype})
+            if other:
+                self.damage[topic] = (
+                    f"topic {topic} is {', '.join(other)} but {info.msgtype} in {listed_by}: {info.count - got} of its "
+                    f"{info.count} listed messages cannot be read as listed"
+                )
+            elif held and sum(n for _, _, n in held) >= info.count:
+                files = ", ".join(sorted({file for file, _, _ in held}))
+                self.damage[topic] = (
+                    f"topic {topic}: {files} holds its {info.count} listed messages but only {got} could be read: its type "
+                    f"hash or QoS there differs from {listed_by}'s"
+                )
+            elif held:
+                holds = ", ".join(f"{file} holds {n}" for file, _, n in held)
+                self.damage[topic] = (
+                    f"topic {topic}: {listed_by} lists {info.count} messages, {holds}: {info.count - got} are missing, "
+                    "the bag is incomplete"
+                )
+            else:
+                self.damage[topic] = (
+                    f"topic {topic}: {listed_by} lists {info.count} messages, {got} could be read: the bag is incomplete"
+                )
+        for topic, held in sorted(stored.items()):
+            if topic not in self.topics and any(n for _, _, n in held):
+                where = ", ".join(f"{n} messages of {typ} in {file}" for file, typ, n in held)
+                self.damage[topic] = f"topic {topic} is stored ({where}) but not listed in {listed_by}: its messages are not read"
 
     def _open_torn(self, files: Sequence[Path], wanted: Collection[str] | None, first_error: str) -> None:
         scans = []

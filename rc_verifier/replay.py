@@ -29,6 +29,16 @@ Which runs are rerun (latest input wins, at recorded time):
 (configuration, params_seq, bounds_seq). A truncated MCAP file (a killed recorder or node) is
 replayed up to the cut; the command then says where it stopped and exits 2 even when everything
 before the cut agreed: the session is incomplete, and a gate must not pass on part of it.
+
+The same rule, for the other ways a bag can hold part of a session:
+
+* every recorded final verdict that no replayed run answers is a difference (listed as one, with
+  why: its input is not in the bag, a second final status for the same inputs, ...), so ``--check``
+  passes only when every recorded verdict was reproduced;
+* a topic the session needs that is missing (the statuses cite ControllerParams / DisturbanceBounds
+  but the bag has no such topic), has another message type, or of which fewer messages could be read
+  than the bag lists (:attr:`rc_verifier.bagio.BagReader.damage`: deleted rows, a type changed in
+  the storage only) is refused with one line (exit 2): nothing is replayed on a damaged input.
 """
 
 from __future__ import annotations
@@ -66,7 +76,8 @@ from rc_verifier.bagio import (
 from rc_verifier.core.errors import Cancelled, RCVerifierError
 from rc_verifier.core.problem import Problem
 from rc_verifier.inputs import Inputs, bounds_from_msg, effective, params_from_msg, to_float
-from rc_verifier.status_codes import RUNNING, VERDICT_CODES, VERDICT_LABELS
+from rc_verifier.status_codes import RUNNING as RUNNING  # re-exported: older callers took it from here
+from rc_verifier.status_codes import VERDICT_CODES, VERDICT_LABELS, is_running, label_of
 
 SCHEMA_VERSION = 1
 NODE = "/rc_verifier"
@@ -128,6 +139,7 @@ class Row:
     result: dict[str, Any] | None = None
     recorded: dict[str, Any] | None = None
     skipped: str = ""  # why it was not rerun
+    missing: str = ""  # a recorded final verdict that no replayed run answers: why (a difference)
 
     @property
     def key(self) -> tuple[int, int, int]:
@@ -135,6 +147,8 @@ class Row:
 
     @property
     def match(self) -> bool | None:
+        if self.missing:
+            return False  # a recorded verdict the replay did not reproduce: the gate must not pass on it
         if self.recorded is None or not self.verdict:
             return None
         return bool(self.recorded["verdict"] == self.verdict)
@@ -158,10 +172,12 @@ class Replay:
     warnings: list[str] = field(default_factory=list)
     out: str | None = None
     out_messages: int = 0
+    missing: list[Row] = field(default_factory=list)  # recorded final verdicts without a replayed run
 
     @property
     def differences(self) -> list[Row]:
-        return [r for r in self.rows if r.match is False]
+        """Replayed verdicts that differ, and recorded verdicts that were not replayed, in time order."""
+        return sorted([r for r in self.rows if r.match is False] + self.missing, key=lambda r: r.time_ns)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -203,6 +219,15 @@ def _num(value: float) -> float | str:
 
 
 def _row_dict(r: Row, start: int) -> dict[str, Any]:
+    if r.missing:  # nothing was replayed: no inputs to show (they are not in the bag, or not known)
+        return {
+            "time": max(r.time_ns - start, 0) / 1e9, "time_ns": r.time_ns, "run_id": r.run_id, "source": r.source,
+            "trigger": r.trigger, "changed": "", "config_index": r.version, "params_seq": r.params_seq,
+            "bounds_seq": r.bounds_seq, "problem": r.config.problem.name, "eps": r.config.eps, "mode": r.config.mode,
+            "params": None, "input_box": None, "verdict": None, "robustness": "nan", "compute_time": "nan",
+            "detail": r.missing, "recorded": r.recorded, "match": False, "skipped": None, "missing": r.missing,
+            "verify_args": None,
+        }
     params, names, lower, upper = effective(r.config, r.inputs)
     return {
         "time": max(r.time_ns - start, 0) / 1e9,
@@ -226,6 +251,7 @@ def _row_dict(r: Row, start: int) -> dict[str, Any]:
         "recorded": r.recorded,
         "match": r.match,
         "skipped": r.skipped or None,
+        "missing": None,
         "verify_args": verify_args(r),
     }
 
@@ -404,7 +430,12 @@ def _override(c: Config, problem_name: str | None, eps: float | None, warnings: 
 
 
 def resolve_topics(reader: BagReader, given: Mapping[str, str | None]) -> tuple[dict[str, str | None], list[str]]:
-    """Topic of each role: as given (must exist), else the node's default, else the only topic of the role's type."""
+    """Topic of each role: as given (must exist), else the node's default, else the only topic of the role's type.
+
+    A role's topic, a default name or a topic of a params/bounds/status type that the reader found
+    damaged (:attr:`BagReader.damage`: fewer messages read than listed, a type that differs in the
+    storage, stored but unlisted) is refused: replaying its readable part would be part of a session.
+    """
     notes: list[str] = []
     out: dict[str, str | None] = {}
     listing = ", ".join(f"{t} ({i.msgtype})" for t, i in sorted(reader.topics.items())) or "none"
@@ -413,7 +444,8 @@ def resolve_topics(reader: BagReader, given: Mapping[str, str | None]) -> tuple[
         expected = TOPIC_TYPES[role]
         if flag:
             if flag not in reader.topics:
-                raise ReplayError(f"{reader.path}: no topic {flag} (--{role}-topic); topics in the bag: {listing}")
+                why = f" ({reader.damage[flag]})" if flag in reader.damage else ""
+                raise ReplayError(f"{reader.path}: no topic {flag} (--{role}-topic){why}; topics in the bag: {listing}")
             topic: str | None = flag
         elif default in reader.topics:
             topic = default
@@ -427,12 +459,47 @@ def resolve_topics(reader: BagReader, given: Mapping[str, str | None]) -> tuple[
                 f"{reader.path}: unknown message type {reader.topics[topic].msgtype!r} on {topic}: expected {expected}"
             )
         out[role] = topic
+    _refuse_damage(reader, out, notes)
     if out["params"] is None and out["bounds"] is None and out["config"] is None:
         raise ReplayError(
             f"{reader.path}: nothing to replay: no topic {DEFAULT_TOPICS['params']}, {DEFAULT_TOPICS['bounds']} or "
             f"{DEFAULT_TOPICS['config']} (nor one of their types); topics in the bag: {listing}"
         )
     return out, notes
+
+
+def _refuse_damage(reader: BagReader, chosen: Mapping[str, str | None], notes: list[str]) -> None:
+    """ReplayError for damage on a topic the replay uses or could have used; a note for the others."""
+    role_of = {t: role for role, t in chosen.items() if t}
+    for role, default in DEFAULT_TOPICS.items():
+        role_of.setdefault(default, role)
+    for t, info in reader.topics.items():
+        for role in ("params", "bounds", "status"):
+            if info.msgtype == TOPIC_TYPES[role]:
+                role_of.setdefault(t, role)
+    for topic, text in sorted(reader.damage.items()):
+        role = role_of.get(topic)
+        if role is None:
+            notes.append(f"{text} (not a topic the replay uses)")
+            continue
+        raise ReplayError(f"{reader.path}: {text}; expected {TOPIC_TYPES[role]} on {topic}, all of its messages")
+
+
+def _require_cited_inputs(reader: BagReader, chosen: Mapping[str, str | None], statuses: Sequence[tuple[int, Any]]) -> None:
+    """The statuses answer ControllerParams / DisturbanceBounds messages, but the bag has no topic for them: refuse.
+
+    Without the topic every recorded verdict but the start-up one would have no replayed run; that is
+    a missing topic (exit 2), not a list of differences.
+    """
+    listing = ", ".join(f"{t} ({i.msgtype})" for t, i in sorted(reader.topics.items())) or "none"
+    for role, field_ in (("params", "params_seq"), ("bounds", "bounds_seq")):
+        cited = max((int(getattr(s, field_)) for _, s in statuses), default=0)
+        if cited > 0 and chosen.get(role) is None:
+            what = "ControllerParams" if role == "params" else "DisturbanceBounds"
+            raise ReplayError(
+                f"{reader.path}: no topic {DEFAULT_TOPICS[role]} (expected {TOPIC_TYPES[role]}, found none), but the recorded "
+                f"statuses answer {what} #1 to #{cited}; topics in the bag: {listing} (give --{role}-topic if they are on another)"
+            )
 
 
 # ------------------------------------------------------------------------------------------ runs
@@ -502,7 +569,7 @@ def _run_engine(row: Row, cancel_after: float | None) -> None:
 def _status_summary(s: Any) -> dict[str, Any]:
     return {
         "run_id": int(s.run_id),
-        "verdict": str(s.verdict_label or LABELS.get(int(s.verdict), "?")),
+        "verdict": label_of(int(s.verdict), s.verdict_label),
         "robustness": _num(float(s.robustness)),
         "compute_time": _num(float(s.compute_time)),
         "params_seq": int(s.params_seq),
@@ -624,7 +691,8 @@ def replay(
     by_role = {role: [r for r in reader.records if r.topic == t] for role, t in chosen.items() if t}
 
     statuses = [(r.time_ns, reader.decode(r)) for r in by_role.get("status", [])]
-    final = [(t, s) for t, s in statuses if int(s.verdict) != RUNNING]
+    _require_cited_inputs(reader, chosen, statuses)
+    final = [(t, s) for t, s in statuses if not is_running(int(s.verdict), s.verdict_label)]  # label: old numbering too
     if require_statuses and not final:
         where = chosen["status"] or DEFAULT_TOPICS["status"]
         raise ReplayError(f"--check: {path} has no final VerificationStatus on {where} to compare with")
@@ -705,18 +773,35 @@ def replay(
         inputs = new_inputs
         candidate(t, kind, f"{'ControllerParams' if kind == 'params' else 'DisturbanceBounds'} #{seq}")
 
-    # recorded answers, by (configuration, params_seq, bounds_seq)
+    # recorded answers, by (configuration, params_seq, bounds_seq); a second one for the same key is kept aside
     recorded: dict[tuple[int, int, int], tuple[int, Any]] = {}
+    unanswered: list[tuple[tuple[int, int, int], int, Any, str]] = []
     for t, s in final:
-        recorded[(_version_of(s, t, configs), int(s.params_seq), int(s.bounds_seq))] = (t, s)
+        key = (_version_of(s, t, configs), int(s.params_seq), int(s.bounds_seq))
+        if key in recorded:
+            t0, s0 = recorded[key]
+            if int(s0.run_id) == int(s.run_id) and label_of(int(s0.verdict), s0.verdict_label) == label_of(int(s.verdict), s.verdict_label):
+                continue  # the same answer recorded twice (a latched status delivered again)
+            unanswered.append((key, t, s, f"a second final status for the inputs that run {int(s0.run_id)} answered at "
+                                          f"{(t0 - start) / 1e9:.3f} s; one replayed run cannot reproduce both"))
+            continue
+        recorded[key] = (t, s)
     rule = "all" if all_runs else "recorded verdicts" if final else "timing"
     done, skipped = _decide(rows, recorded, final, all_runs)
 
     matched = {r.key for r in done if r.recorded is not None}
+    counts = {role: len(by_role.get(role, [])) for role in ("params", "bounds")}
+    for k, (t, s) in recorded.items():
+        if k not in matched:
+            unanswered.append((k, t, s, _why_unanswered(k, chosen, counts, len(configs))))
+    unanswered.sort(key=lambda u: u[1])
     unmatched = [
-        {**_status_summary(s), "time": (t - start) / 1e9, "config_index": k[0]}
-        for k, (t, s) in sorted(recorded.items(), key=lambda kv: kv[1][0])
-        if k not in matched
+        {**_status_summary(s), "time": (t - start) / 1e9, "config_index": k[0], "reason": why} for k, t, s, why in unanswered
+    ]
+    missing = [
+        Row(t, "recorded", f"recorded run {int(s.run_id)}", "", k[0], k[1], k[2], configs[min(k[0], len(configs) - 1)],
+            Inputs(params_seq=k[1], bounds_seq=k[2]), run_id=int(s.run_id), recorded=_status_summary(s), missing=why)
+        for k, t, s, why in unanswered
     ]
     result = Replay(
         bag=str(path),
@@ -731,10 +816,28 @@ def replay(
         recorded_count=len(final),
         truncation=reader.truncation,
         warnings=warnings,
+        missing=missing,
     )
     if write:
         result.out, result.out_messages = str(out_path), write_replay(out_path, reader, chosen, configs, done, by_role, replace_old=True)
     return result
+
+
+def _why_unanswered(key: tuple[int, int, int], chosen: Mapping[str, str | None], counts: Mapping[str, int], n_configs: int) -> str:
+    """Why a recorded final verdict has no replayed run (for its difference line)."""
+    version, params_seq, bounds_seq = key
+    absent = [
+        f"{what} #{seq} is not in the bag ({chosen.get(role) or DEFAULT_TOPICS[role]} holds {counts[role]} "
+        f"message{'s' if counts[role] != 1 else ''})"
+        for role, seq, what in (("params", params_seq, "ControllerParams"), ("bounds", bounds_seq, "DisturbanceBounds"))
+        if seq > counts[role]
+    ]
+    if absent:
+        return "its " + "; its ".join(absent)
+    return (
+        f"no replayed run has its inputs (configuration #{version + 1} of {n_configs}, ControllerParams #{params_seq}, "
+        f"DisturbanceBounds #{bounds_seq})"
+    )
 
 
 def default_out(bag: Path) -> Path:
@@ -882,11 +985,8 @@ def format_table(rep: Replay) -> str:
             lines.append(f"{'':>15}-> {r.detail}")
     for r in rep.skipped:
         lines.append(f"skipped: {r.trigger} at {(r.time_ns - rep.start_ns) / 1e9:.3f} s ({r.changed}): {r.skipped}")
-    for u in rep.unmatched:
-        lines.append(
-            f"note: recorded {u['verdict']} of run {u['run_id']} (params #{u['params_seq']}, bounds #{u['bounds_seq']}) at "
-            f"{u['time']:.3f} s has no replayed run: its input is not in the bag"
-        )
+    for r in rep.missing:
+        lines.append(_missing_line(r, rep.start_ns))
     for w in rep.warnings:
         lines.append(f"note: {w}")
     if rep.out:
@@ -894,13 +994,32 @@ def format_table(rep: Replay) -> str:
     return "\n".join(lines)
 
 
+def _missing_line(r: Row, start: int) -> str:
+    assert r.recorded is not None
+    return (
+        f"differs: recorded {r.recorded['verdict']} of run {r.run_id} (params #{r.params_seq}, bounds #{r.bounds_seq}) at "
+        f"{(r.time_ns - start) / 1e9:.3f} s has no replayed run: {r.missing}"
+    )
+
+
 def format_check(rep: Replay) -> str:
+    """The gate's verdict: it passes only when every recorded final verdict was replayed and agrees."""
     compared = [r for r in rep.rows if r.match is not None]
     if not rep.differences:
         return f"check: all {len(compared)} replayed verdicts match the recorded ones"
-    lines = [f"check: {len(rep.differences)} of {len(compared)} replayed verdicts differ from the recorded ones:"]
+    if rep.missing:
+        replayed = len(rep.differences) - len(rep.missing)
+        lines = [
+            f"check: {len(rep.differences)} of {len(compared) + len(rep.missing)} recorded verdicts are not reproduced "
+            f"({replayed} replayed differently, {len(rep.missing)} not replayed at all):"
+        ]
+    else:
+        lines = [f"check: {len(rep.differences)} of {len(compared)} replayed verdicts differ from the recorded ones:"]
     for r in rep.differences:
         assert r.recorded is not None
+        if r.missing:
+            lines.append(f"  {_missing_line(r, rep.start_ns)}")
+            continue
         lines.append(
             f"  differs: run {r.run_id} at {(r.time_ns - rep.start_ns) / 1e9:.3f} s ({r.trigger}; params #{r.params_seq}, "
             f"bounds #{r.bounds_seq}): recorded {r.recorded['verdict']}, replayed {r.verdict}"
