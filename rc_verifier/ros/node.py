@@ -58,7 +58,7 @@ from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallb
 from rclpy.context import Context
 from rclpy.exceptions import ParameterException, ParameterUninitializedException
 from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
-from rclpy.node import Node
+from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
@@ -276,8 +276,15 @@ def config_json(settings: Settings, *, next_run_id: int, reason: str, starts_run
     )
 
 
-class VerifierNode(Node):
-    """Verifies the controller of one problem on every input change; see the module docstring."""
+class VerifierNode(LifecycleNode):
+    """Verifies the controller of one problem on every input change; see the module docstring.
+
+    A managed (lifecycle) node: configure validates the parameters, loads the problem, opens the log, starts
+    the worker and creates the outputs; activate subscribes to the inputs (and the followed controller) and
+    verifies; deactivate stops taking input and cancels the topic run in flight; cleanup stops the worker and
+    removes the outputs; shutdown closes everything. ``autostart`` (default true) runs configure and activate
+    in the constructor, so that a plain ``ros2 run`` comes up active; a ConfigError then raises from it.
+    """
 
     def __init__(
         self, *, context: Context | None = None, parameter_overrides: list[Parameter] | None = None, **kwargs: Any
@@ -285,24 +292,17 @@ class VerifierNode(Node):
         super().__init__(NODE_NAME, context=context, parameter_overrides=parameter_overrides, **kwargs)
         self._lock = threading.RLock()
         self._closed = False
-        try:
-            self._setup()
-        except BaseException:
-            # a ConfigError, or a signal/shutdown raised into the constructor (a handler other than main()'s):
-            # the worker process and the MCAP log may be open already; close them, then let the caller report it
-            self._abandon()
-            raise
-
-    def _setup(self) -> None:
-        """The constructor's body: parameters, settings, the log, the worker, the ROS entities, the first run."""
-        try:
-            self._declare_parameters()
-        except ParameterException as exc:  # a start-up override of the wrong type or outside its range
-            text, _, name = str(exc).rpartition(": ")  # rclpy formats it as "<message>: <parameter>"
-            raise ConfigError(f"parameter {name}: {text or exc}") from None
-        self._settings = settings_from(self._param_values(), self._lookup)  # ConfigError: the caller reports it and exits
-        self._inputs = Inputs()
+        self._serving = False  # lifecycle 'active': inputs are taken and runs started
+        self._configured = False
+        self._transition_error: Exception | None = None
+        self._settings: Settings | None = None  # type: ignore[assignment]  # set by configure
+        self._log: RunLog | None = None  # type: ignore[assignment]  # opened by the first configure
+        self._worker: WorkerHandle | None = None  # type: ignore[assignment]
+        self._action: ActionServer | None = None
         self._follower: ControllerFollower | None = None
+        self._outputs: list[tuple[Callable[[Any], Any], Any]] = []  # (destroy, entity) created by configure
+        self._input_subs: list[Any] = []  # created by activate
+        self._inputs = Inputs()
         self._params_rx = 0  # every ControllerParams received gets the next seq (bad ones too)
         self._bounds_rx = 0
         self._next_run = 0
@@ -317,77 +317,228 @@ class VerifierNode(Node):
         self._anytime_last = 0.0
         self._failed_starts = 0  # worker deaths in a row before it was ready
         self._restart_at = 0.0
+        self._activations = 0
+        try:
+            self._setup()
+        except BaseException:
+            # a ConfigError, or a signal/shutdown raised into the constructor (a handler other than main()'s):
+            # the worker process and the MCAP log may be open already; close them, then let the caller report it
+            self._abandon()
+            raise
 
-        self._log = RunLog(self._param("log_dir"), NODE_NAME)
-        self._group = MutuallyExclusiveCallbackGroup()  # all state changes, in order
-        # the worker's reply pump wakes the executor through this guard condition: no polling delay
-        self._wake = self.create_guard_condition(self._poll, callback_group=self._group)
-        warm = None if self._file_problem is not None else self._settings.problem.name  # a file problem is built per job
-        self._worker = WorkerHandle(warm, notify=self._wake.trigger)
-
-        self._goal_group = ReentrantCallbackGroup()  # goals wait on the worker, concurrently
-        self._status_pub = self.create_publisher(VerificationStatus, self._param("status_topic"), LATCHED)
-        self._path_pub = self.create_publisher(Path, "~/witness_path", LATCHED)
-        self._config_pub = self.create_publisher(String, "~/config", LATCHED)
-        self._diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self._params_sub = self.create_subscription(
-            ControllerParams, self._param("params_topic"), self._on_params, INPUTS, callback_group=self._group
-        )
-        self._bounds_sub = self.create_subscription(
-            DisturbanceBounds, self._param("bounds_topic"), self._on_bounds, INPUTS, callback_group=self._group
-        )
-        self._action = ActionServer(
-            self,
-            Verify,
-            "~/verify",
-            execute_callback=self._execute_goal,
-            goal_callback=self._on_goal,
-            cancel_callback=self._on_cancel,
-            callback_group=self._goal_group,
-        )
-        controller = str(self._param("controller_node") or "")
-        if controller:
-            self._follower = ControllerFollower(
-                self,
-                controller,
-                self._controller_map(self._settings.problem),
-                self._on_followed,
-                group=self._group,
-                on_state=self._publish_diagnostics,
-            )
-        for topic, qos in (
-            (self._status_pub.topic_name, LATCHED),
-            (self._path_pub.topic_name, LATCHED),
-            (self._config_pub.topic_name, LATCHED),
-            (self._params_sub.topic_name, INPUTS),
-            (self._bounds_sub.topic_name, INPUTS),
-            (self._goal_topic, INPUTS),
-        ):
-            self._log.set_qos(topic, qos_yaml(qos))
-        self._poll_timer = self.create_timer(CHECK_PERIOD_S, self._poll, callback_group=self._group)  # stale runs, a lost wake-up
-        self._diag_timer = self.create_timer(1.0, self._publish_diagnostics, callback_group=self._group)
+    def _setup(self) -> None:
+        """The constructor's body: parameters and their callbacks; with autostart, configure and activate."""
+        try:
+            self._declare_parameters()
+        except ParameterException as exc:  # a start-up override of the wrong type or outside its range
+            text, _, name = str(exc).rpartition(": ")  # rclpy formats it as "<message>: <parameter>"
+            raise ConfigError(f"parameter {name}: {text or exc}") from None
+        self._params_topic = self.resolve_topic_name(self._param("params_topic"))
+        self._bounds_topic = self.resolve_topic_name(self._param("bounds_topic"))
         self.add_pre_set_parameters_callback(self._pre_set_parameters)
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
+        if self._param("autostart"):
+            for transition in (self.trigger_configure, self.trigger_activate):
+                if transition() != TransitionCallbackReturn.SUCCESS:
+                    error = self._transition_error
+                    raise error if error is not None else ConfigError(f"lifecycle transition {transition.__name__} failed")
 
-        self._log.metadata(
-            "rc_verifier.node",
-            {
-                "node": self.get_fully_qualified_name(),
-                "version": __version__,
-                "pid": str(os.getpid()),
-                "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-            },
-        )
-        self._log_config("start-up", starts_run=bool(self._param("run_on_start")))
-        if self._log.error:
-            self.get_logger().error(self._log.error)
-        elif self._log.path:
-            self.get_logger().info(f"run log: {self._log.path}")
-        if self._param("run_on_start"):
-            self._start_run("start-up")
-        else:
-            self._publish_diagnostics()
+    # ------------------------------------------------------------------------------- lifecycle
+
+    @property
+    def lifecycle_state(self) -> str:
+        """'unconfigured', 'inactive', 'active' or 'finalized' (the primary state's label)."""
+        return str(self._state_machine.current_state[1])
+
+    def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:
+        return self._transition("configure", self._configure)
+
+    def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        return self._transition("activate", self._activate)
+
+    def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:
+        return self._transition("deactivate", self._deactivate)
+
+    def on_cleanup(self, state: LifecycleState) -> TransitionCallbackReturn:
+        return self._transition("cleanup", self._cleanup)
+
+    def on_shutdown(self, state: LifecycleState) -> TransitionCallbackReturn:
+        self.close()
+        return TransitionCallbackReturn.SUCCESS
+
+    def on_error(self, state: LifecycleState) -> TransitionCallbackReturn:
+        """A transition raised: undo what configure made, go back to unconfigured."""
+        with contextlib.suppress(Exception):
+            self._deactivate()
+        with contextlib.suppress(Exception):
+            self._cleanup()
+        return TransitionCallbackReturn.SUCCESS
+
+    def _transition(self, name: str, body: Callable[[], None]) -> TransitionCallbackReturn:
+        """Run a transition's body; a ConfigError fails it (the node stays where it was), anything else is ERROR."""
+        self._transition_error = None
+        try:
+            body()
+        except ConfigError as exc:
+            self._transition_error = exc
+            self.get_logger().error(f"{name} failed: {exc}")
+            if name == "configure":
+                self._cleanup()
+            return TransitionCallbackReturn.FAILURE
+        except Exception as exc:
+            self._transition_error = exc
+            self.get_logger().error(f"{name} failed: {type(exc).__name__}: {exc}")
+            return TransitionCallbackReturn.ERROR
+        return TransitionCallbackReturn.SUCCESS
+
+    def _own(self, entity: Any, destroy: Callable[[Any], Any]) -> Any:
+        self._outputs.append((destroy, entity))
+        return entity
+
+    def _configure(self) -> None:
+        """Validate the parameters into settings, open the log (once per node run), start the worker, create the outputs."""
+        with self._lock:
+            if self._closed:
+                raise ConfigError("the node is shutting down")
+            settings = settings_from(self._param_values(), self._lookup)  # ConfigError: the caller reports it
+            controller = str(self._param("controller_node") or "")
+            if controller:
+                self._controller_map(settings.problem)
+            self._settings = settings
+            if self._log is None:
+                self._log = RunLog(self._param("log_dir"), NODE_NAME)
+                self._log.metadata(
+                    "rc_verifier.node",
+                    {
+                        "node": self.get_fully_qualified_name(),
+                        "version": __version__,
+                        "pid": str(os.getpid()),
+                        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                    },
+                )
+                if self._log.error:
+                    self.get_logger().error(self._log.error)
+                elif self._log.path:
+                    self.get_logger().info(f"run log: {self._log.path}")
+            self._group = MutuallyExclusiveCallbackGroup()  # all state changes, in order
+            # the worker's reply pump wakes the executor through this guard condition: no polling delay
+            self._wake = self._own(self.create_guard_condition(self._poll, callback_group=self._group), self.destroy_guard_condition)
+            warm = None if self._file_problem is not None else settings.problem.name  # a file problem is built per job
+            self._worker = WorkerHandle(warm, notify=self._wake.trigger)
+            self._goal_group = ReentrantCallbackGroup()  # goals wait on the worker, concurrently
+            pub = self.destroy_publisher
+            self._status_pub = self._own(self.create_publisher(VerificationStatus, self._param("status_topic"), LATCHED), pub)
+            self._path_pub = self._own(self.create_publisher(Path, "~/witness_path", LATCHED), pub)
+            self._config_pub = self._own(self.create_publisher(String, "~/config", LATCHED), pub)
+            self._diag_pub = self._own(self.create_publisher(DiagnosticArray, "/diagnostics", 10), pub)
+            self._action = ActionServer(
+                self,
+                Verify,
+                "~/verify",
+                execute_callback=self._execute_goal,
+                goal_callback=self._on_goal,
+                cancel_callback=self._on_cancel,
+                callback_group=self._goal_group,
+            )
+            for topic, qos in (
+                (self._status_pub.topic_name, LATCHED),
+                (self._path_pub.topic_name, LATCHED),
+                (self._config_pub.topic_name, LATCHED),
+                (self._params_topic, INPUTS),
+                (self._bounds_topic, INPUTS),
+                (self._goal_topic, INPUTS),
+            ):
+                self._log.set_qos(topic, qos_yaml(qos))
+            timer = self.destroy_timer
+            self._own(self.create_timer(CHECK_PERIOD_S, self._poll, callback_group=self._group), timer)  # stale runs, a lost wake-up
+            self._own(self.create_timer(1.0, self._publish_diagnostics, callback_group=self._group), timer)
+            self._configured = True
+
+    def _activate(self) -> None:
+        """Subscribe to the inputs (and follow the controller), then verify the current configuration (run_on_start)."""
+        with self._lock:
+            if self._closed or not self._configured:
+                raise ConfigError("the node is not configured")
+            assert self._settings is not None
+            self._input_subs = [
+                self.create_subscription(ControllerParams, self._params_topic, self._on_params, INPUTS, callback_group=self._group),
+                self.create_subscription(DisturbanceBounds, self._bounds_topic, self._on_bounds, INPUTS, callback_group=self._group),
+            ]
+            controller = str(self._param("controller_node") or "")
+            if controller:
+                self._follower = ControllerFollower(
+                    self,
+                    controller,
+                    self._controller_map(self._settings.problem),
+                    self._on_followed,
+                    group=self._group,
+                    on_state=self._publish_diagnostics,
+                )
+            self._serving = True
+            self._activations += 1
+            reason = "start-up" if self._activations == 1 else "activated"
+            run = bool(self._param("run_on_start"))
+            self._log_config(reason, starts_run=run)
+            if run:
+                self._start_run(reason)
+            else:
+                self._publish_diagnostics()
+
+    def _deactivate(self) -> None:
+        """Pause: no input is taken, the followed controller is let go, the topic run in flight is cancelled.
+
+        A cancelled run is answered UNKNOWN (no verdict, never a proof) so that the latched status does not keep
+        saying RUNNING while the node is paused; the next activation verifies the inputs as they are then.
+        """
+        with self._lock:
+            self._serving = False
+            for sub in self._input_subs:
+                with contextlib.suppress(Exception):
+                    self.destroy_subscription(sub)
+            self._input_subs = []
+            if self._follower is not None:
+                self._follower.destroy()
+                self._follower = None
+            if self._worker is None:
+                return
+            wanted = self._worker.wanted(SLOT_TOPIC)
+            run = self._runs.get(wanted)
+            if run is not None and run.done is None:
+                self._worker.cancel(SLOT_TOPIC)
+                msg = convert.blank_status(
+                    VerificationStatus.UNKNOWN, run.job.problem, f"paused (deactivated): run {run.run_id} was cancelled; {self._kept()}"
+                )
+                self._fill(msg, run.job, run.inputs)
+                self._publish_status(msg)
+
+    def _cleanup(self) -> None:
+        """Back to unconfigured: stop the worker (pending goals answered ERROR), remove the outputs."""
+        pending: list[tuple[Future, int]] = []
+        with self._lock:
+            self._serving = False
+            self._configured = False
+            pending = [(run.done, run.run_id) for run in self._runs.values() if run.done is not None]
+            self._runs.clear()
+            self._active = None
+            if self._worker is not None:
+                self._worker.stop(timeout=WORKER_STOP_S)
+                self._worker = None
+            if self._action is not None:
+                with contextlib.suppress(Exception):
+                    self._action.destroy()
+                self._action = None
+            for destroy, entity in reversed(self._outputs):
+                with contextlib.suppress(Exception):
+                    destroy(entity)
+            self._outputs = []
+        for future, run_id in pending:
+            if not future.done():
+                future.set_result(Reply("error", run_id, SLOT_GOAL, error="the node was cleaned up (lifecycle)"))
+
+    def _kept(self) -> str:
+        last = self._last_verdict
+        return f"last verdict: {last.verdict_label} (run {last.run_id}): {last.detail}" if last is not None else "no verdict yet"
 
     def _abandon(self) -> None:
         """Undo a constructor that raised: stop the worker, finalize the log, destroy the node (each if it exists)."""
@@ -481,7 +632,18 @@ class VerifierNode(Node):
             ("frame_id", "map", "frame_id of the witness Path"),
         ):
             self.declare_parameter(name, default, _descriptor(text, read_only=True))
-        self.declare_parameter("run_on_start", True, _descriptor("verify the configured defaults at start-up", read_only=True))
+        self.declare_parameter(
+            "run_on_start", True, _descriptor("verify the configured defaults at start-up (at each activation)", read_only=True)
+        )
+        self.declare_parameter(
+            "autostart",
+            True,
+            _descriptor(
+                "lifecycle: configure and activate in the constructor, so that a plain `ros2 run` comes up active; "
+                "false: the node starts unconfigured and waits for a lifecycle manager",
+                read_only=True,
+            ),
+        )
         self.declare_parameter(
             "controller_node",
             "",
@@ -546,7 +708,8 @@ class VerifierNode(Node):
         """Switching ``problem`` alone also resets eps and the defaults to the new problem's."""
         changed = {p.name: p for p in params}
         new = changed.get("problem")
-        if new is None or new.value == self._settings.problem.name:
+        current = self._settings.problem.name if self._settings is not None else self._param("problem")
+        if new is None or new.value == current:
             return params
         try:
             problem = self._lookup(new.value)
@@ -589,6 +752,8 @@ class VerifierNode(Node):
         if not changed:
             return
         with self._lock:
+            if not self._configured or self._settings is None:
+                return  # configure validates the parameters as they are then
             old = self._settings.problem.name
             self._settings = settings_from(self._param_values(), self._lookup)
             if self._settings.problem.name != old:
@@ -597,8 +762,9 @@ class VerifierNode(Node):
                 if self._follower is not None:
                     self._follower.retarget(self._controller_map(self._settings.problem))
             reason = f"parameters {', '.join(changed)} changed"
-            self._log_config(reason, starts_run=True)
-            self._start_run(reason)
+            if self._serving:  # inactive: the next activation logs the configuration and verifies it
+                self._log_config(reason, starts_run=True)
+                self._start_run(reason)
 
     def _log_config(self, reason: str, *, starts_run: bool) -> None:
         """Publish (latched) and log the configuration of the runs that follow: ~/config and the MCAP metadata."""
@@ -628,7 +794,7 @@ class VerifierNode(Node):
 
     def _on_params(self, msg: ControllerParams) -> None:
         with self._lock:
-            if self._closed:  # shutting down: the input is not taken (it would not be answered)
+            if self._closed or not self._serving:  # shutting down or paused: the input is not taken (nor answered)
                 return
             self._params_rx += 1
             seq, stamp = self._params_rx, convert.ns_from_stamp(msg.header.stamp)
@@ -636,7 +802,7 @@ class VerifierNode(Node):
 
     def _take_params(self, msg: ControllerParams, seq: int, stamp: int, reason: str, *, source: str = "") -> None:
         """Log, validate and take a ControllerParams (received, or made from the followed controller's parameters)."""
-        self._log.write(self._params_sub.topic_name, msg, stamp)
+        self._log.write(self._params_topic, msg, stamp)
         p = self._settings.problem
         try:
             values = {}
@@ -657,7 +823,7 @@ class VerifierNode(Node):
         """
         with self._lock:
             follower = self._follower
-            if self._closed or follower is None:
+            if self._closed or follower is None or not self._serving:
                 return
             self._params_rx += 1
             seq, stamp = self._params_rx, self.get_clock().now().nanoseconds
@@ -673,18 +839,18 @@ class VerifierNode(Node):
             msg = ControllerParams(names=list(gains), values=list(gains.values()))
             msg.header.stamp = convert.stamp_from_ns(stamp)
             if error is not None:
-                self._log.write(self._params_sub.topic_name, msg, stamp)
+                self._log.write(self._params_topic, msg, stamp)
                 self._reject(error, params=(seq, stamp))
                 return
             self._take_params(msg, seq, stamp, f"{reason} #{seq}", source=follower.controller)
 
     def _on_bounds(self, msg: DisturbanceBounds) -> None:
         with self._lock:
-            if self._closed:  # shutting down: the input is not taken (it would not be answered)
+            if self._closed or not self._serving:  # shutting down or paused: the input is not taken (nor answered)
                 return
             self._bounds_rx += 1
             seq, stamp = self._bounds_rx, convert.ns_from_stamp(msg.header.stamp)
-            self._log.write(self._bounds_sub.topic_name, msg, stamp)
+            self._log.write(self._bounds_topic, msg, stamp)
             p = self._settings.problem
             declared = p.declared_input_box
             assert declared is not None
@@ -735,7 +901,7 @@ class VerifierNode(Node):
     def _start_run(self, reason: str) -> None:
         """Submit a run of the current settings and inputs; the previous topic run goes stale."""
         with self._lock:
-            if self._closed:
+            if self._closed or not self._serving or self._worker is None:
                 return
             self._next_run += 1
             job = self._job_for(self._next_run, SLOT_TOPIC)
@@ -797,7 +963,7 @@ class VerifierNode(Node):
         """Guard condition / timer: handle the worker's replies, notice its death or a stale run that does not stop."""
         finished: list[tuple[Future, Reply]] = []
         with self._lock:
-            if self._closed:
+            if self._closed or self._worker is None:
                 return
             alive = self._worker.alive()  # before polling: a dead worker's last replies are read first
             for reply in self._worker.poll():
@@ -991,8 +1157,9 @@ class VerifierNode(Node):
                 "last_verdict": f"{self._last_verdict.verdict_label} (run {self._last_verdict.run_id})"
                 if self._last_verdict
                 else "none",
-                "worker_pid": str(self._worker.pid),
-                "worker_restarts": str(self._worker.restarts),
+                "lifecycle": self.lifecycle_state,
+                "worker_pid": str(self._worker.pid) if self._worker is not None else "",
+                "worker_restarts": str(self._worker.restarts) if self._worker is not None else "",
                 "log": self._log.status,
                 **{k: str(v) for k, v in self._counts.items()},
             }
@@ -1054,6 +1221,12 @@ class VerifierNode(Node):
         A run in flight keeps the level of the last run's outcome and says "re-verifying": a routine re-run
         must not grey the node out (STALE) in every aggregator; before the first outcome it is WARN (no proof yet).
         """
+        level, summary = self._verdict_level_and_summary(st)
+        if self._configured and not self._serving:
+            summary = f"{self.lifecycle_state} (lifecycle): inputs are not taken; {summary}"
+        return level, summary
+
+    def _verdict_level_and_summary(self, st: VerificationStatus | None) -> tuple[bytes, str]:
         if st is None:
             return NO_VERDICT_LEVEL, "NONE: no run yet"
         if st.verdict != VerificationStatus.RUNNING:
@@ -1071,13 +1244,14 @@ class VerifierNode(Node):
         return f"{socket.gethostname()}/{self._settings.problem.name}"
 
     def _publish_diagnostics(self) -> None:
-        if not self._closed:
+        if not self._closed and self._configured:
             self._publish(self._diag_pub, self.diagnostics())
 
     # ---------------------------------------------------------------------------- Verify action
 
     def _on_goal(self, goal: Verify.Goal) -> GoalResponse:
-        return GoalResponse.ACCEPT  # a bad goal gets an ERROR result naming the field, not a bare rejection
+        # a bad goal gets an ERROR result naming the field, not a bare rejection; a paused node says so in it too
+        return GoalResponse.ACCEPT
 
     def _on_cancel(self, goal_handle: ServerGoalHandle) -> CancelResponse:
         with self._lock:
@@ -1146,8 +1320,8 @@ class VerifierNode(Node):
             self._next_run += 1
             run_id = self._next_run
             try:
-                if self._closed:
-                    raise RCVerifierError("the node is shutting down")
+                if self._closed or not self._serving or self._worker is None:
+                    raise RCVerifierError("the node is shutting down" if self._closed else f"the node is {self.lifecycle_state}, not active")
                 job, inputs = self._goal_job(goal_handle.request, run_id)
             except RCVerifierError as exc:
                 msg = convert.blank_status(
@@ -1206,12 +1380,15 @@ class VerifierNode(Node):
             if self._closed:
                 return 0
             self._closed = True
+            self._serving = False
             pending = [(run.done, run.run_id) for run in self._runs.values() if run.done is not None]
             # cancels both slots and asks it to quit: an idle worker is gone in under 0.1 s; one mid-run is killed
             # then (its work is moot now, and a graceful exit mid-run took up to 0.9 s on a loaded machine)
-            self._worker.stop(timeout=WORKER_STOP_S)
-            self._log.metadata("rc_verifier.summary", {k: str(v) for k, v in self._counts.items()})
-            self._log.close()
+            if self._worker is not None:
+                self._worker.stop(timeout=WORKER_STOP_S)
+            if self._log is not None:
+                self._log.metadata("rc_verifier.summary", {k: str(v) for k, v in self._counts.items()})
+                self._log.close()
         aborted = 0
         for future, run_id in pending:
             if not future.done():
