@@ -31,6 +31,10 @@ DEFAULTS: dict[str, Any] = {
 }
 
 
+#: relative tolerance of the "stays in X" check (docs/reach.md: X is an assumption, not a proof obligation)
+X_SLACK = 1e-8
+
+
 class _Stop(Exception):
     """Time limit or budget reached (not an error: the result says how far the run got)."""
 
@@ -63,6 +67,8 @@ class _Run:
     cancel: Callable[[], bool] | None
     progress: Callable[[float, int], None] | None
     budget: float | None
+    #: when a list: every validated step appends (t0, h, during (x-part), apriori lo, apriori hi, end (x-part))
+    record: list | None = None
     steps: int = 0
     last_progress: float = 0.0
     done_fraction: float = 0.0
@@ -106,7 +112,9 @@ def run_part(run: _Run, lo: np.ndarray, hi: np.ndarray, weight: float) -> PartRe
     c0 = 0.5 * (lo + hi)
     r0 = safe_up(np.maximum(hi - c0, c0 - lo))
     z = Zonotope(c0, np.diag(r0)).drop_zero()
-    xlo, xhi = prob.state_box.lower, prob.state_box.upper
+    # X enlarged by 1e-8 of its width: outward rounding alone must not fail a state on X's boundary
+    slack = X_SLACK * prob.state_box.widths
+    xlo, xhi = prob.state_box.lower - slack, prob.state_box.upper + slack
     ulo, uhi = prob.input_box.lower, prob.input_box.upper
     uc = 0.5 * (ulo + uhi)
     ur = safe_up(np.maximum(uhi - uc, uc - ulo))
@@ -149,6 +157,8 @@ def run_part(run: _Run, lo: np.ndarray, hi: np.ndarray, weight: float) -> PartRe
                 res.time_reached = t0
                 res.sensitivity = phi
                 return res
+            if run.record is not None:
+                run.record.append((t0, hh, st.during.project(slice(0, n)), alo, ahi, st.end.project(slice(0, n))))
             t_lo, _ = _widen_time(t0)
             _, t_hi = _widen_time(t0 + hh)
             during = st.during.project(slice(0, n))
@@ -184,6 +194,17 @@ def run_part(run: _Run, lo: np.ndarray, hi: np.ndarray, weight: float) -> PartRe
     if not res.bound > 0:
         res.reason = f"proven lower bound of g is {res.bound:.4g} ≤ 0"
     return res
+
+
+def trace(problem: Problem, **options: Any) -> tuple[PartResult, list]:
+    """One part (the whole initial box), with every step's enclosures recorded (for tests and plots)."""
+    model = build_model(problem)
+    preds = compile_spec(problem.spec, list(problem.dynamics.states))  # type: ignore[attr-defined]
+    run = _Run(problem, model, preds, {**DEFAULTS, **options}, math.inf, None, None, None, record=[])
+    with np.errstate(all="ignore"):
+        part = run_part(run, problem.initial_box.lower.copy(), problem.initial_box.upper.copy(), 1.0)
+    assert run.record is not None
+    return part, run.record
 
 
 def _split(part: PartResult) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] | None:
@@ -283,7 +304,7 @@ def verify_reach_impl(problem: Problem, eps: float, time_limit: float | None, bu
         "Lagrange remainder ½(z−z*)ᵀH(ξ)(z−z*) over hull(T, z*); e^{Ah} and ∫e^{As}ds by Taylor series with rigorous tail",
         "float rounding of every product that could shrink a set is added as a box (docs/reach.md, Rounding)",
         "inputs: any value in U, constant on each segment of length dt, independent across segments",
-        "every step's a-priori box lies in the state box X (else: cannot verify)",
+        "every step's a-priori box lies in the state box X widened by 1e-8 of its width (else: cannot verify)",
         "spec bounded over continuous time on every step's time-interval enclosure; final at T",
         "no a-posteriori error estimate is used",
     ]

@@ -1,0 +1,258 @@
+"""The reach method (rc_verifier/core/reach, docs/reach.md): its enclosures must contain the exact flow.
+
+(a) linear systems with inputs: every vertex of X_init × U^k, propagated exactly (expm of the augmented
+system), lies in every step's enclosures, at the step's ends and inside it; (b) nonlinear systems: many
+RK4-simulated trajectories never leave them; (c) a halved Lagrange remainder is caught by (a)-style
+containment on a system where the remainder bound is attained; (d) verdicts: proven problems verified,
+unsafe ones never, and bad input gives one-line errors.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+from scipy.optimize import linprog
+
+from rc_verifier.core.dynamics import BlackBoxDynamics
+from rc_verifier.core.errors import Cancelled, InputError, ProblemError
+from rc_verifier.core.problem_file import load_problem_file, problem_from_config
+from rc_verifier.core.reach import algorithm, enclosure, verify_reach
+from rc_verifier.core.reach.zonotope import Zonotope, reduce_girard
+from rc_verifier.core.result import Verdict
+
+ARCH = Path(__file__).resolve().parents[2] / "shared" / "benchmarks" / "arch-nln" / "verify"
+TOL = 1e-9
+
+
+def in_zonotope(z: Zonotope, p: np.ndarray, tol: float = TOL) -> bool:
+    """Exact membership by LP: is there β ∈ [-1, 1]^k with G β = p − c (up to tol, relative to |G|)?"""
+    if z.g.shape[1] == 0:
+        return bool(np.all(np.abs(p - z.c) <= tol))
+    k = z.g.shape[1]
+    # minimise s subject to |Gβ − (p − c)| ≤ s, −1 ≤ β ≤ 1
+    a_ub = np.block([[z.g, -np.ones((z.dim, 1))], [-z.g, -np.ones((z.dim, 1))]])
+    b_ub = np.concatenate([p - z.c, z.c - p])
+    res = linprog(np.r_[np.zeros(k), 1.0], A_ub=a_ub, b_ub=b_ub, bounds=[(-1, 1)] * k + [(0, None)], method="highs")
+    return bool(res.status == 0 and res.fun <= tol)
+
+
+def in_box(lo: np.ndarray, hi: np.ndarray, p: np.ndarray, tol: float = TOL) -> bool:
+    return bool(np.all(p >= lo - tol) and np.all(p <= hi + tol))
+
+
+# ------------------------------------------------------------------------------ (a) linear
+
+
+def _linear_problem(rng: np.random.Generator, n: int, horizon: int) -> tuple[dict, np.ndarray, np.ndarray]:
+    while True:
+        a = np.round(rng.normal(size=(n, n)), 3)
+        if np.max(np.linalg.eigvals(a).real) < -0.1:
+            break
+    b = np.round(rng.normal(size=(n, 1)), 3)
+    names = [f"x{i}" for i in range(n)]
+    dyn = {names[i]: " + ".join([f"({a[i, j]})*{names[j]}" for j in range(n)] + [f"({b[i, 0]})*w"]) for i in range(n)}
+    x0 = rng.uniform(-1, 1, size=n)
+    cfg = {
+        "name": "lin", "states": {s: [-50, 50] for s in names},
+        "initial": {s: [float(x0[i] - 0.1), float(x0[i] + 0.1)] for i, s in enumerate(names)},
+        "inputs": {"w": {"range": [-1, 1], "default": [-0.5, 0.5]}},
+        "dynamics": dyn, "dt": 0.5, "horizon": horizon,
+        "spec": {"always": {"expr": "100 - x0"}},
+    }
+    return cfg, a, b
+
+
+def _exact(a: np.ndarray, b: np.ndarray, x0: np.ndarray, us: list[float], dt: float, t: float) -> np.ndarray:
+    """x(t) of ẋ = A x + B u_k (u_k on [k dt, (k+1) dt)) by expm of the augmented matrix."""
+    n = a.shape[0]
+    x = x0.astype(float)
+    k = 0
+    while t > 1e-15:
+        s = min(dt, t)
+        aug = np.zeros((n + 1, n + 1))
+        aug[:n, :n], aug[:n, n] = a, b[:, 0]
+        x = (expm(aug * s) @ np.r_[x, us[k]])[:n]
+        t -= s
+        k += 1
+    return x
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_linear_exact_reachable_set_inside_every_enclosure(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    n = 2 + seed % 2
+    cfg, a, b = _linear_problem(rng, n, horizon=2)
+    prob = problem_from_config(cfg)
+    part, rec = algorithm.trace(prob, max_step=0.25, max_order=4)
+    assert part.reason == "" and len(rec) >= 4
+    lo, hi = prob.initial_box.lower, prob.initial_box.upper
+    ulo, uhi = prob.input_box.lower[0], prob.input_box.upper[0]
+    vertices = [np.array(v) for v in itertools.product(*zip(lo, hi))]
+    seqs = list(itertools.product([ulo, uhi], repeat=prob.horizon))
+    checked = 0
+    for t0, h, during, alo, ahi, end in rec:
+        for x0 in vertices[:: max(1, len(vertices) // 4)]:
+            for us in seqs:
+                pe = _exact(a, b, x0, list(us), prob.dt, t0 + h)
+                assert in_zonotope(end, pe), f"exact state at t={t0 + h} outside the end enclosure"
+                for s in (0.0, 0.37):
+                    pd = _exact(a, b, x0, list(us), prob.dt, t0 + s * h)
+                    assert in_box(alo, ahi, pd), f"exact state at t={t0 + s * h} outside the a-priori box"
+                    assert in_zonotope(during, pd), f"exact state at t={t0 + s * h} outside the time-interval enclosure"
+                checked += 1
+    assert checked > 30
+
+
+# ------------------------------------------------------------------------------ (b) nonlinear
+
+
+def _rk4(f, x: np.ndarray, t: float, dt: float) -> np.ndarray:
+    steps = max(1, round(t / dt))
+    h = t / steps
+    for _ in range(steps):
+        k1 = f(x)
+        k2 = f(x + 0.5 * h * k1)
+        k3 = f(x + 0.5 * h * k2)
+        k4 = f(x + h * k3)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
+def _vdp(x: np.ndarray) -> np.ndarray:
+    return np.stack([x[1], (1 - x[0] ** 2) * x[1] - x[0]])
+
+
+def _pendulum(x: np.ndarray) -> np.ndarray:
+    return np.stack([x[1], -np.sin(x[0]) - np.tanh(3 * x[1]) + 0.5 * x[2], np.zeros_like(x[2])])
+
+
+NONLINEAR = {
+    "vdp": ({"name": "vdp", "states": {"x": [-3, 3], "y": [-3.5, 3.5]}, "initial": {"x": [1.3, 1.4], "y": [2.35, 2.45]},
+             "dynamics": {"x": "y", "y": "(1 - x**2)*y - x"}, "dt": 0.5, "horizon": 6,
+             "spec": {"always": {"expr": "3 - y"}}}, _vdp),
+    "pendulum": ({"name": "pend", "states": {"th": [-4, 4], "om": [-4, 4], "k": [0, 2]},
+                  "initial": {"th": [0.8, 1.0], "om": [-0.1, 0.1], "k": [0.9, 1.1]},
+                  "dynamics": {"th": "om", "om": "-sin(th) - tanh(3*om) + 0.5*k", "k": "0"}, "dt": 0.5, "horizon": 6,
+                  "spec": {"always": {"expr": "3 - th"}}}, _pendulum),
+}
+
+
+@pytest.mark.parametrize("name", sorted(NONLINEAR))
+def test_nonlinear_simulated_trajectories_never_leave(name: str, samples: int = 10000) -> None:
+    cfg, f = NONLINEAR[name]
+    prob = problem_from_config(cfg)
+    part, rec = algorithm.trace(prob, max_step=0.0625)
+    assert part.reason == "", part.reason
+    rng = np.random.default_rng(7)
+    lo, hi = prob.initial_box.lower, prob.initial_box.upper
+    x = rng.uniform(lo[:, None], hi[:, None], size=(prob.n, samples))
+    x[:, :2 ** prob.n] = np.array(list(itertools.product(*zip(lo, hi)))).T  # the corners too
+    t = 0.0
+    dirs = np.vstack([np.eye(prob.n), -np.eye(prob.n), rng.normal(size=(8, prob.n))])
+    for t0, h, during, alo, ahi, end in rec:
+        assert abs(t0 - t) < 1e-12
+        mid = _rk4(f, x, 0.5 * h, 2e-3)
+        x = _rk4(f, mid, 0.5 * h, 2e-3)
+        t = t0 + h
+        for pts, label in ((mid, "mid-step"), (x, "step end")):
+            assert np.all(pts >= alo[:, None] - TOL) and np.all(pts <= ahi[:, None] + TOL), f"{label} outside the a-priori box at t={t0}"
+        for z, pts in ((during, mid), (during, x), (end, x)):
+            for d in dirs:
+                assert np.min(d @ pts) >= z.support_lower(d) - TOL, f"trajectory outside an enclosure at t={t0}"
+    assert t == pytest.approx(prob.duration)
+
+
+# ------------------------------------------------------------------------------ (c) tampering is caught
+
+
+def _square_problem() -> object:
+    """ẋ = y², ẏ = 0 from x = 0: the Lagrange remainder bound h·r² is attained at y = y* + r."""
+    return problem_from_config({
+        "name": "sq", "states": {"x": [-10, 10], "y": [0, 3]}, "initial": {"x": 0.0, "y": [1.0, 1.2]},
+        "dynamics": {"x": "y**2", "y": "0"}, "dt": 0.5, "horizon": 2, "spec": {"always": {"expr": "5 - x"}},
+    })
+
+
+def _worst_containment(prob: object) -> bool:
+    _, rec = algorithm.trace(prob, max_step=0.25)  # type: ignore[arg-type]
+    ok = True
+    for t0, h, _during, _alo, _ahi, end in rec:
+        for y in (1.0, 1.2):
+            ok &= in_zonotope(end, np.array([(t0 + h) * y * y, y]), tol=1e-12)
+    return ok
+
+
+def test_halved_remainder_is_caught(monkeypatch: pytest.MonkeyPatch) -> None:
+    prob = _square_problem()
+    assert _worst_containment(prob)
+    monkeypatch.setattr(enclosure, "REMAINDER_SCALE", 0.5)
+    assert not _worst_containment(prob), "a halved remainder went unnoticed"
+
+
+# ------------------------------------------------------------------------------ zonotope pieces
+
+
+def test_girard_reduction_contains_the_original() -> None:
+    rng = np.random.default_rng(3)
+    z = Zonotope(rng.normal(size=3), rng.normal(size=(3, 40)))
+    r = reduce_girard(z, 4)
+    assert r.g.shape[1] <= 12
+    for _ in range(200):
+        p = z.c + z.g @ rng.uniform(-1, 1, size=40)
+        assert in_zonotope(r, p)
+
+
+# ------------------------------------------------------------------------------ (d) verdicts
+
+
+def test_laub_loomis_w001_verified() -> None:
+    prob = load_problem_file(ARCH / "lalo_W001.yaml")
+    res = verify_reach(prob, 0.05, max_step=0.125)
+    assert res.verdict is Verdict.VERIFIED, res.message
+    assert res.mode == "reach" and 0 < res.robustness < 4.5 - 4.0
+    cov = res.coverage or {}
+    assert cov["g_lower_bound"] == res.robustness and cov["parts_proven"] == 1
+    assert cov["tightest"]["predicate"].startswith("always")
+
+
+def test_small_vdp_verified_and_unsafe_never() -> None:
+    cfg = dict(NONLINEAR["vdp"][0])
+    res = verify_reach(problem_from_config(cfg), 0.05, max_step=0.0625)
+    assert res.verdict is Verdict.VERIFIED, res.message
+    assert 0.5 < res.robustness <= 3 - 2.45  # y falls from its initial maximum 2.45
+    unsafe0 = dict(cfg, spec={"always": {"expr": "2.44 - y"}})  # violated at t = 0 (y ≤ 2.45)
+    res = verify_reach(problem_from_config(unsafe0), 0.05, max_parts=4, max_step=0.125)
+    assert res.verdict is Verdict.INCONCLUSIVE and not res.robustness > 0
+
+
+def test_leaving_the_state_box_is_not_verified() -> None:
+    cfg = dict(NONLINEAR["vdp"][0], states={"x": [-3, 1.6], "y": [-3.5, 3.5]})  # x grows past 1.6
+    res = verify_reach(problem_from_config(cfg), 0.05, max_parts=2, max_step=0.125)
+    assert res.verdict is Verdict.INCONCLUSIVE and "state box" in res.message
+
+
+def test_bad_input_and_hooks() -> None:
+    prob = problem_from_config(dict(NONLINEAR["vdp"][0]))
+    with pytest.raises(InputError):
+        verify_reach(prob, -1.0)
+    with pytest.raises(InputError):
+        verify_reach(prob, 0.05, nonsense=3)
+    with pytest.raises(InputError):
+        verify_reach(prob, 0.05, max_order=float("nan"))
+    with pytest.raises(Cancelled):
+        verify_reach(prob, 0.05, cancel=lambda: True)
+    res = verify_reach(prob, 0.05, budget=5)
+    assert res.verdict is Verdict.INCONCLUSIVE and "budget" in res.message
+    seen: list[tuple[float, int]] = []
+    res = verify_reach(prob, 0.05, time_limit=0.05, progress=lambda f, c: seen.append((f, c)))
+    assert res.verdict is Verdict.INCONCLUSIVE and res.wall_time < 1.5
+    black = problem_from_config(dict(NONLINEAR["vdp"][0]))
+    black.dynamics = BlackBoxDynamics(fn=lambda x, u, p: x, lipschitz_x=1.0, lipschitz_u=0.0, max_rate=[1.0, 1.0])
+    with pytest.raises(ProblemError):
+        verify_reach(black, 0.05)
+    assert math.isfinite(verify_reach(prob, 0.05, max_step=0.0625).robustness)
