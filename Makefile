@@ -27,7 +27,7 @@ $(PY):
 	$(PY) -m pip install --quiet --upgrade "pip>=23.2" "setuptools>=68" wheel
 
 $(STAMP_PY): setup.py setup.cfg package.xml | $(PY)
-	$(PY) -m pip install --quiet -e '.[ros,dev]'
+	$(PY) -m pip install --quiet -e '.[ros,dev,distributed]'
 	touch $@
 
 $(STAMP_TARGETS): $(STAMP_PY) $(SITE_PACKAGES) scripts/build_msgs.sh

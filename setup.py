@@ -77,6 +77,10 @@ DEV_REQUIRES = [
     "ruff>=0.4,<1",
 ]
 
+#: rc_verifier/distributed.py (region box tasks on a Dask cluster): optional, its ``available()`` says whether
+#: dask imports (``pip install rc_verifier[distributed]``; make setup installs it, so its tests run)
+DISTRIBUTED_REQUIRES = ["dask[distributed]>=2024.1"]
+
 #: the benchmark needs nothing beyond the engine now (numba, for its limit kernel, is an engine dependency);
 #: the extra stays so that `pip install .[bench]` keeps working
 BENCH_REQUIRES: list[str] = []
@@ -95,7 +99,7 @@ setup(
     ],
     python_requires=">=3.10",
     install_requires=ENGINE_REQUIRES,
-    extras_require={"ros": ROS_REQUIRES, "dev": DEV_REQUIRES, "bench": BENCH_REQUIRES},
+    extras_require={"ros": ROS_REQUIRES, "dev": DEV_REQUIRES, "bench": BENCH_REQUIRES, "distributed": DISTRIBUTED_REQUIRES},
     zip_safe=True,
     maintainer="rc_verifier developers",
     maintainer_email="dev@rc-verifier.example.com",

@@ -173,7 +173,9 @@ run cmake --install "$BUILD"
 
 # ament_python package rc_verifier: what colcon installs but `pip install -e` does not. pip puts the
 # console scripts (setup.py) in VENV/bin; `ros2 run rc_verifier <exe>` and the launch file look in
-# VENV/lib/rc_verifier. These launchers run the same entry points, so both places give the same program.
+# VENV/lib/rc_verifier. These launchers run the same entry points (MODULE:main); where the module has
+# exit_now (rc_verifier.ros.node), they end through it as `python -m` does: the interpreter's teardown
+# took ~0.7 s more after SIGINT here, a third of the node's 2 s exit promise.
 STEP="install of the rc_verifier launchers and ament index entries"
 install -d "$VENV/lib/rc_verifier"
 write_launcher() {  # NAME MODULE: VENV/lib/rc_verifier/NAME runs MODULE:main, like setup.py's console script
@@ -181,14 +183,14 @@ write_launcher() {  # NAME MODULE: VENV/lib/rc_verifier/NAME runs MODULE:main, l
   tmp="$(mktemp "$VENV/lib/rc_verifier/.$1.XXXXXX")"
   cat >"$tmp" <<LAUNCHER
 #!$PY
-# rc_verifier launcher (written by scripts/build_msgs.sh; setup.py declares the same console script):
+# rc_verifier launcher (written by scripts/build_msgs.sh; setup.py declares the console script $1 = $2:main):
 # what \`ros2 run rc_verifier $1\` runs in this venv.
 import sys
 
-from $2 import main
+import $2 as entry
 
 if __name__ == "__main__":
-    sys.exit(main())
+    getattr(entry, "exit_now", sys.exit)(entry.main())
 LAUNCHER
   chmod 755 "$tmp"
   mv -f "$tmp" "$VENV/lib/rc_verifier/$1"
