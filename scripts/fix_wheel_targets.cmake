@@ -1,5 +1,10 @@
 # fix_wheel_targets.cmake -- pass as -DCMAKE_PROJECT_INCLUDE=<this file>.
 #
+# Not needed after `make setup`: it rewrites the venv's exported targets in place
+# (scripts/build_msgs.sh --fix-targets), and then a plain `colcon build --paths . msg_defs`
+# works. This file is the alternative for a venv that cannot or should not be changed
+# (read-only, shared, or wheels reinstalled since): the same repair, at configure time only.
+#
 # The ROS 2 Jazzy wheels from PyPI export CMake targets
 # (share/<pkg>/cmake/*__rosidl_generator_pyExport.cmake) whose
 # INTERFACE_INCLUDE_DIRECTORIES name the build machine's interpreter:
@@ -10,6 +15,7 @@
 # end of the top-level configure that rewrites such entries of every imported
 # target to this interpreter's include dir and numpy.get_include(). The venv's
 # own cmake files stay untouched. Requires CMake >= 3.21.
+#   colcon build --paths . msg_defs --cmake-args -DCMAKE_PROJECT_INCLUDE=$PWD/scripts/fix_wheel_targets.cmake
 
 include_guard(GLOBAL)
 
