@@ -3,8 +3,12 @@
 Starts the installed node as its own process on the lane-keeping problem (launch_scripts/
 rc_verifier.params.yaml, MCAP log in ./mcap_logs), talks to it over DDS on the loopback only
 (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, ROS_DOMAIN_ID from the environment or a free one), then
-stops it with SIGINT and prints where the run log is. Exit code 0 when every step got the verdict
-it expects, 1 otherwise. Takes about 10 s.
+stops it with SIGINT and prints where the run log is.
+
+Then the follow-the-controller run: the example controller node (``/lane_controller``, gains ``kp``/``kd``
+as ROS parameters) and the node with ``controller_node:=/lane_controller`` as processes; the gains are
+changed with ``scripts/set_controller_param.py`` (what ``ros2 param set`` does) and each change gets its
+verdict. Exit code 0 when every step got the verdict it expects, 1 otherwise. Takes about 20 s.
 """
 
 from __future__ import annotations
@@ -64,6 +68,65 @@ def line(t: float, step: str, msg: VerificationStatus) -> str:
     return f"{head} in {msg.compute_time:.2f} s\n          -> {extra}"
 
 
+#: follow-the-controller steps: (what, `ros2 param set` arguments or None for the start-up read, expected verdict)
+FOLLOW_STEPS: list[tuple[str, list[str] | None, str]] = [
+    ("read at start-up: kp=1, kd=1.2", None, "VERIFIED"),
+    ("ros2 param set kp 0, kd -1 (unstable)", ["kp", "0.0", "kd", "-1.0"], "FALSIFIED"),
+    ("ros2 param set kp 1, kd 1.2 (tuned)", ["kp", "1.0", "kd", "1.2"], "VERIFIED"),
+]
+
+
+def installed_or_module(executable: str, module: str) -> list[str]:
+    """The installed console script (lib/rc_verifier/<executable>), else ``python -m <module>``."""
+    launcher = os.path.join(sys.prefix, "lib", "rc_verifier", executable)
+    return [launcher] if os.access(launcher, os.X_OK) else [sys.executable, "-m", module]
+
+
+def follow_controller(domain: int, log_dir: str, timeout: float, started: float) -> bool:
+    """The node follows /lane_controller's parameters; each `ros2 param set` (through rclpy) gets a verdict."""
+    print("follow the controller: example controller /lane_controller + node -p controller_node:=/lane_controller")
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(domain))
+    ctrl = start_node_process(
+        domain, installed_or_module("example_controller", "rc_verifier.ros.example_controller"),
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    cmd = node_command(str(PARAMS), log_dir, "-p", "controller_node:=/lane_controller", "-p", "run_on_start:=false")
+    proc = start_node_process(domain, cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    session = Session(domain, discovery="LOCALHOST")
+    ok = True
+    try:
+        client = VerifierClient(session, name="rc_verifier_demo_follow")
+        client.wait_connected(timeout=20.0)
+        for step, pairs, expected in FOLLOW_STEPS:
+            want = {"kp": 1.0, "kd": 1.2}
+            if pairs is not None:
+                want = {pairs[i]: float(pairs[i + 1]) for i in range(0, len(pairs), 2)}
+                setter = [sys.executable, str(REPO / "scripts" / "set_controller_param.py"), "/lane_controller", *pairs]
+                subprocess.run(setter, env=env, check=True, stdout=subprocess.DEVNULL, timeout=timeout)
+
+            def answered(want: dict[str, float] = want) -> VerificationStatus | None:
+                msg = client.final()
+                return msg if msg is not None and msg.run_id and dict(zip(msg.param_names, msg.param_values)) == want else None
+
+            msg = client.wait_until(answered, timeout, f"a verdict for {want}")
+            print(line(time.monotonic() - started, step, msg), flush=True)
+            if msg.verdict_label != expected:
+                print(f"          !! expected {expected}", flush=True)
+                ok = False
+    except (TimeoutError, subprocess.SubprocessError) as exc:
+        print(f"demo: {exc}", file=sys.stderr)
+        ok = False
+    finally:
+        session.close()
+        code, took = stop_node_process(proc)
+        ctrl_code, _ = stop_node_process(ctrl)
+    print(f"node stopped by SIGINT in {took:.2f} s (exit code {code}); example controller exit code {ctrl_code}")
+    if code != 0 or ctrl_code != 0:
+        for p in (proc, ctrl):
+            print(p.stdout.read() if p.stdout else "", file=sys.stderr)
+    return ok and code == 0 and ctrl_code == 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--log-dir", default="mcap_logs", help="MCAP run log directory (default: ./mcap_logs)")
@@ -103,7 +166,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"node stopped by SIGINT in {took:.2f} s (exit code {code}); MCAP run log: {log or 'none'}")
     if code != 0:
         print(output, file=sys.stderr)
-    return 0 if ok and code == 0 else 1
+    followed = follow_controller(domain, log_dir, args.timeout, started)
+    return 0 if ok and code == 0 and followed else 1
 
 
 if __name__ == "__main__":
