@@ -95,24 +95,31 @@ class DaskRunner:
                     pass
         self.client = self.cluster = None
 
-    def run(self, tasks: list[dict[str, Any]], on_done: Callable[[dict[str, Any]], None]) -> list[dict[str, Any]]:
-        """Submit all tasks, report each as it finishes; results in task order (the caller sorts anyway)."""
+    def run(self, tasks: list[dict[str, Any]], on_done: Callable[[dict[str, Any]], list[dict[str, Any]]]) -> None:
+        """Submit the tasks; as each finishes, submit the children ``on_done`` returns, until none is left."""
         from distributed import as_completed
 
         if self.client is None:
             raise SchedulerError("the Dask runner is not started (use it as a context manager)")
-        futures = [self.client.submit(decide_box, task, key=_key(task), pure=False, retries=2) for task in tasks]
-        results: dict[str, dict[str, Any]] = {}
+
+        def submit(task: dict[str, Any]) -> Any:
+            return self.client.submit(decide_box, task, key=_key(task), pure=False, retries=2)
+
+        pending = as_completed([submit(t) for t in tasks])
+        live: set[Any] = set(pending.futures)
         try:
-            for future in as_completed(futures):
+            for future in pending:
+                live.discard(future)
                 result = future.result()
-                results[result["path"]] = result
-                on_done(result)
+                future.release()  # the result is ours now: the worker's memory is freed
+                for child in on_done(result):
+                    f = submit(child)
+                    live.add(f)
+                    pending.add(f)
         except KeyboardInterrupt:
-            for f in futures:
+            for f in live:
                 f.cancel()
             raise
-        return [results[t["path"]] for t in tasks]
 
 
 __all__ = ["CONNECT_TIMEOUT", "SCHEDULER_ENV", "DaskRunner", "SchedulerError", "available"]

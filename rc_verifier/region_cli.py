@@ -134,17 +134,18 @@ class _Bar:
         if not self.enabled:
             return
         now = time.perf_counter()
-        level_end = s["level_done"] >= s["level_size"]
-        if (now - self.last < 0.2 or not self.tty) and not level_end:
-            return  # not a terminal: one line per level, not a stream of carriage returns
+        finished = s["inflight"] == 0
+        if now - self.last < (0.2 if self.tty else 10.0) and not finished:
+            return  # not a terminal: a line every 10 s, not a stream of carriage returns
         self.last = now
-        width = 24
-        filled = int(width * s["level_done"] / max(1, s["level_size"]))
         c = s["counts"]
+        decided = c["verified"] + c["falsified"] + c["undecided"]
+        width = 24
+        filled = int(width * decided / max(1, decided + s["inflight"]))
         sys.stderr.write(
             ("\r" if self.tty else "")
-            + f"region level {s['level']}: [{'#' * filled}{'.' * (width - filled)}] {s['level_done']}/{s['level_size']} "
-            f"| {s['done']} tasks: {c['verified']} verified, {c['falsified']} falsified, {c['undecided']} undecided "
+            + f"region: [{'#' * filled}{'.' * (width - filled)}] {s['done']} boxes done, {s['inflight']} in flight, "
+            f"depth {s['depth']} | {c['verified']} verified, {c['falsified']} falsified, {c['undecided']} undecided "
             f"| {now - self.started:.0f} s"
             + ("" if self.tty else "\n")
         )

@@ -112,7 +112,7 @@ def test_lane_keeping_paving_has_an_edge_and_is_sound(serial_region: dict) -> No
         if box["verdict"] == "verified":
             corners = list(itertools.product(*[box["params"][k] for k in RANGES]))
             centre = tuple(0.5 * (box["params"][k][0] + box["params"][k][1]) for k in RANGES)
-            for point in corners + [centre]:
+            for point in [*corners, centre]:
                 problem = base.with_params(dict(zip(RANGES, point)))
                 x0 = problem.initial_box.lower
                 for seq in _disturbances(problem, rng):
@@ -223,7 +223,7 @@ def test_cli_serial_writes_json_and_png(tmp_path, capsys) -> None:
     (["lane-keeping"], "swept parameter"),
 ])
 def test_cli_bad_input_is_one_line_exit_2(tmp_path, capsys, argv, needle) -> None:
-    code = region_cli.main(argv + ["--serial", "--out", str(tmp_path / "r.json")])
+    code = region_cli.main([*argv, "--serial", "--out", str(tmp_path / "r.json")])
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1 and needle in err, err
 
@@ -259,10 +259,12 @@ def test_unreachable_scheduler_is_one_line_exit_2(tmp_path, capsys) -> None:
 
 
 @needs_dask
-def test_local_cluster_gives_the_serial_answer_even_when_a_worker_is_killed(serial_region: dict) -> None:
-    expected = deterministic_part(serial_region)
+def test_local_cluster_gives_the_serial_answer_even_when_a_worker_is_killed() -> None:
+    request = _request(depth=2)  # 7 tasks: kept small, the machine is shared
+    expected = deterministic_part(pave(request))
+    assert {b["verdict"] for b in expected["boxes"]} >= {"verified", "falsified"}
     with distributed.DaskRunner(workers=2) as runner:
-        same = pave(_request(), runner)
+        same = pave(request, runner)
         assert deterministic_part(same) == expected  # serial and LocalCluster(2 processes): identical
         assert same["timing"]["runner"].startswith("dask LocalCluster")
 
@@ -270,13 +272,13 @@ def test_local_cluster_gives_the_serial_answer_even_when_a_worker_is_killed(seri
         killed: list[int] = []
 
         def progress(s: dict) -> None:
-            if not killed and s["level"] >= 1:  # mid-run: after the first level, while others are in flight
+            if not killed and s["done"] >= 2:  # mid-run: while other boxes are in flight
                 busy = [addr for addr, keys in runner.client.processing().items() if keys] or list(pids)
                 pid = pids[sorted(busy)[0]]
                 os.kill(pid, signal.SIGKILL)
                 killed.append(pid)
 
-        again = pave(_request(), runner, progress=progress)
+        again = pave(request, runner, progress=progress)
         after = runner.client.run(os.getpid)
     assert killed and killed[0] not in after.values()  # the worker process really died (its nanny started another)
     assert deterministic_part(again) == expected  # the killed worker's tasks were redone: same result

@@ -8,12 +8,12 @@ falsification probe looks for a genuine witness, then a proof is tried over the 
 * **falsified** when a reference-confirmed witness starts at a parameter value inside it (stored);
 * **undecided** otherwise.
 
-Undecided and falsified boxes are bisected, level by level, until the depth or the time runs out
+Undecided and falsified boxes are bisected until the depth or the time runs out
 (a falsified box may hold safe values too: refining it locates the edge).
 
 Every task's outcome depends only on its box and the settings (the probe has a fixed seed and a fixed
-number of candidates, the proof a budget counted in work, not seconds), and the levels are merged in
-the order of the boxes' paths, so any runner — serial here, Dask in ``rc_verifier/distributed.py``
+number of candidates, the proof a budget counted in work, not seconds), and the boxes are merged in
+the order of their paths, so any runner — serial here, Dask in ``rc_verifier/distributed.py``
 — gives the same paving. This module imports no Dask and no ROS.
 """
 
@@ -22,6 +22,7 @@ from __future__ import annotations
 import json
 import math
 import time
+from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from functools import lru_cache
@@ -230,25 +231,27 @@ def _original_witness(witness: Any, params: Sequence[str]) -> dict[str, Any]:
 
 
 class Runner(Protocol):
-    """Runs box tasks (serially, or on a cluster); calls ``on_done`` with each result as it arrives."""
+    """Runs box tasks (serially, or on a cluster) as a stream.
+
+    ``run(tasks, on_done)`` starts ``tasks``; for each finished one it calls ``on_done(result)``, which
+    returns the new tasks (its children) to start; it returns when nothing is left. Order of completion
+    is the runner's business: the paving does not depend on it.
+    """
 
     name: str
 
-    def run(self, tasks: list[dict[str, Any]], on_done: Callable[[dict[str, Any]], None]) -> list[dict[str, Any]]: ...
+    def run(self, tasks: list[dict[str, Any]], on_done: Callable[[dict[str, Any]], list[dict[str, Any]]]) -> None: ...
 
 
 class SerialRunner:
-    """One task after another in this process."""
+    """One task after another in this process, breadth first."""
 
     name = "serial"
 
-    def run(self, tasks: list[dict[str, Any]], on_done: Callable[[dict[str, Any]], None]) -> list[dict[str, Any]]:
-        out = []
-        for task in tasks:
-            result = decide_box(task)
-            on_done(result)
-            out.append(result)
-        return out
+    def run(self, tasks: list[dict[str, Any]], on_done: Callable[[dict[str, Any]], list[dict[str, Any]]]) -> None:
+        queue = deque(tasks)
+        while queue:
+            queue.extend(on_done(decide_box(queue.popleft())))
 
 
 @dataclass
@@ -307,69 +310,94 @@ def _path_key(path: str) -> tuple[int, str]:
     return (len(path), path)
 
 
+def _home(point: Mapping[str, float], ranges: Mapping[str, tuple[float, float]], depth: int) -> str:
+    """The path of the one box at ``depth`` that owns ``point`` (on a split line: the lower half)."""
+    box, path = dict(ranges), ""
+    for _ in range(depth):
+        low, high = bisect(box, ranges)
+        inside_low = all(low[k][0] <= point[k] <= low[k][1] for k in ranges)
+        box, path = (low, path + "0") if inside_low else (high, path + "1")
+    return path
+
+
+def _inherit(result: dict[str, Any], falsified: Mapping[str, dict[str, Any]], ranges: Mapping[str, tuple[float, float]]) -> dict[str, Any]:
+    """An undecided box that owns the witness point of a falsified ancestor is falsified by that witness.
+
+    Sound: a falsified box claims only that its point (inside it) has a genuine witness. Deterministic:
+    the point's owner is fixed by the bisection (``_home``), not by the order results arrive in.
+    """
+    path = result["path"]
+    for cut in range(len(path) - 1, -1, -1):
+        ancestor = falsified.get(path[:cut])
+        if ancestor is not None and ancestor.get("point") and _home(ancestor["point"], ranges, len(path)) == path:
+            return {**result, "verdict": "falsified", "point": ancestor["point"], "witness": ancestor["witness"],
+                    "method": "inherited",
+                    "message": f"the witness of the enclosing box {path[:cut] or 'root'!r} lies in this box; {result['message']}"}
+    return result
+
+
 def pave(
     request: RegionRequest,
     runner: Runner | None = None,
     *,
     progress: Callable[[dict[str, Any]], None] | None = None,
 ) -> dict[str, Any]:
-    """Pave the parameter box level by level; returns the region JSON (``region_json``'s layout).
+    """Pave the parameter box; returns the region JSON (``region_json``'s layout).
 
-    Ctrl-C (KeyboardInterrupt) ends the run with the boxes decided so far and ``partial: true``; a
-    time limit is checked between levels (a level already started is finished, so that the paving stays
-    the same for the same number of levels).
+    A box's children are started as soon as it is decided (no level barrier: workers stay busy). The
+    leaves depend only on the boxes' own results, so the paving is the same for any runner and order.
+    Ctrl-C (KeyboardInterrupt) ends the run with the boxes decided so far and ``partial: true`` (boxes in
+    flight stay undecided); after ``time_limit`` no new boxes are started, those in flight are finished.
     """
     runner = runner or SerialRunner()
     started = time.perf_counter()
     final: dict[str, dict[str, Any]] = {}
-    level: dict[str, dict[str, tuple[float, float]]] = {"": dict(request.ranges)}
-    stats = {"tasks": 0, "task_time": 0.0, "levels": 0}
-    partial, reason = False, ""
-    done_in_level: dict[str, dict[str, Any]] = {}
+    inflight: dict[str, dict[str, tuple[float, float]]] = {"": dict(request.ranges)}
+    stats: dict[str, Any] = {"tasks": 0, "task_time": 0.0}
+    state = {"partial": False, "reason": ""}
     counts = {v: 0 for v in VERDICTS}
 
-    def on_done(result: dict[str, Any]) -> None:
-        done_in_level[result["path"]] = result
+    falsified: dict[str, dict[str, Any]] = {}
+
+    def on_done(result: dict[str, Any]) -> list[dict[str, Any]]:
+        path = result["path"]
+        box = inflight.pop(path)
+        if result["verdict"] == "undecided":
+            result = _inherit(result, falsified, request.ranges)
+        if result["verdict"] == "falsified":
+            falsified[path] = result
         stats["tasks"] += 1
         stats["task_time"] += float(result.get("wall_time", 0.0))
         counts[result["verdict"]] += 1
-        if progress is not None:
-            progress({"done": stats["tasks"], "level": stats["levels"], "level_size": len(level),
-                      "level_done": len(done_in_level), "counts": dict(counts)})
-
-    depth = 0
-    try:
-        while level:
-            if request.time_limit is not None and time.perf_counter() - started > request.time_limit and depth > 0:
-                partial, reason = True, f"time limit of {request.time_limit:g} s reached before level {depth}"
-                break
-            paths = sorted(level, key=_path_key)
-            done_in_level = {}
-            stats["levels"] = depth
-            runner.run([request.task(p, level[p]) for p in paths], on_done)
-            nxt: dict[str, dict[str, tuple[float, float]]] = {}
-            for path in paths:
-                result = done_in_level[path]
-                # a falsified box may hold safe values too: it is bisected like an undecided one, so the red
-                # area shrinks to the depth's resolution around the witnesses and the edge shows
-                if result["verdict"] != "verified" and depth < request.depth:
-                    for i, child in enumerate(bisect(level[path], request.ranges)):
-                        nxt[path + str(i)] = child
-                else:
-                    final[path] = result
-            level, depth = nxt, depth + 1
-    except KeyboardInterrupt:
-        partial, reason = True, "interrupted (Ctrl-C): the boxes decided so far are kept"
-    if partial:
-        for path, box in level.items():  # what this level had not decided stays undecided, as it is
-            result = done_in_level.get(path)
-            if result is not None and result["verdict"] != "undecided":
+        children: list[dict[str, Any]] = []
+        # a falsified box may hold safe values too: it is bisected like an undecided one, so the red
+        # area shrinks to the depth's resolution around the witnesses and the edge shows
+        if result["verdict"] != "verified" and len(path) < request.depth:
+            if request.time_limit is not None and time.perf_counter() - started > request.time_limit:
+                state["partial"] = True
+                state["reason"] = f"time limit of {request.time_limit:g} s reached: boxes at depth < {request.depth} left as they are"
                 final[path] = result
             else:
-                final[path] = {"path": path, "params": {k: [lo, hi] for k, (lo, hi) in box.items()}, "verdict": "undecided",
-                               "point": None, "witness": None, "method": None, "message": reason or "not decided"}
+                for i, child in enumerate(bisect(box, request.ranges)):
+                    inflight[path + str(i)] = child
+                    children.append(request.task(path + str(i), child))
+        else:
+            final[path] = result
+        if progress is not None:
+            progress({"done": stats["tasks"], "inflight": len(inflight), "depth": len(path), "counts": dict(counts)})
+        return children
+
+    try:
+        runner.run([request.task("", inflight[""])], on_done)
+    except KeyboardInterrupt:
+        state["partial"], state["reason"] = True, "interrupted (Ctrl-C): the boxes decided so far are kept"
+    for path, box in inflight.items():  # started but not decided: undecided, or an ancestor's witness's owner
+        final[path] = _inherit({"path": path, "params": {k: [lo, hi] for k, (lo, hi) in box.items()}, "verdict": "undecided",
+                                "point": None, "witness": None, "method": None,
+                                "message": state["reason"] or "not decided"}, falsified, request.ranges)
     wall = time.perf_counter() - started
-    return region_json(request, final, partial=partial, reason=reason, runner=runner.name, wall=wall, stats=stats)
+    return region_json(request, final, partial=bool(state["partial"]), reason=str(state["reason"]), runner=runner.name,
+                       wall=wall, stats=stats)
 
 
 def region_json(request: RegionRequest, final: Mapping[str, dict[str, Any]], *, partial: bool, reason: str, runner: str,
