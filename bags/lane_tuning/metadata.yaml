@@ -3,20 +3,20 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 3271028402
+    nanoseconds: 7815740036
   files:
   - duration:
-      nanoseconds: 3271028402
+      nanoseconds: 7815740036
     message_count: 25
     path: lane_tuning.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797272347202586976
+      nanoseconds_since_epoch: 1797489397792925902
   message_count: 25
   relative_file_paths:
   - lane_tuning.mcap
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 1797272347202586976
+    nanoseconds_since_epoch: 1797489397792925902
   storage_identifier: mcap
   topics_with_message_count:
   - message_count: 4
