@@ -299,3 +299,23 @@ def test_adaptive_progress_is_published_as_running_status(session: Session) -> N
     assert "42.00% of X_init × U certified so far, 1234 segments" in msg.detail
     time.sleep(0.3)
     assert sum("certified so far" in m.detail for m in client.statuses) == 1
+
+
+def test_main_keeps_the_users_discovery_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    """main() must not set ROS_AUTOMATIC_DISCOVERY_RANGE: on a robot the controller may be on another host."""
+    import rclpy
+
+    from rc_verifier.ros import node as node_module
+
+    seen: list[str | None] = []
+
+    def fake_init(*_args: Any, **_kwargs: Any) -> None:  # stop before any DDS: record what rcl would read
+        seen.append(os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE"))
+        raise RuntimeError("stop here")
+
+    monkeypatch.setattr(rclpy, "init", fake_init)
+    monkeypatch.delenv("ROS_AUTOMATIC_DISCOVERY_RANGE", raising=False)
+    assert node_module.main([]) == 2
+    assert seen == [None] and "ROS_AUTOMATIC_DISCOVERY_RANGE" not in os.environ
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET")
+    assert node_module.main([]) == 2 and seen[-1] == "SUBNET"
