@@ -6,6 +6,7 @@ import argparse
 import json
 import math
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from typing import Any, NoReturn
@@ -13,6 +14,23 @@ from typing import Any, NoReturn
 from .core.errors import Cancelled, RCVerifierError
 from .core.problem import Problem, Transform
 from .core.result import VerificationResult
+
+EPILOG = """\
+exit status:
+  0    the command ran (for verify: any verdict, printed on stdout)
+  1    replay --check: a replayed verdict differs from the recorded one
+  2    bad input or a refused run (one line on stderr naming what to change), or out of memory
+  3    internal error: a bug of rc-verifier (one line on stderr; please report it)
+  130  interrupted (Ctrl-C) or cancelled
+
+limits (verify): a run is refused before it starts if its predicted memory exceeds
+$RC_VERIFIER_MAX_MEMORY (bytes, suffix K/M/G/T; default half the available memory), or,
+without --time-limit, if its predicted time exceeds $RC_VERIFIER_MAX_SECONDS (default 3600).
+Runs predicted longer than a second print their predicted cost and progress on stderr."""
+
+
+#: states + inputs above which preparing alone may take seconds (a stage line after 1 s, else 5 s)
+LARGE_PROBLEM = 16
 
 
 class CLIError(RCVerifierError):
@@ -164,18 +182,74 @@ def cmd_bounds(args: argparse.Namespace) -> int:
 
 
 class _Progress:
-    """Throttled progress lines on stderr once a run takes longer than a second."""
+    """Progress on stderr: the predicted cost at once, then a line within the first second and every few.
 
-    def __init__(self, label: str = "of predicted work") -> None:
+    The engine calls it with (fraction, segments) and, as ``notice``, with what it is doing
+    ("stage") and its predicted cost ("plan"). A heartbeat thread repeats the last stage or
+    progress every ``every`` seconds while nothing else was printed, so that a long preparation
+    (bounding a 200-state Jacobian) or one long batch still shows that the run is alive.
+
+    A stage line (no search progress yet) waits ``stage_first`` seconds: a small problem's bad
+    input is found while it is prepared and must stay one line on stderr; the command sets 1 s
+    for a large problem once it is read (none while the problem file is read).
+    """
+
+    def __init__(self, label: str = "of predicted work", first: float = 1.0, every: float = 2.0) -> None:
         self.start = time.perf_counter()
-        self.last = 0.0
+        self.last = -math.inf  # when a line was last printed
         self.label = label
+        self.first, self.every = first, every
+        self.stage_first = math.inf
+        self.stage = "starting"
+        self.state: tuple[float, int] | None = None
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def _print(self, text: str) -> None:
+        with self._lock:
+            self.last = time.perf_counter()
+            print(f"rc-verifier: {text}", file=sys.stderr, flush=True)
+
+    def _line(self) -> str:
+        elapsed = time.perf_counter() - self.start
+        if self.state is None:
+            return f"{self.stage} ({elapsed:.0f} s)"
+        fraction, segments = self.state
+        return f"{fraction:6.1%} {self.label}, {segments} segments ({elapsed:.0f} s)"
 
     def __call__(self, fraction: float, segments: int) -> None:
+        self.state = (float(fraction), int(segments))
         now = time.perf_counter()
-        if now - self.start > 1.0 and now - self.last > 1.0:
-            self.last = now
-            print(f"rc-verifier: {fraction:6.1%} {self.label}, {segments} segments", file=sys.stderr, flush=True)
+        if now - self.start >= self.first and now - self.last >= 1.0:
+            self._print(self._line())
+
+    def notice(self, kind: str, text: str) -> None:
+        if kind == "plan":
+            self._print(text)
+        else:
+            self.stage, self.state = text, None
+
+    def _beat(self) -> None:
+        while not self._stop.wait(0.1):
+            now = time.perf_counter()
+            first = self.first if self.state is not None else self.stage_first
+            if now - self.start >= first and now - max(self.last, self.start) >= (self.every if self.last > self.start else 0):
+                self._print(self._line())
+
+    def __enter__(self) -> _Progress:
+        self._thread = threading.Thread(target=self._beat, name="rc-verifier-progress", daemon=True)
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        """Stop the heartbeat (before the result is printed, so no line comes after it)."""
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join(timeout=1.0)
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 def format_result(r: VerificationResult) -> str:
@@ -217,9 +291,17 @@ def _format_adaptive(r: VerificationResult) -> str:
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
+    progress = _Progress("certified" if args.method == "adaptive" else "of predicted work")
+    progress.stage = "reading the problem"
+    with progress:
+        return _verify_with(args, progress)
+
+
+def _verify_with(args: argparse.Namespace, progress: _Progress) -> int:
     from .core.verify import verify
 
     problem = _load_problem(args)
+    progress.stage_first = 1.0 if problem.n + problem.m > LARGE_PROBLEM else 5.0
     budget = _number(args.budget, "--budget")
     if budget is not None and budget <= 0:
         raise CLIError("--budget must be > 0")
@@ -240,11 +322,13 @@ def cmd_verify(args: argparse.Namespace) -> int:
         budget=budget or 2e7,
         stop_at_first=not args.go_on,
         bound=args.bound or "auto",
-        progress=_Progress("certified" if args.method == "adaptive" else "of predicted work"),
+        progress=progress,
         method=args.method,
-        time_limit=_number(args.time_limit, "--time-limit"),
+        time_limit=_remaining(_number(args.time_limit, "--time-limit"), progress.start),
         metric=args.metric,
+        notice=progress.notice,
     )
+    progress.close()
     data = result.to_dict()
     if args.out:
         try:
@@ -254,6 +338,13 @@ def cmd_verify(args: argparse.Namespace) -> int:
             raise CLIError(f"--out {args.out}: cannot write: {exc.strerror}") from None
     print(json.dumps(data, indent=2) if args.json else format_result(result))
     return 0
+
+
+def _remaining(limit: float | None, start: float) -> float | None:
+    """--time-limit counts from the start of the command: what reading the problem took is spent."""
+    if limit is None or limit <= 0:
+        return limit  # verify names a bad value
+    return max(0.05, limit - (time.perf_counter() - start))
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
@@ -347,7 +438,12 @@ def _common(p: argparse.ArgumentParser, with_eps: bool = True) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="rc-verifier", description="Sampling-based falsification and resolution-complete verification.")
+    parser = _Parser(
+        prog="rc-verifier",
+        description="Sampling-based falsification and resolution-complete verification.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     sub = parser.add_subparsers(dest="command", parser_class=_Parser)
     p = sub.add_parser("problems", help="list the registered problems")
     p.add_argument("--json", action="store_true")
@@ -366,7 +462,11 @@ def build_parser() -> argparse.ArgumentParser:
         default="uniform",
         help="uniform: the paper's search at the RC dispersions; adaptive: local bounds, refine only where needed",
     )
-    p.add_argument("--time-limit", help="adaptive only: stop after this many seconds and report what is certified")
+    p.add_argument(
+        "--time-limit",
+        help="stop after this many seconds: adaptive reports what is certified, uniform how far it got (inconclusive); "
+        "without one, a uniform run predicted to take more than $RC_VERIFIER_MAX_SECONDS (default 3600) is refused",
+    )
     p.add_argument(
         "--metric",
         choices=["auto", "identity", "scaled", "lyapunov"],
@@ -417,7 +517,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         }[args.command]
         return handler(args)
     except RCVerifierError as exc:
-        print(f"rc-verifier: error: {exc}", file=sys.stderr)
+        print(f"rc-verifier: error: {_one_line(exc)}", file=sys.stderr)
         return 2
     except Cancelled:
         print("rc-verifier: cancelled", file=sys.stderr)
@@ -430,6 +530,28 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
+    except MemoryError as exc:  # numpy's _ArrayMemoryError too: the run asked for more than the machine has
+        detail = f": {_one_line(exc)}" if str(exc) else ""
+        print(
+            f"rc-verifier: error: out of memory in {_command(argv)}{detail} (use a smaller problem: a larger ε, a smaller "
+            "horizon, or set $RC_VERIFIER_MAX_MEMORY lower so that such runs are refused up front)",
+            file=sys.stderr,
+        )
+        return 2
+    except Exception as exc:  # RecursionError and every bug: one line, never a traceback
+        print(f"rc-verifier: internal error in {_command(argv)}: {type(exc).__name__}: {_one_line(exc)} (please report)",
+              file=sys.stderr)
+        return 3
+
+
+def _one_line(exc: BaseException) -> str:
+    """An exception's message on one line (a multi-line message would look like a dump)."""
+    text = " ".join(str(exc).split())
+    return text if len(text) <= 2000 else text[:2000] + " …"
+
+
+def _command(argv: Sequence[str]) -> str:
+    return next((a for a in argv if not a.startswith("-")), "rc-verifier")
 
 
 if __name__ == "__main__":

@@ -157,6 +157,7 @@ def integrate_segments(
     kernel: str | None = None,
     expected_column_steps: float = 0.0,
     done_column_steps: float = 0.0,
+    deadline: float | None = None,
 ) -> SegmentResult:
     """Advance x0 (n, N) under constant inputs u (m, N) for ``dt`` with ``steps`` DP5 steps.
 
@@ -171,7 +172,8 @@ def integrate_segments(
     ``done_column_steps``: what the run has integrated so far, since a cold compile is started
     only once a run has shown it is long: a prediction can be far too high for a run that
     stops at its first counterexample). When the kernel runs with a ``sampler``, the spec is
-    sampled inside the kernel and ``hook`` is not called.
+    sampled inside the kernel and ``hook`` is not called. ``deadline`` (time.perf_counter()) keeps
+    auto from starting a cold compile (10–20 s, not interruptible) that would end after it.
 
     numpy: columns are processed in cache-sized blocks with preallocated buffers; every column sees
     exactly the operations of the plain full-width loop, in the same order, so the results
@@ -181,14 +183,19 @@ def integrate_segments(
     x0 = np.asarray(x0)
     count = x0.shape[1] if x0.ndim == 2 else 0
     if steps > 0 and count and x0.shape[0]:
-        picked = _pick_kernel(f, count * steps, kernel, expected_column_steps, sampler, done_column_steps)
+        picked = _pick_kernel(f, count * steps, kernel, expected_column_steps, sampler, done_column_steps, deadline)
         if picked is not None:
             return _integrate_compiled(picked[0], picked[1], f, x0, u, dt, steps, growth, inv_tx, hook, sampler)
     return _integrate_numpy(f, x0, u, dt, steps, growth, inv_tx, hook)
 
 
+#: a cold compile is not started with less time than this left before a deadline (measured 10–20 s)
+COLD_COMPILE_S = 30.0
+
+
 def _pick_kernel(
-    f: BatchRHS, work: float, choice: str | None, expected: float, sampler: SpecSampler | None, done: float = 0.0
+    f: BatchRHS, work: float, choice: str | None, expected: float, sampler: SpecSampler | None, done: float = 0.0,
+    deadline: float | None = None,
 ) -> tuple[compiled.Kernel, bool] | None:
     """The compiled kernel if it is asked for (numba) or pays (auto), else None (numpy).
 
@@ -215,6 +222,8 @@ def _pick_kernel(
         if total < compiled.auto_threshold(key):
             return None
         if not compiled.is_cached(key) and done + work < compiled.AUTO_COLD_AFTER_COLUMN_STEPS:
+            return None
+        if not compiled.is_cached(key) and deadline is not None and deadline - time.perf_counter() < COLD_COMPILE_S:
             return None
     if not compiled.available():
         return None

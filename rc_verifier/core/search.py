@@ -24,6 +24,7 @@ known before merging), chunked within a level.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -85,6 +86,8 @@ class SearchSetup:
     cancel: CancelHook | None = None
     progress: ProgressHook | None = None
     predicted_segments: float = 0.0
+    deadline: float | None = None  # time.perf_counter() after which the search stops (inconclusive)
+    progress_every: float = 0.25  # seconds between progress calls from inside a long batch
 
 
 @dataclass
@@ -111,6 +114,8 @@ class SearchOutcome:
     hull_lo: np.ndarray | None = None
     hull_hi: np.ndarray | None = None
     stopped_early: bool = False
+    timed_out: bool = False  # the deadline passed: nothing is proven, the counts say how far it got
+    max_depth: int = 0  # deepest depth any expanded chain reached
     notes: list[str] = field(default_factory=list)
 
     def absorb_hull(self, lo: np.ndarray, hi: np.ndarray) -> None:
@@ -123,6 +128,10 @@ class SearchOutcome:
 
 class _Stop(Exception):
     """A genuine falsifier was found and the run was asked to stop at the first."""
+
+
+class TimeUp(Exception):
+    """The search's deadline passed (raised inside its loops, caught by :meth:`Search.run`)."""
 
 
 class Search:
@@ -139,11 +148,35 @@ class Search:
         self._spec_code = spec_code(setup.spec)
         self._expected_work = float(setup.predicted_segments) * setup.steps
         self._done_work = 0.0  # column-steps integrated so far (auto compiles a cold kernel only for long runs)
+        self._last_progress = time.perf_counter()
+        self._batch = (0, 0.0)  # columns of the batch being integrated, and the segment time it has reached
 
     def _poll(self) -> None:
-        """Between groups of steps inside one compiled batch: honour a cancel request."""
+        """Between groups of steps inside one compiled batch: honour a cancel request and the deadline."""
         if self.s.cancel is not None and self.s.cancel():
             raise Cancelled("cancelled")
+        self._tick()
+
+    def _tick(self, offset: float | None = None) -> None:
+        """Inside a batch: stop at the deadline, and report progress at least every ``progress_every`` s.
+
+        Why: one batch may take many seconds (32k columns × 8192 steps); checking only between
+        batches overshot a time limit by that much and left the user without any progress line.
+        """
+        s = self.s
+        now = time.perf_counter()
+        if s.deadline is not None and now >= s.deadline:
+            raise TimeUp
+        if s.progress is not None and s.predicted_segments > 0 and now - self._last_progress >= s.progress_every:
+            self._last_progress = now
+            columns, _ = self._batch
+            partial = columns * (offset / s.dt if offset is not None and s.dt > 0 else 0.0)
+            done = self.out.segments + partial
+            s.progress(min(1.0, done / s.predicted_segments), int(done))
+
+    def _check_deadline(self) -> None:
+        if self.s.deadline is not None and time.perf_counter() >= self.s.deadline:
+            raise TimeUp
 
     # ------------------------------------------------------------------ shared pieces
 
@@ -177,7 +210,9 @@ class Search:
         final = depth + 1 == s.horizon
         out_x = np.empty_like(xs)
         for start in range(0, count, s.max_columns):
+            self._check_deadline()
             stop = min(count, start + s.max_columns)
+            self._batch = (stop - start, 0.0)
             block_run = runs[:, start:stop]
             block_x = xs[:, start:stop]
             last = s.steps
@@ -186,13 +221,15 @@ class Search:
                 self._hook_calls += 1
                 if s.cancel is not None and self._hook_calls % 16 == 0 and s.cancel():
                     raise Cancelled("cancelled")
+                self._tick(offset)
                 self._sample(block_run, state, t0 + offset, final=final and self._hook_calls == last)
 
             self._hook_calls = 0
             # the compiled kernel (if it runs) samples the spec itself at every step, as the hook would
             sampler = SpecSampler(self._spec_code, block_run, t0, final, self._poll) if self._spec_code is not None else None
             res = integrate_segments(s.f, block_x, us[:, start:stop], s.dt, s.steps, s.growth, s.inv_tx, hook,
-                                     sampler=sampler, expected_column_steps=self._expected_work, done_column_steps=self._done_work)
+                                     sampler=sampler, expected_column_steps=self._expected_work, done_column_steps=self._done_work,
+                                     deadline=s.deadline)
             self._done_work += (stop - start) * s.steps
             runs[:, start:stop] = block_run
             out_x[:, start:stop] = res.x_end
@@ -201,9 +238,11 @@ class Search:
             self.out.absorb_hull(res.lo, res.hi)
             self.out.segments += stop - start
             self.out.substeps += (stop - start) * s.steps
+            self.out.max_depth = max(self.out.max_depth, depth + 1)
             if s.cancel is not None and s.cancel():
                 raise Cancelled("cancelled")
         if s.progress is not None and s.predicted_segments > 0:
+            self._last_progress = time.perf_counter()
             s.progress(min(1.0, self.out.segments / s.predicted_segments), self.out.segments)
         return out_x, runs, u_idx
 
@@ -232,6 +271,7 @@ class Search:
         if candidates.size and out.falsifier is None and s.reference is not None:
             order = candidates[np.argsort(g_hi[candidates])]
             for i in order[: max(0, s.max_reference_checks - out.checked)]:
+                self._check_deadline()
                 chain = chain_of(int(i))
                 check = s.reference(chain)
                 out.checked += 1
@@ -277,6 +317,7 @@ class Search:
             for i in np.flatnonzero(g_hi < 0)[np.argsort(g_hi[g_hi < 0])][:2]:
                 if self.out.checked >= s.max_reference_checks or s.reference is None:
                     break
+                self._check_deadline()
                 chain = self._decode(int(ccodes[i]), depth + 1)
                 check = s.reference(chain)
                 self.out.checked += 1
@@ -412,13 +453,69 @@ class Search:
                     self._probe()
                 finally:
                     self.out.probe_segments, self.out.segments = self.out.segments, 0
+                    self.out.max_depth = 0  # the depth the full search reaches is what a timed-out run reports
             if self.s.mode == "tree":
                 self._run_tree()
             else:
                 self._run_grid()
         except _Stop:
             pass
+        except TimeUp:
+            self.out.timed_out = True
         return self.out
+
+
+def predicted_memory(
+    n: int, m: int, atoms: int, init_samples: float, input_samples: float, horizon: int, mode: str, cells: float,
+    chunk_nodes: int = 4096, max_columns: int = 65536,
+) -> float:
+    """Bytes the search's arrays may hold at their peak (an upper bound of the shapes, not a measurement).
+
+    Why: a horizon of 1e9 or a grid level of 1e9 cells used to be found out by an allocation
+    failure minutes into the run; this counts, before anything is allocated, what
+    :class:`Search` keeps: the sample grids, the tree's stack (the roots, then per depth the
+    chunks not yet expanded) or the grid's levels (parent and input index of every node of
+    every depth) and its current level, one expanded batch with its integrator workspace, and
+    the chains of K segments that the reference checks and the error cross-check re-simulate.
+    """
+    sx, su, k = float(init_samples), max(1.0, float(input_samples)), int(horizon)
+    chunk = max(1, min(chunk_nodes, 32768 // max(1, int(min(su, 2**31)))))
+    column = 8.0 * (n + atoms + 1)  # state, running values, path code (or parent index)
+    # one batch of children: the deepest frontier (S_x·S_u^(K−1) nodes) times S_u, at most a chunk's
+    deepest = math.log(max(sx, 1.0)) + (k - 1) * math.log(su) if k else -math.inf
+    expanded = (chunk * su if deepest >= math.log(chunk) else math.exp(deepest) * su) if k else 0.0
+    batch = min(expanded, float(max_columns))
+    # xs, runs, out_x, us, the children's copies, and ≈ 12 integrator stage buffers of one block
+    work = expanded * (8.0 * (3 * n + 2 * atoms + m + 2)) + batch * 8.0 * 12 * n
+    grids = 8.0 * (2 * n * sx + m * su)
+    chains = 8.0 * 8 * (n + m + 2) * k  # witness states, inputs and g, the cross-check's starts and ends
+    if mode == "grid":
+        # levels 0..K−1 are kept (the leaves at depth K are classified, never stored)
+        levels, peak, nodes, held = 0.0, 0.0, sx, 0.0
+        for d in range(min(k - 1, 4096) + 1):
+            held = min(nodes, cells)
+            levels += 16.0 * held
+            peak = max(peak, held)
+            if nodes >= cells or su == 1.0:
+                levels += 16.0 * held * (k - 1 - d)  # every later level at most as big (capped by the cells)
+                break
+            nodes = min(nodes * su, 1e300)
+        else:
+            levels += 16.0 * held * max(0, k - 1 - 4096)
+        frontier = peak * column * 3 + min(peak * su, 4.0 * max_columns + 2 * peak) * (column + 24.0)
+        stack = levels + frontier
+    else:
+        residual, nodes = sx, min(sx, float(chunk))
+        for d in range(1, min(k, 4096) + 1):
+            nodes = min(nodes * su, chunk * su)  # children of one popped chunk
+            left = (math.ceil(nodes / chunk) - 1) * chunk  # pushed at this depth, waiting while its sibling descends
+            residual += left
+            if nodes >= chunk * su or su == 1.0:
+                residual += left * (k - d)  # every deeper depth the same
+                break
+            nodes = min(nodes, float(chunk))
+        stack = residual * column
+    return grids + stack + work + chains
 
 
 class _LevelMerger:

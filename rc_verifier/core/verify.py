@@ -14,6 +14,7 @@ the box the trajectories actually reached and decide:
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -31,7 +32,7 @@ from .problem import MODES, Box, Problem, Transform
 from .rc import RCCoefficients, rc_coefficients
 from .result import Margin, Verdict, VerificationResult, Witness
 from .sampling import grid
-from .search import Chain, GenuineCheck, Search, SearchOutcome, SearchSetup
+from .search import Chain, GenuineCheck, Search, SearchOutcome, SearchSetup, predicted_memory
 from .spec import TIME, PredicateFn
 
 DEFAULT_BUDGET = 2.0e7
@@ -45,6 +46,175 @@ _SHARED_LOGNORM = IntervalLogNormBound(_SHARED_BOUND)
 BOUNDS = ("paper", "lognorm", "auto")
 #: "uniform": the paper's search at the RC dispersions; "adaptive": local bounds and refinement
 METHODS = ("uniform", "adaptive")
+
+#: what a run may use before it starts: bytes (else this fraction of the memory available now)
+MEMORY_ENV, MEMORY_FRACTION = "RC_VERIFIER_MAX_MEMORY", 0.5
+#: seconds a run without a time limit may be predicted to take, at the fastest (compiled) rate
+SECONDS_ENV, DEFAULT_MAX_SECONDS = "RC_VERIFIER_MAX_SECONDS", 3600.0
+#: the compiled kernel (and its parallel variant) at best this much faster than the numpy rate measured
+COMPILED_SPEEDUP = 10.0
+#: per integrator call: the search's own bookkeeping (classify, push, hull), seconds (measured ≈ 0.1–0.3 ms)
+CALL_OVERHEAD_S = 2e-4
+#: runs predicted longer than this get their predicted cost announced before the first integration
+ANNOUNCE_AFTER_S = 1.0
+
+#: notice(kind, text): "stage" names what the run is doing now (a caller may show it if it lasts);
+#: "plan" is the predicted cost, sent before the first integration of a run predicted > 1 s
+NoticeHook = Callable[[str, str], None]
+
+
+def memory_cap() -> float:
+    """Bytes a run may plan to hold: $RC_VERIFIER_MAX_MEMORY (e.g. 8G), else half the memory available now."""
+    text = os.environ.get(MEMORY_ENV, "").strip()
+    if text:
+        units = {"K": 2**10, "M": 2**20, "G": 2**30, "T": 2**40}
+        scale = units.get(text[-1].upper(), 1)
+        try:
+            value = float(text[:-1] if scale != 1 else text) * scale
+        except ValueError:
+            value = math.nan
+        if not (math.isfinite(value) and value > 0):
+            raise InputError(f"${MEMORY_ENV} must be a number of bytes > 0 (suffix K, M, G or T allowed), got {text!r}")
+        return value
+    available = None
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    available = float(line.split()[1]) * 1024
+                    break
+    except OSError:
+        pass
+    if available is None:
+        try:
+            available = float(os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE"))
+        except (ValueError, OSError, AttributeError):
+            available = 8.0 * 2**30
+    return MEMORY_FRACTION * available
+
+
+def seconds_cap() -> float:
+    """Seconds a run without a time limit may be predicted to take: $RC_VERIFIER_MAX_SECONDS, else one hour."""
+    text = os.environ.get(SECONDS_ENV, "").strip()
+    if not text:
+        return DEFAULT_MAX_SECONDS
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise InputError(f"${SECONDS_ENV} must be a number of seconds > 0, got {text!r}")
+    return value
+
+
+def _bytes(value: float) -> str:
+    for unit, size in (("TB", 1e12), ("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
+        if value >= size:
+            return f"{value / size:.3g} {unit}"
+    return f"{value:.0f} B"
+
+
+def check_horizon(problem: Problem) -> None:
+    """Refuse, in microseconds, a horizon whose single chain would not fit in memory (any method).
+
+    Every method keeps at least one chain of K segments (a witness, the error cross-check):
+    a horizon of 1e9 used to end after minutes with a MemoryError traceback.
+    """
+    need = predicted_memory(problem.n, problem.m, 0, 1, 1, problem.horizon, "tree", 0.0)
+    cap = memory_cap()
+    if need > cap:
+        raise InputError(
+            f"horizon K = {problem.horizon}: even one chain of K segments needs about {_bytes(need)}, more than the "
+            f"{_bytes(cap)} a run may use (${MEMORY_ENV}); use fewer, longer segments (a smaller horizon, a larger dt)"
+        )
+
+
+@dataclass
+class Cost:
+    """The predicted cost of one uniform search, before it starts."""
+
+    segments: float
+    steps: int
+    calls: float  # integrator calls (one per chunk and depth, at least one per depth)
+    seconds: float  # at the numpy rate measured on this machine, now
+    seconds_fastest: float  # if the compiled kernel reached COMPILED_SPEEDUP
+    memory: float  # bytes, peak
+    memory_cap: float
+
+    def describe(self) -> str:
+        return (
+            f"predicted {self.segments:.3g} segments × {self.steps} RK steps in {self.calls:.3g} batches: about "
+            f"{_duration(self.seconds)} (at least {_duration(self.seconds_fastest)} with the compiled kernel), "
+            f"peak memory about {_bytes(self.memory)} (cap {_bytes(self.memory_cap)})"
+        )
+
+
+def _duration(seconds: float) -> str:
+    if not math.isfinite(seconds):
+        return "forever"
+    if seconds >= 86400 * 365:
+        return f"{seconds / (86400 * 365):.3g} years"
+    if seconds >= 86400:
+        return f"{seconds / 86400:.3g} days"
+    if seconds >= 3600:
+        return f"{seconds / 3600:.3g} h"
+    return f"{seconds:.3g} s"
+
+
+def _rates(f: BatchRHS, problem: Problem) -> tuple[float, float]:
+    """(seconds per column-step of a wide batch, seconds per step of one column), measured with numpy.
+
+    Why measured: the cost of one right-hand side evaluation spans 6 orders of magnitude between
+    a double integrator and a generated 200-state model. A few ms for small problems; an
+    expensive one stops after the one-column probe. Remembered per dynamics object and parameters
+    (a warm run of a small problem takes 10–50 ms; measuring again would add 1–10 ms).
+    """
+    key = (id(problem.dynamics), problem.n, problem.m, tuple(sorted(problem.params.items())))
+    known = _RATES.get(key)
+    if known is not None and known[0] is problem.dynamics:
+        return known[1]
+    rates = _measure_rates(f, problem)
+    if len(_RATES) >= 64:
+        _RATES.pop(next(iter(_RATES)))
+    _RATES[key] = (problem.dynamics, rates)  # holding the object keeps its id from being reused
+    return rates
+
+
+#: measured integration rates, by dynamics object (see _rates)
+_RATES: dict[tuple, tuple[object, tuple[float, float]]] = {}
+
+
+def _measure_rates(f: BatchRHS, problem: Problem) -> tuple[float, float]:
+    x0 = 0.5 * (problem.initial_box.lower + problem.initial_box.upper)
+    u0 = 0.5 * (problem.input_box.lower + problem.input_box.upper) if problem.m else np.zeros(0)
+    inv = np.ones(problem.n)
+    t0 = time.perf_counter()
+    integrate_segments(f, x0[:, None].copy(), u0[:, None].copy(), problem.dt, 2, 0.0, inv, kernel="numpy")
+    one = (time.perf_counter() - t0) / 2
+    if one > 0.05:
+        return one, one
+    width = int(max(64, min(4096, 65536 // max(1, problem.n))))
+    x = np.repeat(x0[:, None], width, axis=1)
+    u = np.repeat(u0[:, None], width, axis=1)
+    t0 = time.perf_counter()
+    integrate_segments(f, x, u, problem.dt, 2, 0.0, inv, kernel="numpy")
+    wide = (time.perf_counter() - t0) / (2 * width)
+    return wide, one
+
+
+def predict_cost(prep: Prepared, plan: SamplingPlan, steps: int, f: BatchRHS) -> Cost:
+    """Segments × steps at the measured rate, plus the per-batch overhead; memory from the search's shapes."""
+    p = prep.problem
+    su = max(1.0, float(plan.n_inputs))
+    chunk = max(1, min(4096, int(32768 // min(su, 2**31))))
+    calls = p.horizon + plan.predicted_segments / (chunk * su)
+    wide, one = _rates(f, p)
+    per_call = steps * (one + 2e-5) + CALL_OVERHEAD_S
+    seconds = plan.predicted_segments * steps * wide + calls * per_call
+    fastest = plan.predicted_segments * steps * wide / COMPILED_SPEEDUP + calls * per_call
+    atoms = len(p.spec.atoms)
+    memory = predicted_memory(p.n, p.m, atoms, plan.n_init, su, p.horizon, prep.mode, plan.predicted_cells, chunk)
+    return Cost(plan.predicted_segments, steps, calls, seconds, fastest, memory, memory_cap())
 
 
 @dataclass
@@ -262,6 +432,7 @@ def verify(
     method: str = "uniform",
     time_limit: float | None = None,
     metric: str = "auto",
+    notice: NoticeHook | None = None,
 ) -> VerificationResult:
     """Decide the ε-relaxed problem; raise InputError/ProblemError on bad input, Cancelled if cancelled.
 
@@ -269,6 +440,11 @@ def verify(
     inequality demands; ``method="adaptive"`` refines cells where their own bound (sensitivities, local constants) is too
     coarse (rc_verifier/core/adaptive.py, docs/adaptive.md), with an optional ``time_limit`` in seconds
     after which it reports what is certified so far. ``metric`` picks the adaptive search's norm.
+    Either method honours ``time_limit``: the uniform search then stops inside its loops and says
+    how far it got (an ``inconclusive`` verdict, never a proof). Before it starts, the uniform
+    search predicts its memory and time and refuses (InputError, one line) what cannot fit:
+    memory above :func:`memory_cap`, or, without a time limit, more than :func:`seconds_cap`.
+    ``notice(kind, text)`` gets what the run is doing and its predicted cost (see NoticeHook).
 
     Floating-point warnings are silenced: every place where an overflow matters checks for
     non-finite values itself and raises an error that names the problem.
@@ -279,6 +455,7 @@ def verify(
         raise InputError(f"method must be one of {METHODS}, got {method!r}")
     if time_limit is not None and not (isinstance(time_limit, (int, float)) and time_limit > 0 and math.isfinite(time_limit)):
         raise InputError(f"time limit must be a finite number of seconds > 0, got {time_limit}")
+    check_horizon(problem)
     if method == "adaptive":
         from .adaptive import verify_adaptive
 
@@ -288,10 +465,10 @@ def verify(
             problem, _check_eps(eps, problem), time_limit=time_limit, budget=budget, metric=metric,
             stop_at_first=stop_at_first, cancel=cancel, progress=progress,
         )
-    if time_limit is not None:
-        raise InputError("a time limit needs method='adaptive' (the uniform search's cost is predicted up front)")
     with np.errstate(all="ignore"):
-        return _verify(problem, eps, mode, alpha_x, alpha_u, transform, budget, reserve, stop_at_first, bound, cancel, progress)
+        return _verify(
+            problem, eps, mode, alpha_x, alpha_u, transform, budget, reserve, stop_at_first, bound, cancel, progress, time_limit, notice
+        )
 
 
 def _verify(
@@ -307,12 +484,17 @@ def _verify(
     bound: GrowthBound | str | None,
     cancel: Callable[[], bool] | None,
     progress: Callable[[float, int], None] | None,
+    time_limit: float | None = None,
+    notice: NoticeHook | None = None,
 ) -> VerificationResult:
     started = time.perf_counter()
+    deadline = None if time_limit is None else started + float(time_limit)
     if not (isinstance(budget, (int, float)) and budget > 0 and not math.isnan(budget)):
         raise InputError(f"budget must be a positive number of segments, got {budget}")
     if not 0 < reserve < 1:
         raise InputError(f"reserve must be in (0, 1), got {reserve}")
+    if notice is not None:
+        notice("stage", f"bounding the dynamics ({problem.n} states, {problem.m} inputs) and choosing the dispersions")
     if bound == "auto":
         prep, plan = _cheapest(problem, eps, mode, transform, alpha_x, alpha_u, reserve)
     else:
@@ -335,11 +517,20 @@ def _verify(
     rc = prep.rc
     slack = prep.eps - prep.l_b * rc.lhs(plan.alpha_x, plan.alpha_u)
     steps = _choose_steps(prep.atom_rates, prep.constants.growth, problem.dt, slack)
+    f = problem.dynamics.batch(problem.params)
+    cost = predict_cost(prep, plan, steps, f)
+    _check_cost(cost, prep, plan, time_limit)
+    result.counts["predicted_seconds"] = round(cost.seconds, 3)
+    result.counts["predicted_memory_bytes"] = int(cost.memory)
+    if cost.seconds > ANNOUNCE_AFTER_S and notice is not None:
+        notice("plan", cost.describe() + (f"; time limit {time_limit:.3g} s" if time_limit is not None else ""))
+    if notice is not None:
+        notice("stage", "searching")
     for _ in range(3):
         outcome, margin, rc_final, constants, checks, rates = _search_and_check(
-            prep, plan, steps, stop_at_first, cancel, progress
+            prep, plan, steps, stop_at_first, cancel, progress, deadline
         )
-        if outcome.falsifier is not None or margin.total <= 0.9 * slack or steps >= MAX_STEPS or slack <= 0:
+        if outcome.timed_out or outcome.falsifier is not None or margin.total <= 0.9 * slack or steps >= MAX_STEPS or slack <= 0:
             break
         # the numerics ate the slack (often: the rates over the reached box are larger): finer steps
         finer = _choose_steps(rates, constants.growth, problem.dt, slack)
@@ -348,9 +539,52 @@ def _verify(
         if finer <= steps:
             break
         steps = min(MAX_STEPS, finer)
-    _decide(result, prep, plan, outcome, margin, rc_final, constants, checks)
+    _decide(result, prep, plan, outcome, margin, rc_final, constants, checks, deadline)
     result.wall_time = time.perf_counter() - started
+    if outcome.timed_out and result.verdict is not Verdict.FALSIFIED:
+        _timed_out(result, prep, plan, outcome, float(time_limit or 0.0), result.wall_time)
     return result
+
+
+def _check_cost(cost: Cost, prep: Prepared, plan: SamplingPlan, time_limit: float | None) -> None:
+    """Refuse, before anything large is allocated, a search that cannot fit in memory or in reason."""
+    p = prep.problem
+    if cost.memory > cost.memory_cap:
+        raise InputError(
+            f"ε = {prep.eps:g} needs a search holding about {_bytes(cost.memory)} at its peak ({plan.predicted_segments:.3g} "
+            f"segments, {plan.n_init} initial × {plan.n_inputs} input samples, K = {p.horizon}), more than the "
+            f"{_bytes(cost.memory_cap)} a run may use (${MEMORY_ENV}): use a larger ε, a smaller horizon"
+            + (" or --mode tree" if prep.mode == "grid" else "")
+        )
+    limit = seconds_cap()
+    if time_limit is None and cost.seconds_fastest > limit:
+        raise InputError(
+            f"ε = {prep.eps:g}: {cost.describe()}, beyond the {limit:g} s a run without a time limit may take "
+            f"(${SECONDS_ENV}): give --time-limit SECONDS for a partial answer, a larger ε, a smaller horizon, or a "
+            "--budget below the predicted segments (over budget: it names the smallest ε it can certify)"
+        )
+
+
+def _timed_out(
+    result: VerificationResult, prep: Prepared, plan: SamplingPlan, out: SearchOutcome, limit: float, elapsed: float
+) -> None:
+    """An inconclusive verdict that says the time limit was hit, and how far the search got."""
+    predicted = plan.predicted_segments
+    fraction = min(1.0, out.segments / predicted) if predicted > 0 else 0.0
+    result.verdict = Verdict.INCONCLUSIVE
+    result.suggested_eps = None
+    low = min(out.min_g, out.lowest_relaxed_g)
+    result.robustness = low
+    least = f" The least robust chain explored so far has g ≈ {low:.4g}." if math.isfinite(low) else ""
+    result.counts["work_fraction"] = fraction
+    result.counts["max_depth"] = out.max_depth
+    result.message = (
+        f"inconclusive: the time limit of {limit:.3g} s was reached after {elapsed:.3g} s, with {fraction:.3%} of the "
+        f"predicted work done ({out.segments} of {predicted:.3g} segments, depth {out.max_depth} of {prep.problem.horizon}"
+        f"{', plus ' + str(out.probe_segments) + ' in the dive' if out.probe_segments else ''}); nothing is proven.{least}"
+        " More time, a larger ε or --method adaptive may decide."
+    )
+    result.checks.append(f"time limit {limit:.3g} s reached: the search stopped at {fraction:.3%} of its predicted work")
 
 
 def _cheapest(
@@ -419,6 +653,7 @@ def _search_and_check(
     stop_at_first: bool,
     cancel: Callable[[], bool] | None,
     progress: Callable[[float, int], None] | None,
+    deadline: float | None = None,
 ) -> tuple[SearchOutcome, Margin, RCCoefficients, LipschitzConstants, list[str], list[float]]:
     p, t = prep.problem, prep.transform
     f = p.dynamics.batch(p.params)
@@ -450,9 +685,13 @@ def _search_and_check(
         cancel=cancel,
         progress=progress,
         predicted_segments=plan.predicted_segments,
+        deadline=deadline,
     )
     outcome = Search(setup).run()
     outcome.notes.append(f"{steps} RK steps per segment")
+    if outcome.timed_out:
+        # nothing will be claimed but a genuine falsifier (which rests on its own re-simulation)
+        return outcome, _margin(prep, outcome, steps, prep.rc, prep.atom_rates, 1.0), prep.rc, prep.constants, [], prep.atom_rates
     # re-check the constants over the box the explored trajectories reached, widened by the RC radius
     checks: list[str] = []
     constants, rc, rates = prep.constants, prep.rc, prep.atom_rates
@@ -491,7 +730,7 @@ def _search_and_check(
                     f"the explored trajectories widened by σ leave X in {names}; Lipschitz constants and rates "
                     "re-derived over that box"
                 )
-    validation = _validate_errors(prep, f, init_points, input_points, outcome, steps)
+    validation = _validate_errors(prep, f, init_points, input_points, outcome, steps, deadline)
     if validation is not None:
         observed, note = validation
         checks.append(note)
@@ -504,11 +743,13 @@ def _search_and_check(
 
 
 def _validate_errors(
-    prep: Prepared, f: BatchRHS, init_points: np.ndarray, input_points: np.ndarray, out: SearchOutcome, steps: int
+    prep: Prepared, f: BatchRHS, init_points: np.ndarray, input_points: np.ndarray, out: SearchOutcome, steps: int,
+    deadline: float | None = None,
 ) -> tuple[float, str] | None:
     """Cross-check the error estimate: the least robust chain, engine vs reference, at segment ends.
 
-    Returns the largest observed end-of-segment discrepancy (transformed norm) and a note.
+    Returns the largest observed end-of-segment discrepancy (transformed norm) and a note. Past the
+    deadline it stops and marks the outcome timed out (no verdict may then rest on the estimate).
     """
     chain = out.min_chain or out.lowest_relaxed
     if chain is None or not chain.inputs:
@@ -518,6 +759,9 @@ def _validate_errors(
     estimate = 0.0
     starts, ends, applied = [], [], []
     for u in chain.inputs:
+        if deadline is not None and time.perf_counter() >= deadline:
+            out.timed_out = True
+            return None
         uu = input_points[:, u : u + 1] if p.m else np.zeros((0, 1))
         res = integrate_segments(f, x, uu, p.dt, steps, prep.constants.growth, 1.0 / t.tx)
         starts.append(x[:, 0])
@@ -556,8 +800,9 @@ def _decide(
     rc: RCCoefficients,
     constants: LipschitzConstants,
     checks: list[str],
+    deadline: float | None = None,
 ) -> None:
-    """Fill the verdict, the numbers it rests on and the witness."""
+    """Fill the verdict, the numbers it rests on and the witness (a timed-out search: see _timed_out)."""
     p = prep.problem
     result.margin = margin
     result.l_x, result.l_u = constants.l_x, constants.l_u
@@ -595,6 +840,9 @@ def _decide(
         result.witness = w
         result.robustness = w.g
         result.message = f"falsified: a disturbance sequence drives g to {w.g:.6g} < 0 (confirmed by reference re-simulation)."
+        return
+    if out.timed_out or (deadline is not None and out.lowest_relaxed is not None and time.perf_counter() >= deadline):
+        out.timed_out = True  # the caller words the verdict
         return
     if out.lowest_relaxed is not None:
         f = p.dynamics.batch(p.params)

@@ -1,0 +1,300 @@
+"""Runaway work and memory (issue 11 §2): refused up front, limited in time, never a traceback.
+
+* a horizon of 1e9 is refused in milliseconds, before any allocation (it used to allocate
+  K × 1201 floats and end after minutes with an _ArrayMemoryError traceback);
+* ``--budget 1e30 --eps 1e-3`` is refused with its predicted time (it used to run without end);
+* the uniform search honours ``--time-limit`` inside its loops (overshoot well under a second)
+  and says how far it got; memory above the cap is refused;
+* a large problem prints its predicted cost before the first integration, and progress lines;
+* every exception out of a command is one line on stderr (exit 2 for bad input and memory,
+  3 for an internal error, 130 for Ctrl-C).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import rc_verifier.cli as cli
+import rc_verifier.core.search as search_module
+from rc_verifier.cli import main
+from rc_verifier.core import dispersion
+from rc_verifier.core.errors import InputError
+from rc_verifier.core.problem import Transform
+from rc_verifier.core.problem_file import load_problem_file
+from rc_verifier.core.registry import get_problem
+from rc_verifier.core.verify import prepare, verify
+
+RC_VERIFIER = str(Path(sys.executable).parent / "rc-verifier")
+LANE = Path(__file__).resolve().parents[1] / "rc_verifier" / "core" / "problems" / "lane-keeping.yaml"
+
+
+def one_error_line(err: str, code: int, expected: int = 2) -> str:
+    assert "Traceback" not in err, err
+    assert code == expected, (code, err)
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    return lines[0]
+
+
+def long_horizon_file(tmp_path: Path, horizon: int) -> str:
+    path = tmp_path / f"lane_{horizon}.yaml"
+    path.write_text(LANE.read_text(encoding="utf-8").replace("horizon: 3", f"horizon: {horizon}"), encoding="utf-8")
+    return str(path)
+
+
+def chain_file(tmp_path: Path, n: int, m: int) -> str:
+    """n coupled stable states, m disturbances: a generated 'large' problem."""
+    lines = ["name: chain", "states:"]
+    lines += [f"  x{i}: [-2, 2]" for i in range(n)]
+    lines += ["initial:"] + [f"  x{i}: [0.0, 0.2]" if i == 0 else f"  x{i}: 0.1" for i in range(n)]
+    lines += ["inputs:"] + [f"  u{j}: [-0.01, 0.01]" for j in range(m)]
+    lines += ["dynamics:"] + [f"  x{i}: -x{i} + 0.1*x{(i + 1) % n} + u{i % m}" for i in range(n)]
+    lines += ["dt: 0.5", "horizon: 4", "spec:", "  always:", "    inside_box: {coords: [x0], center: [0.0], half_width: 1.5}",
+              "eps: 0.3", "mode: tree"]
+    path = tmp_path / f"chain_{n}_{m}.yaml"
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return str(path)
+
+
+@pytest.fixture(autouse=True)
+def _no_caps_from_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("RC_VERIFIER_MAX_MEMORY", raising=False)
+    monkeypatch.delenv("RC_VERIFIER_MAX_SECONDS", raising=False)
+
+
+# --------------------------------------------------------------------------- horizon 1e9
+
+
+def test_a_horizon_of_1e9_is_refused_in_well_under_a_second(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    problem_file = long_horizon_file(tmp_path, 10**9)
+    started = time.perf_counter()
+    code = main(["verify", "--problem-file", problem_file])
+    elapsed = time.perf_counter() - started
+    line = one_error_line(capsys.readouterr().err, code)
+    assert "horizon K = 1000000000" in line and "smaller horizon" in line, line
+    assert elapsed < 1.0, elapsed
+
+
+@pytest.mark.parametrize("method", ["uniform", "adaptive"])
+def test_the_engine_refuses_it_before_any_allocation(method: str) -> None:
+    problem = dataclasses.replace(get_problem("lane-keeping"), horizon=10**9)
+    started = time.perf_counter()
+    with pytest.raises(InputError, match="horizon K = 1000000000"):
+        verify(problem, method=method)
+    assert time.perf_counter() - started < 0.5
+
+
+def test_the_work_model_is_closed_form_for_long_horizons(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The closed form agrees with the term-by-term sums (to rounding), and K = 1e9 costs no memory."""
+    rng = np.random.default_rng(1)
+    for name in ("paper-3", "lane-keeping", "paper-1"):
+        for horizon in (1, 3, 40):
+            p = dataclasses.replace(get_problem(name), horizon=horizon)
+            t = Transform.identity(p.n, p.m)
+            lax, lau = rng.uniform(-10, 1, 200), rng.uniform(-10, 1, 200)
+            for mode in ("tree", "grid"):
+                monkeypatch.setattr(dispersion, "EXACT_SUM_HORIZON", 10**9)
+                exact = dispersion.log_work(p, t, lax, lau, mode)
+                monkeypatch.setattr(dispersion, "EXACT_SUM_HORIZON", 0)
+                closed = dispersion.log_work(p, t, lax, lau, mode)
+                for a, b in zip(exact, closed):
+                    np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12)
+    monkeypatch.setattr(dispersion, "EXACT_SUM_HORIZON", 256)
+    p = dataclasses.replace(get_problem("lane-keeping"), horizon=10**9)
+    started = time.perf_counter()
+    segs, _, _ = dispersion.log_work(p, Transform.identity(p.n, p.m), np.full(1201, -3.0), np.full(1201, -3.0), "grid")
+    assert time.perf_counter() - started < 0.1
+    assert np.all(segs > math.log(1e9))
+
+
+def test_a_horizon_of_1e9_as_a_real_process_is_one_line(tmp_path: Path) -> None:
+    proc = subprocess.run([RC_VERIFIER, "verify", "--problem-file", long_horizon_file(tmp_path, 10**9)],
+                          capture_output=True, text=True, timeout=120)
+    one_error_line(proc.stderr, proc.returncode)
+
+
+# --------------------------------------------------------------------------- predicted time
+
+
+def test_budget_1e30_at_eps_1e_3_is_refused_with_its_predicted_time(capsys: pytest.CaptureFixture[str]) -> None:
+    started = time.perf_counter()
+    code = main(["verify", "lane-keeping", "--budget", "1e30", "--eps", "1e-3"])
+    elapsed = time.perf_counter() - started
+    line = one_error_line(capsys.readouterr().err, code)
+    assert "predicted 1.57e+09 segments" in line and "--time-limit" in line and "3600 s" in line, line
+    assert elapsed < 10, elapsed
+
+
+def test_the_time_cap_can_be_raised_and_is_checked(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch.setenv("RC_VERIFIER_MAX_SECONDS", "soon")
+    code = main(["verify", "lane-keeping"])
+    assert "RC_VERIFIER_MAX_SECONDS" in one_error_line(capsys.readouterr().err, code)
+
+
+# --------------------------------------------------------------------------- time limit of the uniform search
+
+
+def run_json(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, dict, str, float]:
+    started = time.perf_counter()
+    code = main([*argv, "--json"])
+    elapsed = time.perf_counter() - started
+    captured = capsys.readouterr()
+    assert "Traceback" not in captured.err
+    return code, json.loads(captured.out) if code == 0 else {}, captured.err, elapsed
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["verify", "lane-keeping", "--budget", "1e30", "--eps", "1e-3"],  # 8192 RK steps per segment: long batches
+        ["verify", "paper-3", "--budget", "1e11", "--eps", "0.04", "--mode", "grid"],
+        ["verify", "paper-3", "--budget", "1e11", "--eps", "0.02", "--mode", "tree"],
+    ],
+    ids=["lane-tree", "paper3-grid", "paper3-tree"],
+)
+def test_a_uniform_time_limit_of_2_s_returns_within_3_5_s(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    run_json([*argv, "--time-limit", "0.3"], capsys)  # warm: the transformation search and the kernel are cached
+    code, data, err, elapsed = run_json([*argv, "--time-limit", "2"], capsys)
+    assert code == 0, err
+    assert data["verdict"] == "inconclusive"
+    assert "time limit of" in data["message"] and "of the predicted work done" in data["message"], data["message"]
+    assert data["counts"]["work_fraction"] < 1.0
+    assert 1.5 < elapsed < 3.5, elapsed
+
+
+def test_a_timed_out_search_is_never_verified() -> None:
+    """paper-3 at ε = 0.5 verifies in ~50 ms; stopped at once it must not claim anything."""
+    r = verify(get_problem("paper-3"), time_limit=1e-6)
+    assert r.verdict.value == "inconclusive"
+    assert "time limit" in r.message
+
+
+def test_a_verified_run_within_its_limit_is_unchanged() -> None:
+    free, limited = verify(get_problem("paper-3")), verify(get_problem("paper-3"), time_limit=60.0)
+    assert free.verdict.value == limited.verdict.value == "verified"
+    assert free.counts["segments"] == limited.counts["segments"]
+    assert free.robustness == limited.robustness
+
+
+def test_memory_above_the_cap_is_refused(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch.setenv("RC_VERIFIER_MAX_MEMORY", "8K")  # paper-3 at ε = 0.2 plans ≈ 20 kB
+    code = main(["verify", "paper-3", "--eps", "0.2", "--budget", "1e9", "--time-limit", "5"])
+    line = one_error_line(capsys.readouterr().err, code)
+    assert "at its peak" in line and "RC_VERIFIER_MAX_MEMORY" in line, line
+    monkeypatch.setenv("RC_VERIFIER_MAX_MEMORY", "lots")
+    code = main(["verify", "paper-3"])
+    assert "RC_VERIFIER_MAX_MEMORY" in one_error_line(capsys.readouterr().err, code)
+
+
+def test_a_grid_level_of_billions_of_nodes_is_refused_by_memory(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """paper-3 at ε = 0.02 in the grid: 9.7e7 nodes at depth 4, their states and merge copies ≈ 25 GB."""
+    monkeypatch.setenv("RC_VERIFIER_MAX_MEMORY", "4G")
+    code = main(["verify", "paper-3", "--budget", "1e12", "--eps", "0.02", "--mode", "grid", "--time-limit", "5"])
+    line = one_error_line(capsys.readouterr().err, code)
+    assert "at its peak" in line
+
+
+# --------------------------------------------------------------------------- progress and predicted cost
+
+
+def test_a_large_problem_prints_its_predicted_cost_before_the_first_integration(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    real = search_module.integrate_segments
+    calls = []
+
+    def marked(*args, **kwargs):
+        if not calls:
+            print("rc-verifier: FIRST INTEGRATION", file=sys.stderr, flush=True)
+        calls.append(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(search_module, "integrate_segments", marked)
+    started = time.perf_counter()
+    code = main(["verify", "--problem-file", chain_file(tmp_path, 24, 6), "--eps", "0.01", "--budget", "1e15", "--time-limit", "4"])
+    elapsed = time.perf_counter() - started
+    err = capsys.readouterr().err
+    assert code == 0, err
+    lines = err.splitlines()
+    assert calls, "the search never integrated"
+    plan = next(i for i, line in enumerate(lines) if line.startswith("rc-verifier: predicted "))
+    first = lines.index("rc-verifier: FIRST INTEGRATION")
+    assert plan < first, err
+    assert "RK steps" in lines[plan] and "peak memory" in lines[plan], lines[plan]
+    # a line at least every few seconds: one per 2 s (the heartbeat) or per progress call
+    assert len(lines) >= 1 + elapsed // 3, err
+
+
+def test_the_heartbeat_prints_within_a_second_while_nothing_reports(capsys: pytest.CaptureFixture[str]) -> None:
+    progress = cli._Progress()
+    progress.stage_first = 1.0  # what the command sets for a large problem
+    with progress:
+        progress.notice("stage", "bounding the dynamics (200 states, 40 inputs)")
+        time.sleep(1.4)
+    err = capsys.readouterr().err
+    assert "rc-verifier: bounding the dynamics (200 states, 40 inputs) (1 s)" in err, err
+
+
+def test_the_transformation_search_is_capped_for_many_dimensions(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """30 states and 6 inputs: at most the capped number of objective evaluations (was 5 × 150·36 per bound)."""
+    counted = []
+    real = dispersion.best_log_work
+
+    def counting(*args, **kwargs):
+        counted.append(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(dispersion, "best_log_work", counting)
+    monkeypatch.setenv("RC_VERIFIER_TRANSFORM_CACHE", "0")
+    dispersion._TRANSFORM_CACHE.clear()
+    prepare(load_problem_file(chain_file(tmp_path, 30, 6)), 0.3, "tree", "auto", "paper")
+    dims = 36
+    cap = dispersion.TRANSFORM_SEARCH_WORK / (dims * dims + dispersion._THETAS_COARSE.size * dims)
+    assert len(counted) < cap + 50, len(counted)
+
+
+# --------------------------------------------------------------------------- no traceback, ever
+
+
+@pytest.mark.parametrize(
+    "exc, code, needle",
+    [
+        (RuntimeError("boom\nsecond line"), 3, "rc-verifier: internal error in verify: RuntimeError: boom second line (please report)"),
+        (RecursionError("maximum recursion depth exceeded"), 3, "internal error in verify: RecursionError"),
+        (MemoryError("Unable to allocate 7.45 GiB"), 2, "rc-verifier: error: out of memory in verify: Unable to allocate 7.45 GiB"),
+        (KeyboardInterrupt(), 130, "rc-verifier: interrupted"),
+    ],
+    ids=["bug", "recursion", "memory", "ctrl-c"],
+)
+def test_every_exception_is_one_line(
+    exc: BaseException, code: int, needle: str, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import rc_verifier.core.verify as verify_module
+
+    def broken(*args, **kwargs):
+        raise exc
+
+    monkeypatch.setattr(verify_module, "verify", broken)
+    got = main(["verify", "paper-1"])
+    captured = capsys.readouterr()
+    line = one_error_line(captured.err, got, code)
+    assert needle in line, line
+    assert captured.out == ""
+
+
+def test_the_exit_statuses_are_documented(capsys: pytest.CaptureFixture[str]) -> None:
+    main([])
+    out = capsys.readouterr().out
+    for needle in ("exit status:", "internal error", "130", "RC_VERIFIER_MAX_MEMORY", "RC_VERIFIER_MAX_SECONDS"):
+        assert needle in out, needle
