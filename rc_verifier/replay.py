@@ -35,6 +35,10 @@ The same rule, for the other ways a bag can hold part of a session:
 * every recorded final verdict that no replayed run answers is a difference (listed as one, with
   why: its input is not in the bag, a second final status for the same inputs, ...), so ``--check``
   passes only when every recorded verdict was reproduced;
+* a replayed run matched to a recorded status must be that run: the status's problem, ε, mode,
+  parameters and input box are compared with the replayed ones (exactly: they are the same numbers),
+  so a lost configuration message or misplaced input is a difference even where the verdicts agree
+  (not compared where ``--problem`` / ``--eps`` replace the recorded configuration);
 * a topic the session needs that is missing (the statuses cite ControllerParams / DisturbanceBounds
   but the bag has no such topic), has another message type, or of which fewer messages could be read
   than the bag lists (:attr:`rc_verifier.bagio.BagReader.damage`: deleted rows, a type changed in
@@ -140,6 +144,7 @@ class Row:
     recorded: dict[str, Any] | None = None
     skipped: str = ""  # why it was not rerun
     missing: str = ""  # a recorded final verdict that no replayed run answers: why (a difference)
+    mismatch: str = ""  # the recorded run had another problem, ε, mode or inputs than the replayed one: what (a difference)
 
     @property
     def key(self) -> tuple[int, int, int]:
@@ -147,8 +152,8 @@ class Row:
 
     @property
     def match(self) -> bool | None:
-        if self.missing:
-            return False  # a recorded verdict the replay did not reproduce: the gate must not pass on it
+        if self.missing or self.mismatch:
+            return False  # a recorded verdict the replay did not reproduce (or not for the same run): no pass
         if self.recorded is None or not self.verdict:
             return None
         return bool(self.recorded["verdict"] == self.verdict)
@@ -226,7 +231,7 @@ def _row_dict(r: Row, start: int) -> dict[str, Any]:
             "bounds_seq": r.bounds_seq, "problem": r.config.problem.name, "eps": r.config.eps, "mode": r.config.mode,
             "params": None, "input_box": None, "verdict": None, "robustness": "nan", "compute_time": "nan",
             "detail": r.missing, "recorded": r.recorded, "match": False, "skipped": None, "missing": r.missing,
-            "verify_args": None,
+            "mismatch": None, "verify_args": None,
         }
     params, names, lower, upper = effective(r.config, r.inputs)
     return {
@@ -252,6 +257,7 @@ def _row_dict(r: Row, start: int) -> dict[str, Any]:
         "match": r.match,
         "skipped": r.skipped or None,
         "missing": None,
+        "mismatch": r.mismatch or None,
         "verify_args": verify_args(r),
     }
 
@@ -788,6 +794,10 @@ def replay(
         recorded[key] = (t, s)
     rule = "all" if all_runs else "recorded verdicts" if final else "timing"
     done, skipped = _decide(rows, recorded, final, all_runs)
+    for row in done:
+        hit = recorded.get(row.key)
+        if hit is not None and row.verdict:
+            row.mismatch = _mismatch(row, hit[1], same_problem=problem is None, same_eps=problem is None and eps is None)
 
     matched = {r.key for r in done if r.recorded is not None}
     counts = {role: len(by_role.get(role, [])) for role in ("params", "bounds")}
@@ -821,6 +831,56 @@ def replay(
     if write:
         result.out, result.out_messages = str(out_path), write_replay(out_path, reader, chosen, configs, done, by_role, replace_old=True)
     return result
+
+
+def _same(a: Sequence[Any], b: Sequence[Any]) -> bool:
+    """Exact equality of two recorded sequences (NaN equal to NaN): the replay reads the very numbers the node used."""
+    if len(a) != len(b):
+        return False
+    for x, y in zip(a, b):
+        if isinstance(x, str) or isinstance(y, str):
+            if str(x) != str(y):
+                return False
+        elif not (float(x) == float(y) or (math.isnan(float(x)) and math.isnan(float(y)))):
+            return False
+    return True
+
+
+def _mismatch(row: Row, recorded: Any, *, same_problem: bool, same_eps: bool) -> str:
+    """What of the recorded run's problem, ε, mode and effective inputs differs from the replayed run's ('' if nothing).
+
+    Why: matching by (configuration, params_seq, bounds_seq) alone would let a bag that lost a
+    configuration message (or reordered inputs) pass with verdicts that happen to agree: the replayed
+    status is compared field by field with the recorded one, as the node would have published it.
+    The problem and ε are not compared when the command line replaced them (--problem, --eps).
+    """
+    mine = status_msg(row, 0)
+    parts: list[str] = []
+    if same_problem and str(recorded.problem) and str(recorded.problem) != str(mine.problem):
+        parts.append(f"problem {mine.problem} (recorded {recorded.problem})")
+    eps = float(recorded.eps)
+    if same_eps and math.isfinite(eps) and eps != float(mine.eps):
+        parts.append(f"eps {_fmt(float(mine.eps))} (recorded {_fmt(eps)})")
+    if same_problem and str(recorded.mode) and str(recorded.mode) != str(mine.mode):
+        parts.append(f"mode {mine.mode} (recorded {recorded.mode})")
+    if same_problem:
+        for label, a, b in (
+            ("parameters", [*mine.param_names, *mine.param_values], [*recorded.param_names, *recorded.param_values]),
+            ("input box", [*mine.input_names, *mine.input_lower, *mine.input_upper],
+             [*recorded.input_names, *recorded.input_lower, *recorded.input_upper]),
+        ):
+            if len(b) and not _same(a, b):
+                n = len(a) // (2 if label == "parameters" else 3) if a else 0
+                parts.append(f"{label} {_listing(a, n, label)} (recorded {_listing(b, len(b) // (2 if label == 'parameters' else 3), label)})")
+    return "; ".join(parts)
+
+
+def _listing(values: Sequence[Any], n: int, label: str) -> str:
+    names, rest = list(values[:n]), list(values[n:])
+    if label == "parameters":
+        return " ".join(f"{k}={_fmt(float(v))}" for k, v in zip(names, rest))
+    lower, upper = rest[: len(names)], rest[len(names):]
+    return " ".join(f"{k}=[{_fmt(float(lo))}, {_fmt(float(hi))}]" for k, lo, hi in zip(names, lower, upper))
 
 
 def _why_unanswered(key: tuple[int, int, int], chosen: Mapping[str, str | None], counts: Mapping[str, int], n_configs: int) -> str:
@@ -976,7 +1036,7 @@ def format_table(rep: Replay) -> str:
     lines = [head, f"{'time s':>8} {'run':>4}  {'trigger':<{trig}}  {'inputs changed':<{width}}  {columns}"]
     for r in rep.rows:
         rec = r.recorded["verdict"] if r.recorded else "-"
-        mark = "" if r.match is not False else "  << differs"
+        mark = "" if r.match is not False else f"  << differs{': replayed ' + r.mismatch if r.mismatch else ''}"
         lines.append(
             f"{max(r.time_ns - rep.start_ns, 0) / 1e9:>8.3f} {r.run_id:>4}  {r.trigger:<{trig}}  {r.changed:<{width}}  {r.verdict:<12} "
             f"{_g(r.robustness, 10)} {_g(r.compute_time, 9, 3)}  {rec}{mark}"
@@ -1023,5 +1083,6 @@ def format_check(rep: Replay) -> str:
         lines.append(
             f"  differs: run {r.run_id} at {(r.time_ns - rep.start_ns) / 1e9:.3f} s ({r.trigger}; params #{r.params_seq}, "
             f"bounds #{r.bounds_seq}): recorded {r.recorded['verdict']}, replayed {r.verdict}"
+            + (f", but not the recorded run: replayed {r.mismatch}" if r.mismatch else "")
         )
     return "\n".join(lines)

@@ -308,6 +308,60 @@ def test_a_second_final_status_for_the_same_inputs(capsys: pytest.CaptureFixture
     assert "a second final status for the inputs that run 2 answered" in out
 
 
+def test_a_lost_configuration_message(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    """The second ~/config (eps 0.2 -> 0.4) gone from a consistent bag: the runs after it were recorded at ε = 0.4 and
+    replayed at 0.2. Matching by seqs alone passed where the verdicts happened to agree; the recorded ε tells."""
+    bag = lane_copy_relisted(tmp_path / "one_config", keep=lambda topic, i: not (topic == "/rc_verifier/config" and i == 1))
+    code, out, err = run(capsys, "replay", str(bag), "--check", "--out", str(tmp_path / "out"))
+    assert code == 1, out + err
+    assert "but not the recorded run: replayed eps 0.2 (recorded 0.4)" in out and "check: all" not in out
+
+
+def test_a_status_recorded_twice_is_no_difference(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    """The same final status delivered twice (a latched status taken again): one answer, the gate passes."""
+    from rc_verifier.bagio import typestore
+    from rc_verifier.status_codes import is_running
+
+    store = typestore()
+
+    def again(topic: str, i: int, t: int, data: bytes) -> list[tuple[int, bytes]]:
+        if topic != STATUS:
+            return []
+        msg = store.deserialize_cdr(data, "rc_verifier_msgs/msg/VerificationStatus")
+        return [] if is_running(int(msg.verdict), msg.verdict_label) or int(msg.run_id) != 3 else [(t + 1, data)]
+
+    bag = lane_copy_relisted(tmp_path / "twice", extra=again)
+    code, out, err = run(capsys, "replay", str(bag), "--check", "--out", str(tmp_path / "out"))
+    assert code == 0 and "check: all 8 replayed verdicts match the recorded ones" in out, out + err
+
+
+def test_a_status_for_other_inputs(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    """A final status whose parameters are not those of the input it cites (same verdict): not the recorded run."""
+    from rc_verifier.bagio import BagReader, BagWriter, typestore
+    from rc_verifier.status_codes import is_running
+
+    store = typestore()
+    status_type = "rc_verifier_msgs/msg/VerificationStatus"
+    reader = BagReader(LANE)
+    bag = tmp_path / "forged_params"
+    writer = BagWriter(bag)
+    for topic, info in reader.topics.items():
+        writer.add_topic(out_topic(topic, info))
+    for record in reader.records:
+        raw = record.raw
+        if record.topic == STATUS:
+            msg = store.deserialize_cdr(raw, status_type)
+            if int(msg.run_id) == 3 and not is_running(int(msg.verdict), msg.verdict_label):
+                values = msg.param_values.copy()
+                values[0] += 0.25
+                raw = bytes(store.serialize_cdr(dataclasses.replace(msg, param_values=values), status_type))
+        writer.write_raw(record.topic, record.time_ns, raw)
+    writer.close()
+    code, out, err = run(capsys, "replay", str(bag), "--check", "--out", str(tmp_path / "out"))
+    assert code == 1, out + err
+    assert "but not the recorded run: replayed parameters kp=0.5 kd=0.5 (recorded kp=0.75 kd=0.5)" in out
+
+
 # ------------------------------------------------------------------------------------ paths out of the bag
 
 
@@ -342,21 +396,21 @@ def _edit_metadata(bag: Path, edit: Callable[[dict[str, Any]], None]) -> None:
     meta.write_text(yaml.safe_dump(doc))
 
 
-@pytest.mark.parametrize("entry", ["../elsewhere/secret.mcap", "ABSOLUTE", "../../../../etc/passwd"])
+@pytest.mark.parametrize("entry", ["../elsewhere/secret.mcap", "ABSOLUTE", "../../../../etc/passwd", "UP-TO-ROOT/etc/passwd"])
 def test_relative_file_path_outside_the_bag(capsys: pytest.CaptureFixture[str], tmp_path: Path, opened: list[Path], entry: str) -> None:
     secret = _secret(tmp_path)
-    entry = str(secret) if entry == "ABSOLUTE" else entry
     bag = tmp_path / "bag"
+    entry = str(secret) if entry == "ABSOLUTE" else entry.replace("UP-TO-ROOT/", "../" * len(bag.resolve().parts))
     shutil.copytree(LANE, bag)
     (bag / "lane_tuning.mcap").unlink()
     _edit_metadata(bag, lambda info: info.update(relative_file_paths=[entry]))
     opened.clear()  # what the replay opens, not the set-up
     code, out, err = run(capsys, "replay", str(bag), "--check", "--out", str(tmp_path / "out"))
+    outside = {secret.resolve(), Path("/etc/passwd").resolve()}
+    assert not [p for p in opened if p.resolve() in outside], opened  # before: opened, to look for an MCAP file in it
     line = one_error_line(err)
     assert code == 2 and out == ""
     assert f"relative_file_paths[0] {entry!r} resolves to" in line and "outside the bag directory" in line
-    outside = {secret.resolve(), Path("/etc/passwd").resolve()}
-    assert not [p for p in opened if p.resolve() in outside], opened
 
 
 def test_files_path_outside_the_bag(capsys: pytest.CaptureFixture[str], tmp_path: Path, opened: list[Path]) -> None:
@@ -366,8 +420,8 @@ def test_files_path_outside_the_bag(capsys: pytest.CaptureFixture[str], tmp_path
     _edit_metadata(bag, lambda info: info["files"][0].update(path=str(secret)))
     opened.clear()
     code, out, err = run(capsys, "replay", str(bag), "--out", str(tmp_path / "out"))
-    assert code == 2 and out == "" and "files[0].path" in one_error_line(err) and "outside the bag directory" in err
     assert not [p for p in opened if p.resolve() == secret.resolve()]
+    assert code == 2 and out == "" and "files[0].path" in one_error_line(err) and "outside the bag directory" in err
 
 
 def test_symlinks_out_of_the_bag(capsys: pytest.CaptureFixture[str], tmp_path: Path, opened: list[Path]) -> None:
@@ -379,8 +433,8 @@ def test_symlinks_out_of_the_bag(capsys: pytest.CaptureFixture[str], tmp_path: P
     (bag / "lane_tuning.mcap").symlink_to(secret)
     opened.clear()
     code, out, err = run(capsys, "replay", str(bag), "--check", "--out", str(tmp_path / "out"))
+    assert not [p for p in opened if p.resolve() == secret.resolve()]  # before: replayed it, exit 0
     assert code == 2 and out == "" and "outside the bag directory" in one_error_line(err)
-    assert not [p for p in opened if p.resolve() == secret.resolve()]
 
     meta_bag = tmp_path / "meta_bag"
     meta_bag.mkdir()
