@@ -42,10 +42,10 @@ params:
   fmax: 10.0
 dynamics:
   p: v
-  v: ((fmax*tanh(-(-1.0*p + -2.316*v + -32.187*th + -8.216*om)/fmax)) + w + mp*l*(om**2*sin(th) - ((g*sin(th) - cos(th)*((fmax*tanh(-(-1.0*p + -2.316*v + -32.187*th + -8.216*om)/fmax)) + w + mp*l*om**2*sin(th))/(mc
+  v: ((fmax*tanh(-(-1.0*p + -2.303*v + -31.894*th + -8.178*om)/fmax)) + w + mp*l*(om**2*sin(th) - ((g*sin(th) - cos(th)*((fmax*tanh(-(-1.0*p + -2.303*v + -31.894*th + -8.178*om)/fmax)) + w + mp*l*om**2*sin(th))/(mc
     + mp)) / (l*(4/3 - mp*cos(th)**2/(mc + mp))))*cos(th)))/(mc + mp)
   th: om
-  om: (g*sin(th) - cos(th)*((fmax*tanh(-(-1.0*p + -2.316*v + -32.187*th + -8.216*om)/fmax)) + w + mp*l*om**2*sin(th))/(mc + mp)) / (l*(4/3 - mp*cos(th)**2/(mc + mp)))
+  om: (g*sin(th) - cos(th)*((fmax*tanh(-(-1.0*p + -2.303*v + -31.894*th + -8.178*om)/fmax)) + w + mp*l*om**2*sin(th))/(mc + mp)) / (l*(4/3 - mp*cos(th)**2/(mc + mp)))
 dt: 0.5
 horizon: 10
 eps: 0.01
@@ -58,5 +58,5 @@ spec:
       center:
       - 0.0
       half_width:
-      - 0.0551
-notes: 'half widths = 1.1 x the largest deviation found by simulating 4000 sampled trajectories (extreme gusts): [0.05008]'
+      - 0.056
+notes: 'half widths = 1.1 x the largest deviation found by simulating 4000 sampled trajectories (extreme gusts): [0.05095]'

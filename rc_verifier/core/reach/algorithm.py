@@ -132,12 +132,13 @@ def run_part(run: _Run, lo: np.ndarray, hi: np.ndarray, weight: float) -> PartRe
             z = Zonotope(np.concatenate([z.c, uc]), g).drop_zero()
         # a stack of (start offset in steps of h/2^depth, depth) still to cover
         pending: list[tuple[float, int]] = [(k * dt + j * h, 0) for j in reversed(range(ns))]
+        hint = None
         while pending:
             t0, depth = pending.pop()
             hh = h / 2**depth
             run.tick((t0 - 0.0) / total, weight)
             try:
-                st = enclosure.step(model, z, hh)
+                st = enclosure.step(model, z, hh, hint)
             except enclosure.StepFailure as exc:
                 if depth >= int(run.opts["max_halvings"]):
                     res.reason = f"step at t = {t0:.4g} not validated with h = {hh:.3g}: {exc}"
@@ -148,6 +149,7 @@ def run_part(run: _Run, lo: np.ndarray, hi: np.ndarray, weight: float) -> PartRe
                 pending.append((t0, depth + 1))
                 continue
             res.steps += 1
+            hint = st.growth if depth == 0 else None
             res.max_remainder = max(res.max_remainder, st.remainder)
             alo, ahi = st.apriori_lo[:n], st.apriori_hi[:n]
             if np.any(alo < xlo) or np.any(ahi > xhi):

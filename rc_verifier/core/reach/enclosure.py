@@ -18,6 +18,9 @@ from .zonotope import U, Zonotope, abs_rowsum, safe_up
 
 #: test hook: the Lagrange remainder is multiplied by this (1.0; a test halves it to show it is caught)
 REMAINDER_SCALE = 1.0
+#: the box of the remainder's Hessians/Jacobian is cut in SUBDIV_PIECES along its SUBDIV_DIMS widest coordinates
+SUBDIV_DIMS = 3
+SUBDIV_PIECES = 3
 
 
 @dataclass
@@ -30,6 +33,7 @@ class Step:
     during: Zonotope  # ⊇ z(τ) for τ ∈ [t, t + h] (with `during_box` added)
     remainder: float  # largest Lagrange-remainder radius (for the certificate)
     linear: np.ndarray  # Ê ≈ e^{Ah} (for choosing split directions only)
+    growth: tuple[np.ndarray, np.ndarray]  # T − box(Z) per side (a first guess for the next step)
 
 
 class StepFailure(Exception):
@@ -48,11 +52,18 @@ def _point(fn, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return lo[:, 0], hi[:, 0]
 
 
-def apriori(model: Model, blo: np.ndarray, bhi: np.ndarray, h: float, tries: int = 10) -> tuple[np.ndarray, np.ndarray]:
-    """A box T with T = box(Z) + [0, h] F(R) ⊆ R: then every solution from box(Z) stays in T on [0, h]."""
+def apriori(model: Model, blo: np.ndarray, bhi: np.ndarray, h: float, tries: int = 10,
+            hint: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """A box T with T = box(Z) + [0, h] F(R) ⊆ R: then every solution from box(Z) stays in T on [0, h].
+
+    ``hint`` (the previous step's growth T − box(Z), per side) is only a first guess of R.
+    """
     n = model.n
     width = bhi - blo
     rlo, rhi = blo.copy(), bhi.copy()
+    if hint is not None and hint[0].shape == blo.shape:
+        rlo = blo - 1.1 * hint[0] - 1e-12 * (1.0 + np.abs(blo))
+        rhi = bhi + 1.1 * hint[1] + 1e-12 * (1.0 + np.abs(bhi))
     for k in range(tries):
         flo, fhi = _box(model, rlo, rhi)
         tlo = blo.copy()
@@ -69,52 +80,95 @@ def apriori(model: Model, blo: np.ndarray, bhi: np.ndarray, h: float, tries: int
     raise StepFailure("a-priori enclosure (Picard test) failed")
 
 
+def subdivided(lo: np.ndarray, hi: np.ndarray, dims: int, pieces: int) -> tuple[np.ndarray, np.ndarray]:
+    """Columns of sub-boxes that cover [lo, hi]: the widest ``dims`` coordinates cut in ``pieces`` each.
+
+    An enclosure over every sub-box, hulled, is an enclosure over the box (the union covers it), and a
+    much tighter one for long expressions (less dependency), at one vectorised evaluation.
+    """
+    width = hi - lo
+    order = [int(i) for i in np.argsort(-width)[:dims] if width[i] > 0]
+    if not order or pieces < 2:
+        return lo.reshape(-1, 1), hi.reshape(-1, 1)
+    cuts = []
+    for i in order:
+        edges = lo[i] + width[i] * np.arange(pieces + 1) / pieces
+        edges[0], edges[-1] = lo[i], hi[i]
+        cuts.append(edges)
+    grids = np.meshgrid(*[np.arange(pieces)] * len(order), indexing="ij")
+    count = pieces ** len(order)
+    clo = np.repeat(lo.reshape(-1, 1), count, axis=1)
+    chi = np.repeat(hi.reshape(-1, 1), count, axis=1)
+    for edges, i, idx in zip(cuts, order, grids):
+        k = idx.reshape(-1)
+        clo[i] = edges[k]
+        chi[i] = edges[k + 1]
+    return clo, chi
+
+
+def _hull_eval(fn, lo: np.ndarray, hi: np.ndarray, dims: int, pieces: int) -> tuple[np.ndarray, np.ndarray]:
+    clo, chi = subdivided(lo, hi, dims, pieces)
+    elo, ehi = fn(clo, chi)
+    return elo.min(axis=1, keepdims=True), ehi.max(axis=1, keepdims=True)
+
+
 def _box(model: Model, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     flo, fhi = model.f(lo.reshape(-1, 1), hi.reshape(-1, 1))
     return flo[:, 0], fhi[:, 0]
 
 
-def step(model: Model, z: Zonotope, h: float) -> Step:
-    """Enclose one step of size h from z (raises StepFailure)."""
+def step(model: Model, z: Zonotope, h: float, hint: tuple[np.ndarray, np.ndarray] | None = None) -> Step:
+    """Enclose one step of size h from z (raises StepFailure); ``hint``: see :func:`apriori`."""
     try:
-        return _step(model, z, h)
-    except (IntervalDomainError, FloatingPointError, OverflowError, np.linalg.LinAlgError) as exc:
+        return _step(model, z, h, hint)
+    except (IntervalDomainError, ValueError, ZeroDivisionError, FloatingPointError, OverflowError, np.linalg.LinAlgError) as exc:
         raise StepFailure(f"enclosure failed: {exc}") from None
 
 
-def _step(model: Model, z: Zonotope, h: float) -> Step:
+def _step(model: Model, z: Zonotope, h: float, hint: tuple[np.ndarray, np.ndarray] | None) -> Step:
     n, big = model.n, model.dim
     c, g = z.c, z.g
     blo, bhi = z.box()
-    # linearisation point: the Euler midpoint from the centre (any point works; it lies in T)
-    fclo, fchi = _point(model.f, c)
+    # linearisation point: the Euler midpoint from the centre (any point works: it is added to the box)
     zs = c.copy()
-    zs[:n] = c[:n] + 0.5 * h * (0.5 * (fclo + fchi))
-    tlo, thi = apriori(model, blo, bhi, h)
+    fc = np.asarray(model.rhs(*c), dtype=np.float64).reshape(-1)  # type: ignore[operator]
+    if np.all(np.isfinite(fc)):
+        zs[:n] = c[:n] + 0.5 * h * fc
+    tlo, thi = apriori(model, blo, bhi, h, hint=hint)
     hlo, hhi = np.minimum(tlo, zs), np.maximum(thi, zs)  # hull(T, z*): convex, holds every segment [z*, z]
-    # f(z*) and J(z*), enclosed
-    fslo, fshi = _point(model.f, zs)
+    # f(z*) and J(z*), enclosed, in one pass
+    fjlo, fjhi = _point(model.fj, zs)
+    fslo, fshi = fjlo[:n], fjhi[:n]
     vc = np.zeros(big)
     vr = np.zeros(big)
     vc[:n], vr[:n] = _mid_rad(fslo, fshi)
-    jlo, jhi = _point(model.jac, zs)
-    jlo = jlo.reshape(n, big)
-    jhi = jhi.reshape(n, big)
+    jlo = fjlo[n:].reshape(n, big)
+    jhi = fjhi[n:].reshape(n, big)
     a = np.zeros((big, big))
     a[:n] = 0.5 * (jlo + jhi)
     da = safe_up(np.maximum(jhi - a[:n], a[:n] - jlo))
     dist = safe_up(np.maximum(np.abs(hhi - zs), np.abs(zs - hlo)))  # |z − z*| ≤ dist on hull(T, z*)
+    # Hessians and J·f over hull(T, z*) ⊇ T, in one pass
+    hl, hh = _hull_eval(model.hf2, hlo, hhi, SUBDIV_DIMS, SUBDIV_PIECES)
+    nh = model.hess_index.shape[0]
+    lo2, hi2 = hl[nh:nh + n], hh[nh:nh + n]
+    jhlo = hl[nh + n:, 0].reshape(n, big)
+    jhhi = hh[nh + n:, 0].reshape(n, big)
     # f(z) = f(z*) + A (z − z*) + (J(z*) − A)(z − z*) + ½ (z − z*)ᵀ H(ξ) (z − z*)
     lag = np.zeros(n)
-    if model.hess is not None and model.hess_index.size:
-        hl, hh = model.hess(hlo.reshape(-1, 1), hhi.reshape(-1, 1))
-        mag = np.maximum(np.abs(hl[:, 0]), np.abs(hh[:, 0]))
+    if nh:
+        mag = np.maximum(np.abs(hl[:nh, 0]), np.abs(hh[:nh, 0]))
         i, ia, ib = model.hess_index.T
         weight = np.where(ia == ib, 0.5, 1.0)
         np.add.at(lag, i, mag * dist[ia] * dist[ib] * weight)
-        lag = safe_up(lag) * REMAINDER_SCALE
+        lag = safe_up(lag)
     lin_err = safe_up(da @ dist)
-    vr[:n] = safe_up(vr[:n] + lin_err + lag)
+    # or, by the mean-value theorem per component, f_i(z) − f_i(z*) − A_i(z − z*) = (∇f_i(ξ_i) − A_i)(z − z*)
+    # with ξ_i ∈ hull(T, z*): bounded by |[J(hull)] − A|·dist; both bound the same quantity, so take the smaller
+    mv = safe_up(np.maximum(np.abs(jhhi - a[:n]), np.abs(a[:n] - jhlo)) @ dist)
+    rem = np.minimum(lin_err + lag, mv) * REMAINDER_SCALE
+    lag = rem
+    vr[:n] = safe_up(vr[:n] + rem)
     if not (np.all(np.isfinite(vr)) and np.all(np.isfinite(a))):
         raise StepFailure("remainder is not finite")
     flow = linear_flow(a, h)
@@ -131,10 +185,9 @@ def _step(model: Model, z: Zonotope, h: float) -> Step:
     err = flow.e_err @ (absd + gsum) + flow.p_err @ np.abs(vc) + flow.pabs @ vr
     err = err + gamma * (np.abs(zs) + ae @ (absd + gsum) + np.abs(flow.p) @ np.abs(vc) + np.abs(new_c))
     end = Zonotope(new_c, new_g).add_box(safe_up(err))
-    # during the step: z(τ) ∈ z* + (I + τA) d0 + τ(vc ± vr) + [0, τ²/2] F2(T), τ ∈ [0, h]
+    # during the step: z(τ) ∈ z* + (I + τA) d0 + τ(vc ± vr) + [0, τ²/2] F2(hull(T, z*)), τ ∈ [0, h]
     f2lo = np.zeros(big)
     f2hi = np.zeros(big)
-    lo2, hi2 = model.f2(tlo.reshape(-1, 1), thi.reshape(-1, 1))
     f2lo[:n] = np.minimum(lo2[:, 0], 0.0)
     f2hi[:n] = np.maximum(hi2[:, 0], 0.0)
     q = 0.25 * h * h
@@ -148,4 +201,5 @@ def _step(model: Model, z: Zonotope, h: float) -> Step:
     if not (np.all(np.isfinite(end.c)) and np.all(np.isfinite(end.g)) and np.all(np.isfinite(dur_r))):
         raise StepFailure("enclosure is not finite")
     during = Zonotope(dur_c, dur_g).add_box(safe_up(dur_r))
-    return Step(end=end, apriori_lo=tlo, apriori_hi=thi, during=during, remainder=float(lag.max()) if lag.size else 0.0, linear=flow.e)
+    return Step(end=end, apriori_lo=tlo, apriori_hi=thi, during=during, remainder=float(lag.max()) if lag.size else 0.0, linear=flow.e,
+                growth=(blo - tlo, thi - bhi))

@@ -31,6 +31,12 @@ class Model:
     hess_index: np.ndarray
     hess: IntervalFunction | None
     f2: IntervalFunction
+    #: f then the Jacobian (row-major), in one evaluator: one pass at the linearisation point
+    fj: IntervalFunction
+    #: the Hessian entries, then J·f, then the Jacobian, in one evaluator: one pass over the step's box
+    hf2: IntervalFunction
+    #: float f (numpy) for choosing the linearisation point (not part of any bound)
+    rhs: object = None
     exprs: list[sympy.Expr] = field(repr=False, default_factory=list)
 
     @property
@@ -82,6 +88,9 @@ def build_model(problem: Problem) -> Model:
             hess_index=np.array(hidx, dtype=np.int64).reshape(-1, 3),
             hess=IntervalFunction(hexprs, symbols) if hexprs else None,
             f2=IntervalFunction(f2, symbols),
+            fj=IntervalFunction(exprs + [d for row in jac for d in row], symbols),
+            hf2=IntervalFunction(hexprs + f2 + [d for row in jac for d in row], symbols),
+            rhs=sympy.lambdify(symbols, exprs, modules="numpy"),
             exprs=exprs,
         )
     except UnsupportedExpression as exc:

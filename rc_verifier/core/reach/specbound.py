@@ -24,7 +24,7 @@ class PredicateBound:
     label: str
     kind: str
     value: IntervalFunction  # h over (x, time)
-    grad: IntervalFunction | None  # ∇_x h over (x, time); None when not available
+    grad: IntervalFunction | None  # h then ∇_x h over (x, time), one evaluator; None when not available
     coords: np.ndarray  # state indices h depends on
 
 
@@ -42,7 +42,7 @@ def compile_spec(spec: Spec, states: list[sympy.Symbol]) -> list[PredicateBound]
         grads = [sympy.diff(expr, s) for s in states]
         grad = None
         try:
-            grad = IntervalFunction(grads, symbols)
+            grad = IntervalFunction([expr, *grads], symbols)
         except UnsupportedExpression:
             grad = None
         out.append(PredicateBound(atom.predicate.label, atom.kind, value, grad, coords))
@@ -65,21 +65,25 @@ def lower_bound(pb: PredicateBound, z: Zonotope, box_lo: np.ndarray, box_hi: np.
     lo = np.minimum(lo, z.c)
     hi = np.maximum(hi, z.c)
     try:
-        vlo, _ = pb.value(*_time_cols(lo, hi, t0, t1))
-        best = float(vlo[0, 0])
-        if pb.grad is not None:
-            # centred form about c: h(x) ≥ h(c) + min_{x ∈ Z} gm·(x − c) − gr·|x − c|_box
+        if pb.grad is None:
+            vlo, _ = pb.value(*_time_cols(lo, hi, t0, t1))
+            best = float(vlo[0, 0])
+        else:
+            # column 0: the box (natural extension and gradient), column 1: the centre c
             c = z.c
-            clo, _ = pb.value(*_time_cols(c, c, t0, t1))
-            glo, ghi = pb.grad(*_time_cols(lo, hi, t0, t1))
-            glo, ghi = glo[:, 0], ghi[:, 0]
+            blo, bhi = _time_cols(lo, hi, t0, t1)
+            plo, phi = _time_cols(c, c, t0, t1)
+            elo, ehi = pb.grad(np.hstack([blo, plo]), np.hstack([bhi, phi]))
+            best = float(elo[0, 0])
+            glo, ghi = elo[1:, 0], ehi[1:, 0]
             if np.all(np.isfinite(glo)) and np.all(np.isfinite(ghi)):
+                # centred form about c: h(x) ≥ h(c) + min_{x ∈ Z} gm·(x − c) − gr·|x − c|_box
                 gm = 0.5 * (glo + ghi)
                 gr = safe_up(np.maximum(ghi - gm, gm - glo))
                 shifted = Zonotope(np.zeros_like(c), z.g)
                 dev = safe_up(np.maximum(np.abs(hi - c), np.abs(c - lo)))
-                centred = float(clo[0, 0]) + shifted.support_lower(gm) - float(safe_up(gr @ dev))
+                centred = float(elo[0, 1]) + shifted.support_lower(gm) - float(safe_up(gr @ dev))
                 best = max(best, float(np.nextafter(centred, -np.inf)))
-    except IntervalDomainError:
+    except (IntervalDomainError, ValueError):
         return -np.inf
     return best if np.isfinite(best) else -np.inf

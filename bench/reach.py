@@ -1,0 +1,120 @@
+"""Benchmark of the reach method (rc_verifier/core/reach): every ARCH-COMP NLN verify problem and the
+robot models of bench/models/, one table, written to bench/reach.json.
+
+Published times are those the benchmark folder's README quotes (a secondary, unverified copy of one
+year's ARCH tables); their machines differ from ours, so the ratio is indicative only.
+`--quick` runs only Laub–Loomis W = 0.01 (a smoke run); `--limit S` caps each run (default 60 s).
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import yaml  # noqa: E402
+
+from rc_verifier.core.problem import Problem  # noqa: E402
+from rc_verifier.core.problem_file import load_problem_file, problem_from_config  # noqa: E402
+from rc_verifier.core.reach import verify_reach  # noqa: E402
+
+ARCH = ROOT.parent / "shared" / "benchmarks" / "arch-nln" / "verify"
+MODELS = ROOT / "bench" / "models"
+SOURCE = "arch-nln/README.md (secondary copy of one year's ARCH tables: JuliaReach)"
+#: (file, fastest published time s or None, options for reach)
+CASES: list[tuple[Path, float | None, dict]] = [
+    (ARCH / "lalo_W001.yaml", 1.1, {"max_step": 0.125}),
+    (ARCH / "lalo_W005.yaml", 0.7, {"max_step": 0.0625}),
+    (ARCH / "lalo_W01.yaml", 0.9, {"max_step": 0.0625}),
+    (ARCH / "cvdp23.yaml", 0.4, {"max_step": 0.05}),
+    (ARCH / "vdp1.yaml", None, {"max_step": 0.0625}),
+    (ARCH / "vdp2.yaml", None, {"max_step": 0.03125}),
+    (ARCH / "quad_D01.yaml", None, {"max_step": 0.05}),
+    (ARCH / "quad_D04.yaml", None, {"max_step": 0.05}),
+    (MODELS / "cartpole.yaml", None, {"max_step": 0.0625}),
+    (MODELS / "quadrotor_planar.yaml", None, {"max_step": 0.0625}),
+    (MODELS / "quadrotor12.yaml", None, {"max_step": 0.0625}),
+]
+
+
+#: spec scale factors tried for the robot models (1.1 = the file's bound, 10 % above the simulated worst case)
+FACTORS = (1.0, 1.1, 1.25, 1.5, 2.0, 3.0, 5.0)
+
+
+def scaled(path: Path, factor: float) -> Problem:
+    """The robot model with its spec bound set to factor × the simulated worst case (the file has 1.1×)."""
+    cfg = yaml.safe_load(path.read_text())
+    spec = copy.deepcopy(cfg["spec"])
+    atom = spec["always"]
+    if "inside_box" in atom:
+        atom["inside_box"]["half_width"] = [w / 1.1 * factor for w in atom["inside_box"]["half_width"]]
+    else:  # "B - x3"
+        bound, rest = atom["expr"].split(" - ", 1)
+        atom["expr"] = f"{float(bound) / 1.1 * factor} - {rest}"
+    cfg["spec"] = spec
+    return problem_from_config(cfg, str(path))
+
+
+def margins(path: Path, opts: dict, limit: float) -> tuple[float | None, list[dict]]:
+    """The smallest factor (bound = factor × simulated worst) that reach verifies within ``limit`` s each."""
+    tried = []
+    best = None
+    for factor in sorted(FACTORS, reverse=True):
+        t = time.perf_counter()
+        res = verify_reach(scaled(path, factor), 0.01, time_limit=limit, **opts)
+        tried.append({"factor": factor, "verdict": res.verdict.value, "time_s": round(time.perf_counter() - t, 2),
+                      "g_lower_bound": res.robustness, "message": res.message})
+        if res.verdict.value != "verified":
+            break
+        best = factor
+    return best, tried
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--limit", type=float, default=60.0)
+    ap.add_argument("--out", default=str(ROOT / "bench" / "reach.json"))
+    args = ap.parse_args()
+    cases = CASES[:1] if args.quick else CASES
+    rows = []
+    print(f"{'problem':18} {'n':>3} {'m':>2} {'K':>4} {'verdict':13} {'ours s':>8} {'published s':>11} {'ratio':>7} {'proven g ≥':>11}  note")
+    for path, published, opts in cases:
+        prob = load_problem_file(path)
+        limit = args.limit if published is None else min(args.limit, max(10 * published, 10.0))
+        t = time.perf_counter()
+        res = verify_reach(prob, prob.default_eps or 0.05, time_limit=limit, **opts)
+        wall = time.perf_counter() - t
+        ratio = wall / published if published else math.nan
+        cov = res.coverage or {}
+        row = {
+            "problem": prob.name, "n": prob.n, "m": prob.m, "K": prob.horizon, "verdict": res.verdict.value,
+            "time_s": round(wall, 3), "published_s": published, "published_source": SOURCE if published else None,
+            "ratio": None if math.isnan(ratio) else round(ratio, 2), "g_lower_bound": res.robustness,
+            "time_limit_s": limit, "options": opts, "steps": cov.get("steps"), "parts": cov.get("parts_total"),
+            "tightest": cov.get("tightest"), "message": res.message,
+        }
+        if path.parent == MODELS:
+            best, tried = margins(path, opts, args.limit)
+            row["smallest_factor_verified"] = best
+            row["factors_tried"] = tried
+            print(f"  {prob.name}: smallest spec factor verified in {args.limit:g} s: {best} (1.1 = 10 % margin); tried "
+                  + ", ".join(f"{t['factor']}:{t['verdict']}" for t in tried), flush=True)
+        rows.append(row)
+        pub = f"{published:g}" if published else "—"
+        rat = f"{ratio:.1f}×" if published else "—"
+        print(f"{prob.name:18} {prob.n:3d} {prob.m:2d} {prob.horizon:4d} {res.verdict.value:13} {wall:8.2f} {pub:>11} {rat:>7} "
+              f"{res.robustness:11.4g}  {res.message[:90]}", flush=True)
+    Path(args.out).write_text(json.dumps({"rows": rows, "note": "published times: other machines; ratio indicative only"},
+                                         indent=1, default=str))
+
+
+if __name__ == "__main__":
+    main()
