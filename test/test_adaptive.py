@@ -216,7 +216,8 @@ def test_time_limit_reports_what_is_certified_so_far() -> None:
     cov = result.coverage
     assert cov is not None and 0.0 <= cov["certified_fraction"] < 1.0
     assert cov["open_fraction"] > 0 and cov["cells_open"] > 0
-    assert isinstance(cov["g_lower_bound"], float) and cov["g_lower_bound"] <= 0
+    # the limit covers the set-up too: on a loaded machine it may strike before the first cell is bounded (−inf)
+    assert cov["g_lower_bound"] == "-inf" or (isinstance(cov["g_lower_bound"], float) and cov["g_lower_bound"] <= 0)
     assert "time limit" in result.message
     assert json.loads(json.dumps(result.to_dict()))["coverage"]["cells_open"] == cov["cells_open"]
 

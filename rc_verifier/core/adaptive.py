@@ -44,7 +44,7 @@ from . import reference
 from .dynamics import SymbolicDynamics
 from .errors import Cancelled, InputError, NumericalError
 from .integrate import integrate_segments
-from .interval import IntervalDomainError, IntervalFunction
+from .interval import IntervalDomainError, IntervalFunction, UnsupportedExpression
 from .problem import Box, Problem
 from .result import Margin, Verdict, VerificationResult, Witness
 from .verify import _round_down, _spec_constants  # the uniform search's predicate constants and rounding
@@ -56,6 +56,20 @@ DIVE = 8
 #: open cells kept at most (≈1.5 kB each for K = 10, n = 4): beyond it the run stops, inconclusive
 MAX_OPEN = 400_000
 MAX_STEPS = 8192
+#: a batch that leaves f's domain is halved down to this many boxes to isolate the bad ones
+DOMAIN_ISOLATE = 32
+
+
+class _TimeUp(Exception):
+    """The time limit passed inside a long loop: the run stops and reports what it has."""
+
+
+class _OverBudget(Exception):
+    """The set-up alone (the first cell's K segments) does not fit the budget."""
+
+    def __init__(self, message: str, segments: int) -> None:
+        super().__init__(message)
+        self.segments = segments
 
 
 @dataclass
@@ -129,6 +143,7 @@ class Coverage:
     cells_open: int = 1
     worst_open: list[dict] = field(default_factory=list)
     g_lower: float = -math.inf  # g ≥ g_lower proven for every trajectory
+    g_certified: float = math.inf  # the smallest lower bound of g among the certified cells
 
     def to_dict(self) -> dict:
         return {
@@ -145,8 +160,57 @@ class Coverage:
         }
 
 
+def _without_dirac(exprs: list[sympy.Expr]) -> tuple[list[sympy.Expr], list[sympy.Expr], list[tuple[int, ...]]]:
+    """(exprs with every DiracDelta set to 0, the distinct DiracDelta arguments, per expr the indices of its arguments).
+
+    sympy differentiates abs, min, max, sign and Heaviside into sign/Heaviside (bounded) and, one order
+    further, DiracDelta(g). DiracDelta(g) (and its derivatives) is 0 wherever g ≠ 0, so the cleaned
+    expression is exact on every box over which the enclosure of g excludes 0; on a box where it holds 0
+    the expression has no bound at all (the caller makes it ±inf there).
+    """
+    args: list[sympy.Expr] = []
+    index: dict[sympy.Expr, int] = {}
+    clean, uses = [], []
+    for e in exprs:
+        deltas = e.atoms(sympy.DiracDelta) if isinstance(e, sympy.Basic) else set()
+        ids = []
+        for d in sorted(deltas, key=sympy.default_sort_key):
+            g = d.args[0]
+            if g not in index:
+                index[g] = len(args)
+                args.append(g)
+            ids.append(index[g])
+        clean.append(e.xreplace({d: sympy.S.Zero for d in deltas}) if deltas else e)
+        uses.append(tuple(sorted(set(ids))))
+    return clean, args, uses
+
+
+def _touching(alo: np.ndarray, ahi: np.ndarray, uses: list[tuple[int, ...]]) -> np.ndarray | None:
+    """(exprs, B) mask: the box may hold a zero of one of the expression's DiracDelta arguments; None if none can."""
+    if not any(uses):
+        return None
+    hit = (alo <= 0) & (ahi >= 0)  # (args, B)
+    out = np.zeros((len(uses), alo.shape[1]), dtype=bool)
+    for i, ids in enumerate(uses):
+        if ids:
+            out[i] = np.any(hit[list(ids)], axis=0)
+    return out
+
+
 class _Jacobians:
-    """Interval enclosures of ∂f/∂x, ∂f/∂u and f over many boxes at once."""
+    """Interval enclosures of ∂f/∂x, ∂f/∂u and f over many boxes at once, and of the second derivatives of f.
+
+    Non-smooth dynamics (abs, min, max: Lipschitz, with kinks): the first derivatives hold sign/Heaviside,
+    whose enclosures ([−1, 1], [0, 1] on a box across the kink) contain every one-sided directional
+    derivative, so they are interval slopes (they contain the Clarke Jacobian) and the mean-value
+    argument holds. The second derivatives hold DiracDelta: on a box across a kink they are unbounded
+    (+inf here) and the caller uses the first-order remainder instead. A discontinuous f (sign,
+    Heaviside) has DiracDelta already in its first derivatives: a box across the discontinuity gets an
+    unbounded Jacobian, so no cell whose tube reaches it is ever certified.
+    """
+
+    #: values (expressions × boxes) evaluated at once: bounds the memory of one enclosure call
+    CHUNK_VALUES = 4_000_000
 
     def __init__(self, problem: Problem) -> None:
         dyn = problem.dynamics
@@ -156,12 +220,44 @@ class _Jacobians:
         variables = dyn.states + dyn.inputs
         # second derivatives ∂²f_i/∂v_a∂v_b, v = (x, u): they bound how far J moves across a cell's cross-section
         hess = [sympy.diff(f, a, b) for f in dyn.rhs for a in variables for b in variables]
-        self.n_first = len(exprs)
-        self.fn = IntervalFunction(exprs + hess, variables + dyn.params)
+        first, self._first_args, self._first_uses = _without_dirac(exprs)
+        second, self._hess_args, self._hess_uses = _without_dirac(hess)
+        n = self.n
+        rows = [i for i in range(n) if any(self._first_uses[i * n + j] for j in range(n))]
+        rows += [i for i in range(n) if self.m and any(self._first_uses[n * n + i * self.m + j] for j in range(self.m))]
+        #: states whose right-hand side jumps (DiracDelta in its first derivatives): nothing across the jump is certified
+        self.discontinuous = [(str(dyn.states[i]), dyn.rhs[i]) for i in sorted(set(rows))]
+        #: the second derivatives hold DiracDelta (kinks): where a box reaches one, the remainder is first-order
+        self.kinks = any(self._hess_uses)
+        self.n_first = len(first)
+        self.n_args = len(self._first_args)
+        symbols = variables + dyn.params
+        try:
+            self.fn = IntervalFunction(first + self._first_args + second + self._hess_args, symbols)
+            self.second_order = True
+            self.note = ""
+        except UnsupportedExpression as exc:
+            try:
+                self.fn = IntervalFunction(first + self._first_args, symbols)
+            except UnsupportedExpression as inner:
+                raise InputError(f"problem {problem.name!r}: the adaptive search cannot enclose ∂f/∂x, ∂f/∂u: {inner}") from None
+            self.second_order = False
+            self.note = f"second derivatives of f not enclosable ({exc}): first-order remainder on every cell"
         self.pvals = np.array([problem.params[str(p)] for p in dyn.params], dtype=np.float64)
+        #: the arguments g of the first derivatives' DiracDelta(g): f jumps where one of them is 0
+        self.jump_fn = sympy.lambdify(dyn.all_symbols, self._first_args, modules="numpy", dummify=True) if self._first_args else None
+        self.n_out = len(first) + len(self._first_args) + (len(second) + len(self._hess_args) if self.second_order else 0)
+
+    def chunk(self) -> int:
+        """Boxes per enclosure call, so that one call holds at most CHUNK_VALUES values."""
+        return max(64, self.CHUNK_VALUES // max(1, self.n_out))
 
     def __call__(self, xlo: np.ndarray, xhi: np.ndarray, ulo: np.ndarray, uhi: np.ndarray):
-        """Boxes as (B, n) and (B, m): jx (B, n, n), ju (B, n, m), f (B, n) as (lo, hi), and sup |∂²f_i/∂v_a∂v_b| (B, n, n+m, n+m)."""
+        """Boxes as (B, n) and (B, m): jx (B, n, n), ju (B, n, m), f (B, n) as (lo, hi), and sup |∂²f_i/∂v_a∂v_b| (B, n, n+m, n+m).
+
+        ±inf in jx/ju where a box reaches a discontinuity of f, +inf in the second derivatives where it
+        reaches a kink (or where they cannot be enclosed at all).
+        """
         b = xlo.shape[0]
         p = np.repeat(self.pvals[:, None], b, axis=1)
         lo = np.concatenate([xlo.T, ulo.T, p])
@@ -169,12 +265,25 @@ class _Jacobians:
         elo, ehi = self.fn(lo, hi)
         n, m = self.n, self.m
         nn, nm = n * n, n * m
-        first = self.n_first
+        first, a1 = self.n_first, self.n_first + self.n_args
+        touch = _touching(elo[first:a1], ehi[first:a1], self._first_uses)
+        if touch is not None:
+            elo[:first] = np.where(touch, -np.inf, elo[:first])
+            ehi[:first] = np.where(touch, np.inf, ehi[:first])
 
         def split(e: np.ndarray):
             return e[:nn].T.reshape(b, n, n), e[nn : nn + nm].T.reshape(b, n, m), e[nn + nm : first].T.reshape(b, n)
 
-        hessian = np.maximum(np.abs(elo[first:]), np.abs(ehi[first:])).T.reshape(b, n, n + m, n + m)
+        shape = (b, n, n + m, n + m)
+        if self.second_order:
+            h_end = a1 + len(self._hess_uses)
+            hmag = np.maximum(np.abs(elo[a1:h_end]), np.abs(ehi[a1:h_end]))
+            touch = _touching(elo[h_end:], ehi[h_end:], self._hess_uses)
+            if touch is not None:
+                hmag = np.where(touch, np.inf, hmag)
+            hessian = hmag.T.reshape(shape)
+        else:
+            hessian = np.full(shape, np.inf)
         return split(elo), split(ehi), hessian
 
 
@@ -183,7 +292,8 @@ def _point_jacobians(problem: Problem) -> Callable[[np.ndarray, np.ndarray, int]
     dyn = problem.dynamics
     assert isinstance(dyn, SymbolicDynamics)
     n, m = problem.n, problem.m
-    entries = list(dyn.jacobian_x) + list(dyn.jacobian_u)
+    # DiracDelta → 0: exact off a discontinuity of f; a centre whose tube reaches one is never certified
+    entries, _, _ = _without_dirac(list(dyn.jacobian_x) + list(dyn.jacobian_u))
     fn = sympy.lambdify(dyn.all_symbols, entries, modules="numpy", cse=True, dummify=True)
     pvals = [float(problem.params[str(p)]) for p in dyn.params]
     nn = n * n
@@ -259,6 +369,7 @@ class _SegmentAccumulator:
 
     def __call__(self, state: np.ndarray, tau: float) -> None:
         s = self.s
+        s._tick()  # after every RK step: a long segment batch stops within one step of the time limit
         n = s.n
         vals, lins, shares = self.evaluate(state, self.t0 + tau, tau)
         mag = self._mag(self._sens(state, tau))
@@ -302,6 +413,13 @@ class AdaptiveSearch:
         self.p = problem
         self.eps = eps
         self.time_limit = time_limit
+        #: wall-clock deadline of the whole search, set-up included (checked by _tick inside the long loops)
+        self.deadline = None if time_limit is None else time.perf_counter() + time_limit
+        self.limit_label = time_limit  # the user's limit, for messages (a restart runs on what is left of it)
+        self.boxes_bounded = 0
+        self.boxes_first_order = 0
+        self.unbounded_root = False
+        self.cells_across = 0  # open cells whose centre trajectory crosses a discontinuity of f
         self.budget = budget
         self.stop_at_first = stop_at_first
         self.cancel = cancel
@@ -343,14 +461,18 @@ class AdaptiveSearch:
         sens[:, :n] = np.eye(n)
         u0 = 0.5 * (self.p.input_box.lower + self.p.input_box.upper)
         grid: list[np.ndarray] = []
+        if self.segments + self.K > self.budget:
+            raise _OverBudget(f"budget of {self.budget:.3g} segments is below the {self.K} segments of the shared sensitivities", self.segments)
         for k in range(self.K):
             state = np.concatenate([x, sens.reshape(-1)])[:, None]
             samples = [sens.copy()]
 
             def keep(st: np.ndarray, _tau: float, samples=samples) -> None:
+                self._tick()
                 samples.append(st[n:, 0].reshape(n, P).copy())
 
             res = integrate_segments(self._augmented(k), state, u0[:, None], self.dt, self.steps, 0.0, self._err_scale, keep)
+            self.segments += 1
             x, sens = res.x_end[:n, 0], res.x_end[n:, 0].reshape(n, P)
             grid.append(np.array(samples))
         return grid
@@ -383,12 +505,23 @@ class AdaptiveSearch:
 
     def _global_constants(self) -> None:
         p, o = self.p, self.outer
-        (jxl, _jul, fl), (jxh, _juh, fh), _ = self._enclose_safe(o.lower[None], o.upper[None], p.input_box.lower[None], p.input_box.upper[None])
-        if not np.all(np.isfinite(jxl)) or not np.all(np.isfinite(jxh)) or not np.all(np.isfinite(fh)) or not np.all(np.isfinite(fl)):
-            raise InputError(f"problem {p.name!r}: Jacobian or f unbounded over {o.to_list()} (X widened by its widths)")
-        (gxl, _, _), (gxh, _, _), _ = self._enclose_safe(
-            p.state_box.lower[None], p.state_box.upper[None], p.input_box.lower[None], p.input_box.upper[None]
-        )
+        ulo, uhi = p.input_box.lower[None], p.input_box.upper[None]
+        try:
+            (gxl, _, _), (gxh, _, _), _ = self.jac(p.state_box.lower[None], p.state_box.upper[None], ulo, uhi)
+        except IntervalDomainError as exc:
+            raise InputError(f"problem {p.name!r}: {exc}") from None
+        try:
+            (jxl, _jul, fl), (jxh, _juh, fh), _ = self.jac(o.lower[None], o.upper[None], ulo, uhi)
+        except IntervalDomainError as exc:
+            raise OuterDomainError(
+                f"problem {p.name!r}: only over the widened box {o.to_list()} (the adaptive search's outer box), not over X: {exc}"
+            ) from None
+        if not np.all(np.isfinite(fh)) or not np.all(np.isfinite(fl)):
+            raise InputError(f"problem {p.name!r}: f unbounded over {o.to_list()} (the adaptive search's outer box, X widened)")
+        if not np.all(np.isfinite(jxl)) or not np.all(np.isfinite(jxh)):
+            self.notes.append(
+                f"∂f/∂x unbounded over the outer box {o.to_list()}: cells whose tube reaches where it is unbounded are not certified"
+            )
         mag = np.maximum(np.abs(gxl[0]), np.abs(gxh[0]))
         # sup ‖∂f/∂x‖∞ over X: only sets the step count; errors are propagated with each cell's local μ
         self.growth = float(np.max(mag.sum(axis=1), initial=0.0)) if np.all(np.isfinite(mag)) else 1.0 / self.dt
@@ -407,13 +540,50 @@ class AdaptiveSearch:
         self.t_grid = np.arange(self.K + 1) * self.dt
 
     def _enclose_safe(self, xlo, xhi, ulo, uhi):
-        """The interval enclosures of :class:`_Jacobians`; unbounded (±inf) where a box leaves f's domain."""
+        """The interval enclosures of :class:`_Jacobians`; unbounded (±inf) where a box leaves f's domain.
+
+        A batch with a box outside the domain is halved until the bad boxes are isolated (down to
+        DOMAIN_ISOLATE boxes), so that one bad box does not make a whole batch unbounded.
+        """
         try:
             return self.jac(xlo, xhi, ulo, uhi)
         except IntervalDomainError:
             b, n, m = xlo.shape[0], self.n, self.m
+            if b > DOMAIN_ISOLATE:
+                self._tick()
+                h = b // 2
+                parts = [self._enclose_safe(xlo[:h], xhi[:h], ulo[:h], uhi[:h]), self._enclose_safe(xlo[h:], xhi[h:], ulo[h:], uhi[h:])]
+                lo = tuple(np.concatenate([p[0][i] for p in parts]) for i in range(3))
+                hi = tuple(np.concatenate([p[1][i] for p in parts]) for i in range(3))
+                return lo, hi, np.concatenate([p[2] for p in parts])
             inf = np.full((b, n, n), np.inf), np.full((b, n, m), np.inf), np.full((b, n), np.inf)
             return tuple(-a for a in inf), inf, np.full((b, n, n + m, n + m), np.inf)
+
+    def _crossing(self, cells: Cells) -> np.ndarray:
+        """(N,) the centre trajectory changes sides of a discontinuity of f between two segment ends (or ends on it).
+
+        Such a cell, and every cell that holds its centre, contains a trajectory across the jump: no sensitivity
+        bound can certify it, so it is reported open instead of split without end.
+        """
+        out = np.zeros(len(cells), dtype=bool)
+        fn = self.jac.jump_fn
+        if fn is None or not len(cells):
+            return out
+        pvals = list(self.jac.pvals)
+        count = len(cells)
+        for k in range(self.K):
+            u = cells.uc[:, k].T if self.m else np.zeros((0, count))
+            a = fn(*cells.nodes[:, k].T, *u, *pvals)
+            b = fn(*cells.nodes[:, k + 1].T, *u, *pvals)
+            for ga, gb in zip(a, b):
+                ga, gb = np.broadcast_to(ga, (count,)), np.broadcast_to(gb, (count,))
+                out |= ~(ga * gb > 0)  # a sign change, a zero, or NaN: across (or on) the jump
+        return out
+
+    def _tick(self) -> None:
+        """Stop the run (raise _TimeUp) once the time limit has passed: called inside every long loop."""
+        if self.deadline is not None and time.perf_counter() > self.deadline:
+            raise _TimeUp()
 
     def _choose_metric(self, name: str) -> metrics.Metric:
         p = self.p
@@ -436,16 +606,22 @@ class AdaptiveSearch:
         # the whole box as one cell: the metric that gives the narrowest bound needs the fewest splits
         root = self._root_cells
         best, best_key = options[0], (math.inf, math.inf)
+        tried = 0
         for option in options:
             self.metric = option
             self._metric_consts()
-            b = self._bounds(root)
+            try:
+                b = self._bounds(root)
+            except _TimeUp:  # keep the best metric tried so far; run() stops at its first check
+                break
+            tried += 1
             width = float(b.g_c[0] - b.g_lo[0]) if b.valid[0] else math.inf
             key = (width, self._outer_mu)  # no proof for the whole box: the most contracting metric
             if key < best_key:
                 best, best_key = option, key
         best_width = best_key[0]
-        self.notes.append(f"metric: {best.label} (one-cell bound width {best_width:.4g})")
+        cut = f"; time limit: {tried} of {len(options)} candidates tried" if tried < len(options) else ""
+        self.notes.append(f"metric: {best.label} (one-cell bound width {best_width:.4g}{cut})")
         return best
 
     def _metric_consts(self) -> None:
@@ -476,6 +652,12 @@ class AdaptiveSearch:
         cells.nodes[:, 0] = x0
         if self.s_grid is None:
             cells.sens[:, 0, :, :n] = np.eye(n)
+        if self.segments + K > self.budget:
+            raise _OverBudget(
+                f"budget of {self.budget:.3g} segments is below what the first cell needs ({self.segments} spent on the set-up, "
+                f"{K} more for its trajectory)",
+                self.segments,
+            )
         self._simulate(cells, np.zeros(1, dtype=np.int64))
         return cells
 
@@ -567,7 +749,10 @@ class AdaptiveSearch:
             return cells.hlo - pad, cells.hhi + pad
 
     def _local(self, cells: Cells, lo: np.ndarray, hi: np.ndarray, guess: np.ndarray):
-        """Local μ_k, remainder forcing F_k and |f| bounds over the boxes (N, K, n); inf where unbounded."""
+        """Local μ_k, remainder forcing F_k and |f| bounds over the boxes (N, K, n); inf where unbounded.
+
+        Evaluated in chunks of boxes (bounded memory), with the time limit checked between chunks.
+        """
         n_cells, K, n, m = len(cells), self.K, self.n, self.m
         ulo = (cells.uc - cells.hu).reshape(n_cells * K, m)
         uhi = (cells.uc + cells.hu).reshape(n_cells * K, m)
@@ -575,7 +760,30 @@ class AdaptiveSearch:
         ok = np.all(np.isfinite(flat_lo), axis=1) & np.all(np.isfinite(flat_hi), axis=1)
         flat_lo = np.where(ok[:, None], flat_lo, 0.0)
         flat_hi = np.where(ok[:, None], flat_hi, 0.0)
-        (jxl, jul, fl), (jxh, juh, fh), hmag = self._enclose_safe(flat_lo, flat_hi, ulo, uhi)
+        msup = cells.msup.reshape(-1, n)
+        hu = cells.hu.reshape(n_cells * K, m)
+        g = guess.reshape(-1)
+        total = flat_lo.shape[0]
+        mu = np.empty(total)
+        force = np.empty(total)
+        rate = np.empty((total, n))
+        first = np.zeros(total, dtype=bool)
+        step = self.jac.chunk()
+        for s0 in range(0, total, step):
+            self._tick()
+            sl = slice(s0, s0 + step)
+            mu[sl], force[sl], rate[sl], first[sl] = self._local_chunk(flat_lo[sl], flat_hi[sl], ulo[sl], uhi[sl], msup[sl], hu[sl], g[sl])
+        finite = ok & np.isfinite(mu) & np.isfinite(force) & np.all(np.isfinite(rate), axis=1)
+        self.boxes_bounded += int(finite.sum())
+        self.boxes_first_order += int((finite & first).sum())
+        mu = np.where(finite, mu, np.inf)
+        force = np.where(finite, force, np.inf)
+        return mu.reshape(n_cells, K), force.reshape(n_cells, K), rate.reshape(n_cells, K, n), finite.reshape(n_cells, K)
+
+    def _local_chunk(self, xlo, xhi, ulo, uhi, msup, hu, guess):
+        """:meth:`_local` on (B, ·) rows: (μ, F, |f|, first-order remainder used) per box."""
+        m = self.m
+        (jxl, jul, fl), (jxh, juh, fh), hmag = self._enclose_safe(xlo, xhi, ulo, uhi)
         with np.errstate(invalid="ignore", over="ignore"):
             mu = metrics.log_norm_bound(self.metric, jxl, jxh)
             rate = np.maximum(np.abs(fl), np.abs(fh))
@@ -583,22 +791,22 @@ class AdaptiveSearch:
             # m_k: |S| h between samples may exceed its sampled max by ≤ (h/2)(|J_x| m + |J_u| h_u) (first order, inflated)
             jmag = np.maximum(np.abs(jxl), np.abs(jxh))
             umag = np.maximum(np.abs(jul), np.abs(juh))
-            msup = cells.msup.reshape(-1, n)
-            hu = cells.hu.reshape(n_cells * K, m)
             drift = np.einsum("bij,bj->bi", jmag, msup) + (np.einsum("bij,bj->bi", umag, hu) if m else 0.0)
             grow = np.exp(np.minimum(jmag.sum(axis=2).max(axis=1) * self.h / 2, 700.0))[:, None]
             msup = (msup + drift * (self.h / 2)) * grow
             # |z| ≤ |S| h + ‖R⁻¹‖_row G; the remainder's forcing ≤ Σ_ab H_iab dv_a w_b with dv = (|z|, h_u), w = (|ℓ|, h_u)
-            dz = msup + self.metric.row_inv[None, :] * guess.reshape(-1)[:, None]
+            dz = msup + self.metric.row_inv[None, :] * guess[:, None]
             dv = np.concatenate([dz, hu], axis=1)
             wv = np.concatenate([msup, hu], axis=1)
             v = np.einsum("bicd,bc,bd->bi", hmag, wv, dv)
-            force = np.linalg.norm(np.einsum("ij,bj->bi", absr, v), axis=1)
-            force = force * (1 + metrics.REL_SLACK)
-        finite = ok & np.isfinite(mu) & np.isfinite(force) & np.all(np.isfinite(rate), axis=1)
-        mu = np.where(finite, mu, np.inf)
-        force = np.where(finite, force, np.inf)
-        return mu.reshape(n_cells, K), force.reshape(n_cells, K), rate.reshape(n_cells, K, n), finite.reshape(n_cells, K)
+            second = np.linalg.norm(np.einsum("ij,bj->bi", absr, v), axis=1)
+            # first order (no second derivatives: a kink of abs/min/max in the tube, or none enclosable): J̄ and
+            # J(x̂) both lie in the tube's interval Jacobian, so |J̄ − J(x̂)| ≤ its width W and the forcing ≤ W_x |ℓ| + W_u h_u
+            v1 = np.einsum("bij,bj->bi", jxh - jxl, msup) + (np.einsum("bij,bj->bi", juh - jul, hu) if m else 0.0)
+            first = np.linalg.norm(np.einsum("ij,bj->bi", absr, v1), axis=1)
+            use_first = ~np.isfinite(second)
+            force = np.where(use_first, first, second) * (1 + metrics.REL_SLACK)
+        return mu, force, rate, use_first
 
     def _bounds(self, cells: Cells) -> Bounds:
         """Prove a tube for every cell (guess, then check) and bound g over the cell."""
@@ -613,6 +821,9 @@ class AdaptiveSearch:
         escaped = np.zeros(n_cells, dtype=bool)
         shrunk = np.zeros(n_cells, dtype=bool)
         for _attempt in range(12):
+            self._tick()
+            if self.cancel is not None and self.cancel():
+                raise Cancelled("cancelled")
             lo, hi = self._tube(cells, guess, rate)
             inside = np.all((lo >= self.outer.lower) & (hi <= self.outer.upper), axis=(1, 2))
             mu_l, force, rate_l, finite = self._local(cells, lo, hi, guess)
@@ -644,7 +855,7 @@ class AdaptiveSearch:
         linear_out = np.any((cells.hlo < self.outer.lower) | (cells.hhi > self.outer.upper), axis=(1, 2))
         if np.any(escaped & ~valid & linear_out):
             sel = escaped & ~valid & linear_out
-            raise OuterBoxLeft(Box(lo[sel].min(axis=(0, 1)), hi[sel].max(axis=(0, 1))))
+            raise OuterBoxLeft(Box(lo[sel].min(axis=(0, 1)), hi[sel].max(axis=(0, 1))), self.segments)
         mu_l, rate_l, r, dd, lo, hi = best
         return self._spec_bounds(cells, mu_l, rate_l, r, dd, valid, lo, hi)
 
@@ -728,11 +939,10 @@ class AdaptiveSearch:
 
     def run(self) -> VerificationResult:
         started = time.perf_counter()
-        deadline = None if self.time_limit is None else started + self.time_limit
         root = self._root_cells
-        stack: list[tuple[Cells, Bounds]] = [(root, self._bounds(root))]
         cov = Coverage(open=1.0)
         floor_cells: list[tuple[Cells, Bounds]] = []
+        left_open: list[tuple[Cells, Bounds]] = []  # cells the budget left unsplit (classification goes on)
         falsifier: Witness | None = None
         lowest_relaxed: tuple[float, np.ndarray, np.ndarray] | None = None
         tube_lo = np.full(self.n, np.inf)
@@ -740,7 +950,13 @@ class AdaptiveSearch:
         mu_max = -math.inf
         numeric_max = 0.0
         stopped = ""
+        budget_note = ""
         open_count = 1
+        try:
+            stack: list[tuple[Cells, Bounds]] = [(root, self._bounds(root))]
+        except _TimeUp:
+            stack, stopped = [], self._time_message()
+            self.unbounded_root = True
         while stack:
             cells, bnd = stack.pop()
             open_count -= len(cells)
@@ -755,52 +971,81 @@ class AdaptiveSearch:
                 numeric_max = max(numeric_max, float(np.max(bnd.numeric[cert])))
                 cov.certified += float(cells.vol[cert].sum())
                 cov.cells_certified += int(cert.sum())
+                cov.g_certified = min(cov.g_certified, float(np.min(bnd.g_lo[cert])))
                 for dep in np.unique(cells.depth[cert]):
                     sel = cert & (cells.depth == dep)
                     cov.by_depth[int(dep)] = cov.by_depth.get(int(dep), 0.0) + float(cells.vol[sel].sum())
                     width = float(np.max(bnd.g_c[sel] - bnd.g_lo[sel]))
                     cov.width_by_depth[int(dep)] = max(cov.width_by_depth.get(int(dep), 0.0), width)
             rest = ~cert
-            cand = np.flatnonzero(rest & (bnd.g_c < 0))
-            if cand.size == 0 and np.any(rest):
-                falsifier = self._probe(cells, bnd, np.flatnonzero(rest))
-                if falsifier is not None and self.stop_at_first:
-                    stopped = "falsified"
-                    break
-            if cand.size:
-                for i in cand[np.argsort(bnd.g_c[cand])][:8]:
-                    w = self._witness(cells.x0[i], cells.uc[i])
-                    self.checked += 1
-                    if w.genuine:
-                        falsifier = w
+            # what stays open if the time limit strikes below (nothing of it is lost: it is reported open)
+            pending = (cells.take(np.flatnonzero(rest)), _take_bounds(bnd, rest))
+            try:
+                cand = np.flatnonzero(rest & (bnd.g_c < 0))
+                if cand.size == 0 and np.any(rest):
+                    falsifier = self._probe(cells, bnd, np.flatnonzero(rest))
+                    if falsifier is not None and self.stop_at_first:
+                        stopped = "falsified"
                         break
-                if falsifier is not None and self.stop_at_first:
-                    stopped = "falsified"
+                if cand.size:
+                    for i in cand[np.argsort(bnd.g_c[cand])][:8]:
+                        self._tick()
+                        w = self._witness(cells.x0[i], cells.uc[i])
+                        self.checked += 1
+                        if w.genuine:
+                            falsifier = w
+                            break
+                    if falsifier is not None and self.stop_at_first:
+                        stopped = "falsified"
+                        break
+                width = bnd.g_c - bnd.g_lo
+                at_floor = rest & (width <= self.eps) & bnd.valid
+                at_floor |= rest & bnd.valid & (np.max(bnd.contrib, axis=1) <= 0.01 * self.eps)
+                if np.any(at_floor):
+                    floor_cells.append((cells.take(np.flatnonzero(at_floor)), _take_bounds(bnd, at_floor)))
+                    cov.floor += float(cells.vol[at_floor].sum())
+                    cov.cells_floor += int(at_floor.sum())
+                    j = np.flatnonzero(at_floor)[np.argmin(bnd.g_c[at_floor])]
+                    if lowest_relaxed is None or bnd.g_c[j] < lowest_relaxed[0]:
+                        lowest_relaxed = (float(bnd.g_c[j]), cells.x0[j].copy(), cells.uc[j].copy())
+                across = rest & ~at_floor & ~bnd.valid & self._crossing(cells)
+                if np.any(across):
+                    left_open.append((cells.take(np.flatnonzero(across)), _take_bounds(bnd, across)))
+                    self.cells_across += int(across.sum())
+                todo = np.flatnonzero(rest & ~at_floor & ~across)
+                pending = (cells.take(todo), _take_bounds(bnd, todo))
+                if todo.size == 0:
+                    continue
+                if budget_note:  # the budget is spent: what is left is only classified, never split
+                    left_open.append(pending)
+                    continue
+                stopped = self._stop_reason(None, open_count + 3 * todo.size)
+                if stopped:  # keep what is left of this batch open, for the report
+                    stack.append(pending)
+                    open_count += todo.size
                     break
-            width = bnd.g_c - bnd.g_lo
-            at_floor = rest & (width <= self.eps) & bnd.valid
-            at_floor |= rest & bnd.valid & (np.max(bnd.contrib, axis=1) <= 0.01 * self.eps)
-            if np.any(at_floor):
-                floor_cells.append((cells.take(np.flatnonzero(at_floor)), _take_bounds(bnd, at_floor)))
-                cov.floor += float(cells.vol[at_floor].sum())
-                cov.cells_floor += int(at_floor.sum())
-                j = np.flatnonzero(at_floor)[np.argmin(bnd.g_c[at_floor])]
-                if lowest_relaxed is None or bnd.g_c[j] < lowest_relaxed[0]:
-                    lowest_relaxed = (float(bnd.g_c[j]), cells.x0[j].copy(), cells.uc[j].copy())
-            todo = np.flatnonzero(rest & ~at_floor)
-            if todo.size == 0:
-                continue
-            stopped = self._stop_reason(deadline, open_count + 3 * todo.size)
-            if stopped:  # keep what is left of this batch open, for the report
-                stack.append((cells.take(todo), _take_bounds(bnd, todo)))
-                open_count += todo.size
+                dim = np.argmax(bnd.contrib[todo], axis=1)
+                # a budget is a budget: split only the parents whose children's segments still fit
+                cost = 3 * (self.K - np.where(dim < self.n, 0, (dim - self.n) // max(self.m, 1)))
+                fits = int(np.searchsorted(np.cumsum(cost), self.budget - self.segments, side="right"))
+                if fits < todo.size:
+                    budget_note = f"budget of {self.budget:.3g} segments reached"
+                    left_open.append((cells.take(todo[fits:]), _take_bounds(bnd, todo[fits:])))
+                    pending = (cells.take(todo[:fits]), _take_bounds(bnd, todo[:fits]))
+                    todo, dim = todo[:fits], dim[:fits]
+                    if todo.size == 0:
+                        continue
+                parents = cells.take(todo)
+                children, start = self._split(parents, dim)
+                self._simulate(children, start)
+                # most promising falsifiers last (popped first): a dive towards the lowest g
+                cb = self._bounds(children)
+            except _TimeUp:
+                if len(pending[0]):
+                    stack.append(pending)
+                    open_count += len(pending[0])
+                stopped = self._time_message()
                 break
-            parents = cells.take(todo)
-            dim = np.argmax(bnd.contrib[todo], axis=1)
-            children, start = self._split(parents, dim)
-            self._simulate(children, start)
-            # most promising falsifiers last (popped first): a dive towards the lowest g
-            cb = self._bounds(children)
             order = np.argsort(-cb.g_c, kind="stable")
             # the few lowest on top (a quick dive towards a falsifier), the rest below in full batches
             cut = max(0, order.size - DIVE)
@@ -811,15 +1056,49 @@ class AdaptiveSearch:
             open_count += len(children)
             if self.progress is not None:
                 self.progress(cov.certified, self.segments)
+        if not stopped and budget_note:
+            stopped = budget_note
+        if not stopped and self.cells_across:
+            stopped = (
+                f"{self.cells_across} cell(s) hold trajectories that cross a discontinuity of f "
+                f"({', '.join(sympy.sstr(_jump(e)) for _, e in self.jac.discontinuous)}): no sensitivity bound certifies them"
+            )
+        stack.extend(left_open)
         wall = time.perf_counter() - started
         return self._result(cov, stack, floor_cells, falsifier, lowest_relaxed, stopped, tube_lo, tube_hi, mu_max, numeric_max, wall)
+
+    def _remainder_check(self) -> str:
+        """Which bound of the nonlinear remainder the proofs used (result.checks)."""
+        jac = self.jac
+        if not jac.second_order:
+            return f"remainder: first-order (mean value, (J(tube) − J(x̂))·ℓ) on every cell: {jac.note}"
+        if not self.boxes_bounded:
+            return "remainder: none bounded (no tube was proven)"
+        if not jac.kinks:
+            return "remainder: second-order (interval second derivatives of f over each tube) on every cell"
+        return (
+            "remainder: second-order (interval second derivatives of f over each tube) where the tube has no kink of "
+            "abs/min/max; first-order (mean value: (J(tube) − J(x̂))·ℓ, J's enclosure holding sign ∈ [−1, 1] and Heaviside "
+            f"∈ [0, 1], an interval slope of the Lipschitz f) where it has one: {self.boxes_first_order} of {self.boxes_bounded} bounded "
+            "(cell, segment) boxes"
+        )
+
+    def _discontinuity_check(self) -> str:
+        names = ", ".join(f"{name}: {sympy.sstr(_jump(expr))}" for name, expr in self.jac.discontinuous)
+        return (
+            f"discontinuous right-hand side ({names}): no sensitivity argument across the jump; only cells whose tube "
+            "stays off the discontinuity can be certified (their ∂f/∂x is unbounded there)"
+        )
+
+    def _time_message(self) -> str:
+        return f"time limit of {self.limit_label:g} s reached"
 
     def _stop_reason(self, deadline: float | None, open_after: int) -> str:
         """Why the run must stop before the next split ('' if it need not): budget, time limit, memory."""
         if self.segments >= self.budget:
             return f"budget of {self.budget:.3g} segments reached"
-        if deadline is not None and time.perf_counter() > deadline:
-            return f"time limit of {self.time_limit:g} s reached"
+        if (deadline is not None and time.perf_counter() > deadline) or (self.deadline is not None and time.perf_counter() > self.deadline):
+            return self._time_message()
         if open_after > MAX_OPEN:
             return f"more than {MAX_OPEN} open cells (memory bound)"
         return ""
@@ -831,6 +1110,9 @@ class AdaptiveSearch:
         """
         pick = rest[np.argsort(bnd.g_c[rest])[:DIVE]]
         n, m, K = self.n, self.m, self.K
+        pick = pick[: max(0, int((self.budget - self.segments) // (2 * K)))]  # the corners' K segments each fit the budget
+        if pick.size == 0:
+            return None
         x0s, ucs = [], []
         for sign in (1.0, -1.0):
             d = -sign * np.sign(bnd.direction[pick])
@@ -860,6 +1142,7 @@ class AdaptiveSearch:
             t0 = self.t_grid[k]
 
             def hook(xs: np.ndarray, tau: float, t0=t0) -> None:
+                self._tick()
                 for a, (kind, pred) in enumerate(zip(self.kinds, self.predicates)):
                     if kind == "always":
                         np.minimum(run[a], pred(xs, t0 + tau), out=run[a])
@@ -888,7 +1171,9 @@ class AdaptiveSearch:
         cov.cells_open = int(sum(len(c) for c, _ in open_parts))
         lows = [b.g_lo for _, b in open_parts] + [b.g_lo for _, b in floor_cells]
         g_lower = min((float(np.min(x)) for x in lows if x.size), default=math.inf)
-        cov.g_lower = min(0.0, g_lower) if math.isfinite(g_lower) else (0.0 if not lows else -math.inf)
+        # g ≥ g_lower for every trajectory: the smallest proven lower bound over all cells, certified ones
+        # included (a verified run reports its margin, never 0 in its place); −inf where a cell has none
+        cov.g_lower = -math.inf if self.unbounded_root else min(g_lower, cov.g_certified)
         worst = []
         for c, b in open_parts + floor_cells:
             for i in np.argsort(b.g_lo)[:3]:
@@ -911,7 +1196,7 @@ class AdaptiveSearch:
             problem=p.name,
             mode="adaptive",
             eps=self.eps,
-            l_x=mu_max,
+            l_x=mu_max if math.isfinite(mu_max) else math.nan,
             l_u=math.nan,
             l_b=float(np.max(self.l_atom)),
             lipschitz_source=(
@@ -952,7 +1237,9 @@ class AdaptiveSearch:
             "max_depth": max(cov.by_depth, default=0),
         }
         result.coverage = cov.to_dict()
-        result.checks = [*list(self.notes), f"{self.steps} RK steps per segment"]
+        result.checks = [*list(self.notes), f"{self.steps} RK steps per segment", self._remainder_check()]
+        if self.jac.discontinuous:
+            result.checks.append(self._discontinuity_check())
         if np.all(np.isfinite(tube_lo)) and not Box(self.outer.lower, self.outer.upper).contains(Box(tube_lo, tube_hi)):
             result.checks.append("a proven tube left the outer box (cells with such tubes were not certified)")
         if falsifier is not None:
@@ -962,27 +1249,27 @@ class AdaptiveSearch:
             result.robustness = falsifier.g
             result.message = f"falsified: a disturbance sequence drives g to {falsifier.g:.6g} < 0 (confirmed by reference re-simulation)."
             return result
-        if not open_parts and not floor_cells:
+        if not open_parts and not floor_cells and not stopped and not self.unbounded_root:
             result.verdict = Verdict.VERIFIED
-            result.robustness = 0.0
+            result.robustness = cov.g_lower  # the proven lower bound of g (≥ 0), as in coverage.g_lower_bound
             result.rc_holds = True
             result.message = (
                 f"verified: X_init × U split into {cov.cells_certified} cells (deepest {result.counts['max_depth']} splits); on every "
-                "cell its bound (sensitivities for the linear part, local constants for the remainder) proves g ≥ 0, "
-                "so no trajectory violates the spec (docs/adaptive.md)."
+                "cell its bound (sensitivities for the linear part, local constants for the remainder) proves g ≥ 0 "
+                f"(every trajectory has g ≥ {_round_down(cov.g_lower, 4):.4g}), so no trajectory violates the spec (docs/adaptive.md)."
             )
             return result
         if lowest_relaxed is not None:
             g, x0, uc = lowest_relaxed
             w = self._witness(x0, uc)
             result.witness = w
-            result.robustness = min(g, w.g)
             if w.genuine:
                 result.coverage["g_lower_bound"] = None
                 result.verdict = Verdict.FALSIFIED
                 result.robustness = w.g
                 result.message = f"falsified: a disturbance sequence drives g to {w.g:.6g} < 0 (confirmed by reference re-simulation)."
                 return result
+        result.robustness = cov.g_lower  # the best proven lower bound of g (−inf: none proven)
         delta = -cov.g_lower
         certified = f"{100 * cov.certified:.4g} % of X_init × U certified safe; every trajectory has g ≥ {cov.g_lower:.4g}"
         if stopped:
@@ -997,17 +1284,37 @@ class AdaptiveSearch:
         return result
 
 
+class OuterDomainError(InputError):
+    """f leaves its domain over the outer box (X widened) though not over X: a smaller widening may do."""
+
+
 class OuterBoxLeft(Exception):
     """A tube that would be proven leaves the box of the global constants: restart over a larger one."""
 
-    def __init__(self, box: Box) -> None:
+    def __init__(self, box: Box, segments: int = 0) -> None:
         super().__init__("tube left the outer box")
         self.box = box
+        self.segments = segments  # spent before the restart: they count against the budget
+
+
+def _jump(expr: sympy.Expr) -> sympy.Expr:
+    """The first discontinuous function (sign, Heaviside, floor, ceiling) in ``expr``, else ``expr``."""
+    for node in sympy.preorder_traversal(expr):
+        if isinstance(node, (sympy.sign, sympy.Heaviside, sympy.floor, sympy.ceiling)):
+            return node
+    return expr
 
 
 def widen(box: Box) -> Box:
     """The box widened by its own widths on each side (a small pad for degenerate dimensions)."""
-    pad = np.maximum(box.widths, 1e-3 * (1.0 + np.abs(box.lower) + np.abs(box.upper)))
+    return pad_box(box, 1.0)
+
+
+def pad_box(box: Box, fraction: float) -> Box:
+    """The box widened by ``fraction`` of its widths on each side (the small pad for degenerate dimensions only if > 0)."""
+    if fraction <= 0:
+        return Box(box.lower.copy(), box.upper.copy())
+    pad = np.maximum(fraction * box.widths, 1e-3 * (1.0 + np.abs(box.lower) + np.abs(box.upper)))
     return Box(box.lower - pad, box.upper + pad)
 
 
@@ -1025,22 +1332,57 @@ def _take_bounds(b: Bounds, which: np.ndarray) -> Bounds:
 
 
 def verify_adaptive(problem: Problem, eps: float, **kwargs) -> VerificationResult:
-    """Run the adaptive search; NumericalError/InputError propagate with the problem named."""
+    """Run the adaptive search; NumericalError/InputError propagate with the problem named.
+
+    The time limit and the budget hold for the whole call: restarts over a larger outer box get what
+    is left of both, and the segments of every attempt are counted.
+    """
     outer = None
     started = time.perf_counter()
     limit = kwargs.pop("time_limit", None)
+    budget = float(kwargs.pop("budget", 2.0e7))
+    spent = 0
+    # where f's domain ends just outside X (sqrt, log): X widened less, then X itself (tubes must stay inside either way)
+    narrower = [pad_box(problem.state_box, 0.25), pad_box(problem.state_box, 0.0)]
+    tried: list[Box] = []
     with np.errstate(all="ignore"):
-        for attempt in range(6):
+        for attempt in range(6 + len(narrower)):
             left = None if limit is None else max(0.0, limit - (time.perf_counter() - started))
             try:
-                result = AdaptiveSearch(problem, eps, outer=outer, time_limit=left, **kwargs).run()
+                search = AdaptiveSearch(problem, eps, outer=outer, time_limit=left, budget=budget - spent, **kwargs)
+                search.limit_label = limit
+                result = search.run()
             except NumericalError as exc:
                 raise NumericalError(f"problem {problem.name!r}: {exc}") from None
+            except OuterDomainError:
+                if narrower and (outer is None or any(outer is b for b in tried)):
+                    outer = narrower.pop(0)
+                    tried.append(outer)
+                    continue
+                raise
             except OuterBoxLeft as exc:
                 base = problem.state_box if outer is None else outer
                 outer = widen(base.union(exc.box))
+                spent += exc.segments
                 continue
-            if outer is not None:
+            except _TimeUp:
+                return _stopped_result(problem, eps, Verdict.INCONCLUSIVE, (
+                    f"inconclusive: time limit of {limit:g} s reached during the set-up (simulating and bounding the first "
+                    "cell); nothing is certified."
+                ), budget, spent, started)
+            except _OverBudget as exc:
+                return _stopped_result(problem, eps, Verdict.OVER_BUDGET, f"over_budget: {exc}; nothing is certified.", budget,
+                                       spent + exc.segments, started)
+            result.budget = budget
+            if spent:
+                result.counts["segments"] = int(result.counts["segments"]) + spent
+                result.checks.append(f"{spent} segment(s) spent by earlier attempts over smaller outer boxes are counted")
+            if any(outer is b for b in tried):
+                result.checks.append(
+                    f"f leaves its domain over X widened by its widths: global constants (error growth, spec) taken over the "
+                    f"narrower outer box {outer.to_list()}; every proven tube stays inside it"
+                )
+            elif outer is not None:
                 result.checks.append(
                     f"trajectories leave X: global constants (error growth, spec) taken over {outer.to_list()} "
                     f"after {attempt} restart(s)"
@@ -1048,3 +1390,25 @@ def verify_adaptive(problem: Problem, eps: float, **kwargs) -> VerificationResul
             result.wall_time = time.perf_counter() - started
             return result
     raise InputError(f"problem {problem.name!r}: the trajectories keep leaving every box tried (last {outer.to_list()})")
+
+
+def _stopped_result(problem: Problem, eps: float, verdict: Verdict, message: str, budget: float, segments: int, started: float):
+    """A run stopped before its first cell was bounded: nothing proven (robustness and g_lower_bound −inf)."""
+    cov = Coverage()
+    return VerificationResult(
+        verdict=verdict,
+        message=message,
+        problem=problem.name,
+        mode="adaptive",
+        eps=eps,
+        bound="local-lognorm2",
+        transform_source="none (stopped before the set-up chose a metric)",
+        robustness=-math.inf,
+        params=dict(problem.params),
+        input_box=problem.input_box.to_list(),
+        problem_summary=problem.summary(),
+        budget=budget,
+        counts={"segments": segments, "cells_certified": 0, "cells_open": 1},
+        coverage=cov.to_dict(),
+        wall_time=time.perf_counter() - started,
+    )

@@ -21,7 +21,7 @@ import sympy
 
 from .dynamics import BlackBoxDynamics, SymbolicDynamics
 from .errors import ProblemError
-from .interval import IntervalFunction
+from .interval import IntervalFunction, UnsupportedExpression
 from .problem import Box, Problem, Transform
 
 
@@ -95,6 +95,29 @@ def transformed_norms(jx: np.ndarray, ju: np.ndarray, transform: Transform) -> t
     return transform.tc * growth, transform.tc * lu, growth
 
 
+#: functions with jumps: sympy differentiates them into DiracDelta (sign, Heaviside) or leaves the derivative unevaluated
+_JUMPS = (sympy.sign, sympy.Heaviside, sympy.floor, sympy.ceiling)
+
+
+def check_lipschitz(problem: Problem, dyn: SymbolicDynamics) -> None:
+    """Refuse, in one line per cause, dynamics that have no Lipschitz constant over X × U.
+
+    abs, min and max are Lipschitz (their derivatives sign/Heaviside are bounded: interval slopes); sign,
+    Heaviside, floor and ceiling jump, so their derivative holds DiracDelta (or stays an unevaluated
+    Derivative) and no constant L with |f(x) − f(y)| ≤ L|x − y| exists across the jump.
+    """
+    n, m = len(dyn.states), len(dyn.inputs)
+    jx, ju = dyn.jacobian_x, dyn.jacobian_u
+    for i, state in enumerate(dyn.states):
+        row = [jx[i, j] for j in range(n)] + [ju[i, j] for j in range(m)]
+        if any(e.has(sympy.DiracDelta) or e.has(sympy.Derivative) for e in row):
+            culprit = next((a for a in sympy.preorder_traversal(dyn.rhs[i]) if isinstance(a, _JUMPS)), dyn.rhs[i])
+            raise ProblemError(
+                f"dynamics {state}: {sympy.sstr(culprit)} is discontinuous: no Lipschitz constant, the uniform search cannot "
+                "verify it (the adaptive search certifies only cells whose trajectories stay off the jump: --method adaptive)"
+            )
+
+
 class IntervalLipschitzBound:
     """Entry-sup bound by interval arithmetic with adaptive bisection (sound)."""
 
@@ -140,7 +163,11 @@ class IntervalLipschitzBound:
         entries = list(dyn.jacobian_x) + list(dyn.jacobian_u)
         exprs = entries + list(dyn.rhs)
         variables = dyn.states + dyn.inputs
-        fn = IntervalFunction(exprs, variables + dyn.params)
+        check_lipschitz(problem, dyn)
+        try:
+            fn = IntervalFunction(exprs, variables + dyn.params)
+        except UnsupportedExpression as exc:
+            raise ProblemError(f"problem {problem.name!r}: the Jacobian of the dynamics cannot be enclosed: {exc}") from None
         pvals = np.array([problem.params[str(p)] for p in dyn.params], dtype=np.float64)
         lo0 = np.concatenate([box.lower, problem.input_box.lower])
         hi0 = np.concatenate([box.upper, problem.input_box.upper])

@@ -12,7 +12,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from .dynamics import BatchRHS
 from .errors import NumericalError
@@ -34,6 +33,8 @@ def simulate(
     n_inputs: int,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(times, states (T, n), inputs (T, m)) of the continuous trajectory, segment by segment."""
+    from scipy.integrate import solve_ivp  # here, not at import: scipy.integrate costs ~1 s of every CLI start
+
     times, states, applied = [np.array([0.0])], [np.asarray(x0, dtype=float)[None, :]], []
     x = np.asarray(x0, dtype=float)
     first_u = np.asarray(inputs[0], dtype=float) if len(inputs) else np.zeros(n_inputs)
@@ -44,8 +45,11 @@ def simulate(
         def rhs(_t: float, y: np.ndarray, u: np.ndarray = u) -> np.ndarray:
             return f(y[:, None], u[:, None])[:, 0]
 
-        t_eval = k * dt + np.linspace(0.0, dt, SAMPLES_PER_SEGMENT + 1)[1:]
-        sol = solve_ivp(rhs, (k * dt, (k + 1) * dt), x, method="DOP853", rtol=RTOL, atol=ATOL, t_eval=t_eval)
+        # linspace between the span's own ends: k·dt + linspace(0, dt) can land 1 ulp past (k+1)·dt,
+        # which solve_ivp refuses (dt = 0.3, K = 6 did); the clip guards any other rounding
+        t0, t1 = k * dt, (k + 1) * dt
+        t_eval = np.clip(np.linspace(t0, t1, SAMPLES_PER_SEGMENT + 1)[1:], t0, t1)
+        sol = solve_ivp(rhs, (t0, t1), x, method="DOP853", rtol=RTOL, atol=ATOL, t_eval=t_eval)
         if not sol.success:
             raise NumericalError(f"reference integration failed on segment {k}: {sol.message}")
         times.append(sol.t)
@@ -62,6 +66,8 @@ def segment_ends(f: BatchRHS, starts: np.ndarray, inputs: np.ndarray, dt: float)
     DOP853 call replaces K; its error norm is the RMS over all components, so the tolerances are
     divided by √K to keep each component as accurate as a separate solve.
     """
+    from scipy.integrate import solve_ivp
+
     n, count = starts.shape
     u = np.asarray(inputs, dtype=float).reshape(-1, count)
     scale = 1.0 / np.sqrt(max(count, 1))
