@@ -143,12 +143,12 @@ NONLINEAR = {
 
 
 @pytest.mark.parametrize("name", sorted(NONLINEAR))
-def test_nonlinear_simulated_trajectories_never_leave(name: str, samples: int = 10000) -> None:
+def test_nonlinear_simulated_trajectories_never_leave(name: str, samples: int = 10000, seed: int = 7) -> None:
     cfg, f = NONLINEAR[name]
     prob = problem_from_config(cfg)
     part, rec = algorithm.trace(prob, max_step=0.0625)
     assert part.reason == "", part.reason
-    rng = np.random.default_rng(7)
+    rng = np.random.default_rng(seed)
     lo, hi = prob.initial_box.lower, prob.initial_box.upper
     x = rng.uniform(lo[:, None], hi[:, None], size=(prob.n, samples))
     x[:, :2 ** prob.n] = np.array(list(itertools.product(*zip(lo, hi)))).T  # the corners too

@@ -21,6 +21,8 @@ REMAINDER_SCALE = 1.0
 #: the box of the remainder's Hessians/Jacobian is cut in SUBDIV_PIECES along its SUBDIV_DIMS widest coordinates
 SUBDIV_DIMS = 3
 SUBDIV_PIECES = 3
+#: refinements of the step's box by the time-interval enclosure (each costs one pass of the Hessians)
+REFINE = 1
 
 
 @dataclass
@@ -135,71 +137,78 @@ def _step(model: Model, z: Zonotope, h: float, hint: tuple[np.ndarray, np.ndarra
     if np.all(np.isfinite(fc)):
         zs[:n] = c[:n] + 0.5 * h * fc
     tlo, thi = apriori(model, blo, bhi, h, hint=hint)
-    hlo, hhi = np.minimum(tlo, zs), np.maximum(thi, zs)  # hull(T, z*): convex, holds every segment [z*, z]
     # f(z*) and J(z*), enclosed, in one pass
     fjlo, fjhi = _point(model.fj, zs)
     fslo, fshi = fjlo[:n], fjhi[:n]
     vc = np.zeros(big)
     vr = np.zeros(big)
-    vc[:n], vr[:n] = _mid_rad(fslo, fshi)
+    vc[:n], vr0 = _mid_rad(fslo, fshi)
     jlo = fjlo[n:].reshape(n, big)
     jhi = fjhi[n:].reshape(n, big)
     a = np.zeros((big, big))
     a[:n] = 0.5 * (jlo + jhi)
     da = safe_up(np.maximum(jhi - a[:n], a[:n] - jlo))
-    dist = safe_up(np.maximum(np.abs(hhi - zs), np.abs(zs - hlo)))  # |z − z*| ≤ dist on hull(T, z*)
-    # Hessians and J·f over hull(T, z*) ⊇ T, in one pass
-    hl, hh = _hull_eval(model.hf2, hlo, hhi, SUBDIV_DIMS, SUBDIV_PIECES)
-    nh = model.hess_index.shape[0]
-    lo2, hi2 = hl[nh:nh + n], hh[nh:nh + n]
-    jhlo = hl[nh + n:, 0].reshape(n, big)
-    jhhi = hh[nh + n:, 0].reshape(n, big)
-    # f(z) = f(z*) + A (z − z*) + (J(z*) − A)(z − z*) + ½ (z − z*)ᵀ H(ξ) (z − z*)
-    lag = np.zeros(n)
-    if nh:
-        mag = np.maximum(np.abs(hl[:nh, 0]), np.abs(hh[:nh, 0]))
-        i, ia, ib = model.hess_index.T
-        weight = np.where(ia == ib, 0.5, 1.0)
-        np.add.at(lag, i, mag * dist[ia] * dist[ib] * weight)
-        lag = safe_up(lag)
-    lin_err = safe_up(da @ dist)
-    # or, by the mean-value theorem per component, f_i(z) − f_i(z*) − A_i(z − z*) = (∇f_i(ξ_i) − A_i)(z − z*)
-    # with ξ_i ∈ hull(T, z*): bounded by |[J(hull)] − A|·dist; both bound the same quantity, so take the smaller
-    mv = safe_up(np.maximum(np.abs(jhhi - a[:n]), np.abs(a[:n] - jhlo)) @ dist)
-    rem = np.minimum(lin_err + lag, mv) * REMAINDER_SCALE
-    lag = rem
-    vr[:n] = safe_up(vr[:n] + rem)
-    if not (np.all(np.isfinite(vr)) and np.all(np.isfinite(a))):
-        raise StepFailure("remainder is not finite")
-    flow = linear_flow(a, h)
-    if flow is None:
-        raise StepFailure("‖A h‖ too large for the validated series")
-    d = c - zs
-    gsum = abs_rowsum(g)
-    absd = safe_up(np.abs(d) * (1 + 2 * U))
-    gamma = 4.0 * (big + 8) * U
-    # end of step: z(h) ∈ z* + e^{Ah}(Z − z*) + P vc ± Pabs vr
-    new_c = zs + flow.e @ d + flow.p @ vc
-    new_g = flow.e @ g
-    ae = np.abs(flow.e)
-    err = flow.e_err @ (absd + gsum) + flow.p_err @ np.abs(vc) + flow.pabs @ vr
-    err = err + gamma * (np.abs(zs) + ae @ (absd + gsum) + np.abs(flow.p) @ np.abs(vc) + np.abs(new_c))
-    end = Zonotope(new_c, new_g).add_box(safe_up(err))
-    # during the step: z(τ) ∈ z* + (I + τA) d0 + τ(vc ± vr) + [0, τ²/2] F2(hull(T, z*)), τ ∈ [0, h]
-    f2lo = np.zeros(big)
-    f2hi = np.zeros(big)
-    f2lo[:n] = np.minimum(lo2[:, 0], 0.0)
-    f2hi[:n] = np.maximum(hi2[:, 0], 0.0)
-    q = 0.25 * h * h
-    mid_m = np.eye(big) + (0.5 * h) * a
-    dur_c = zs + mid_m @ d + (0.5 * h) * vc + q * (f2lo + f2hi)
-    dur_g = np.hstack([mid_m @ g, (0.5 * h) * vc.reshape(-1, 1)])
-    aa = np.abs(a)
-    dur_r = (0.5 * h) * (aa @ (absd + gsum)) + h * vr + q * (f2hi - f2lo)
-    dur_r = dur_r + gamma * (np.abs(zs) + np.abs(mid_m) @ (absd + gsum) + h * np.abs(vc) + np.abs(dur_c)
-                             + q * (np.abs(f2lo) + np.abs(f2hi)))
-    if not (np.all(np.isfinite(end.c)) and np.all(np.isfinite(end.g)) and np.all(np.isfinite(dur_r))):
-        raise StepFailure("enclosure is not finite")
-    during = Zonotope(dur_c, dur_g).add_box(safe_up(dur_r))
+    for refine in range(REFINE + 1):
+        hlo, hhi = np.minimum(tlo, zs), np.maximum(thi, zs)  # hull(T, z*): convex, holds every segment [z*, z]
+        dist = safe_up(np.maximum(np.abs(hhi - zs), np.abs(zs - hlo)))  # |z − z*| ≤ dist on hull(T, z*)
+        # Hessians and J·f over hull(T, z*) ⊇ T, in one pass
+        hl, hh = _hull_eval(model.hf2, hlo, hhi, SUBDIV_DIMS, SUBDIV_PIECES)
+        nh = model.hess_index.shape[0]
+        lo2, hi2 = hl[nh:nh + n], hh[nh:nh + n]
+        jhlo = hl[nh + n:, 0].reshape(n, big)
+        jhhi = hh[nh + n:, 0].reshape(n, big)
+        # f(z) = f(z*) + A (z − z*) + (J(z*) − A)(z − z*) + ½ (z − z*)ᵀ H(ξ) (z − z*)
+        lag = np.zeros(n)
+        if nh:
+            mag = np.maximum(np.abs(hl[:nh, 0]), np.abs(hh[:nh, 0]))
+            i, ia, ib = model.hess_index.T
+            weight = np.where(ia == ib, 0.5, 1.0)
+            np.add.at(lag, i, mag * dist[ia] * dist[ib] * weight)
+            lag = safe_up(lag)
+        lin_err = safe_up(da @ dist)
+        # or, by the mean-value theorem per component, f_i(z) − f_i(z*) − A_i(z − z*) = (∇f_i(ξ_i) − A_i)(z − z*)
+        # with ξ_i ∈ hull(T, z*): bounded by |[J(hull)] − A|·dist; both bound the same quantity, so take the smaller
+        mv = safe_up(np.maximum(np.abs(jhhi - a[:n]), np.abs(a[:n] - jhlo)) @ dist)
+        rem = np.minimum(lin_err + lag, mv) * REMAINDER_SCALE
+        lag = rem
+        vr[:n] = safe_up(vr0 + rem)
+        if not (np.all(np.isfinite(vr)) and np.all(np.isfinite(a))):
+            raise StepFailure("remainder is not finite")
+        flow = linear_flow(a, h)
+        if flow is None:
+            raise StepFailure("‖A h‖ too large for the validated series")
+        d = c - zs
+        gsum = abs_rowsum(g)
+        absd = safe_up(np.abs(d) * (1 + 2 * U))
+        gamma = 4.0 * (big + 8) * U
+        # end of step: z(h) ∈ z* + e^{Ah}(Z − z*) + P vc ± Pabs vr
+        new_c = zs + flow.e @ d + flow.p @ vc
+        new_g = flow.e @ g
+        ae = np.abs(flow.e)
+        err = flow.e_err @ (absd + gsum) + flow.p_err @ np.abs(vc) + flow.pabs @ vr
+        err = err + gamma * (np.abs(zs) + ae @ (absd + gsum) + np.abs(flow.p) @ np.abs(vc) + np.abs(new_c))
+        end = Zonotope(new_c, new_g).add_box(safe_up(err))
+        # during the step: z(τ) ∈ z* + (I + τA) d0 + τ(vc ± vr) + [0, τ²/2] F2(hull(T, z*)), τ ∈ [0, h]
+        f2lo = np.zeros(big)
+        f2hi = np.zeros(big)
+        f2lo[:n] = np.minimum(lo2[:, 0], 0.0)
+        f2hi[:n] = np.maximum(hi2[:, 0], 0.0)
+        q = 0.25 * h * h
+        mid_m = np.eye(big) + (0.5 * h) * a
+        dur_c = zs + mid_m @ d + (0.5 * h) * vc + q * (f2lo + f2hi)
+        dur_g = np.hstack([mid_m @ g, (0.5 * h) * vc.reshape(-1, 1)])
+        aa = np.abs(a)
+        dur_r = (0.5 * h) * (aa @ (absd + gsum)) + h * vr + q * (f2hi - f2lo)
+        dur_r = dur_r + gamma * (np.abs(zs) + np.abs(mid_m) @ (absd + gsum) + h * np.abs(vc) + np.abs(dur_c)
+                                 + q * (np.abs(f2lo) + np.abs(f2hi)))
+        if not (np.all(np.isfinite(end.c)) and np.all(np.isfinite(end.g)) and np.all(np.isfinite(dur_r))):
+            raise StepFailure("enclosure is not finite")
+        during = Zonotope(dur_c, dur_g).add_box(safe_up(dur_r))
+        if refine < REFINE:
+            # both T and `during` hold z([t, t + h]): so does their intersection, a tighter box for the remainder
+            dlo, dhi = during.box()
+            tlo, thi = np.maximum(tlo, dlo), np.minimum(thi, dhi)
+            if np.any(tlo > thi):
+                raise StepFailure("empty intersection of valid enclosures (numerical trouble)")
     return Step(end=end, apriori_lo=tlo, apriori_hi=thi, during=during, remainder=float(lag.max()) if lag.size else 0.0, linear=flow.e,
                 growth=(blo - tlo, thi - bhi))
