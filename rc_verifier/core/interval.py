@@ -17,6 +17,7 @@ endpoints mean "unbounded" (for example ``1/x`` with 0 in the box).
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable, Mapping, Sequence
 from fractions import Fraction
 from functools import partial
@@ -26,12 +27,16 @@ import sympy
 from mpmath.libmp import prec_to_dps
 from numpy.typing import NDArray
 
+from .errors import ProblemError
+
 __all__ = [
     "DOMAIN_SLACK",
     "IntervalDomainError",
     "IntervalFunction",
     "UnsupportedExpression",
+    "describe_box",
     "enclose",
+    "widened_domain_error",
 ]
 
 Array = NDArray[np.float64]
@@ -55,12 +60,91 @@ _HALF_PI_HI = float(np.nextafter(np.pi / 2.0, np.inf))  # > true pi/2
 _PI_HI = float(np.nextafter(np.pi, np.inf))  # > true pi
 
 
-class UnsupportedExpression(ValueError):
-    """Raised at compile time for a node we cannot enclose soundly (names the node)."""
+class UnsupportedExpression(ProblemError):
+    """Raised at compile time for a node we cannot enclose soundly (names the node).
+
+    A ProblemError (hence one line and exit 2 in the CLI): the expression, not the engine, needs a change.
+    """
 
 
-class IntervalDomainError(ValueError):
-    """A box leaves a function's domain (log of <= 0, sqrt of < 0, ...): the box is invalid."""
+def _fmt(v: float) -> str:
+    """A bound for a message: short, and -1.0 reads as -1."""
+    return f"{float(v):.6g}"
+
+
+def describe_box(box: Mapping[str, tuple[float, float]]) -> str:
+    """``x1 ∈ [-1, 1], u ∈ [0, 0.1]``: the variables of a box, for a message."""
+    return ", ".join(f"{name} ∈ [{_fmt(lo)}, {_fmt(hi)}]" for name, (lo, hi) in box.items())
+
+
+class IntervalDomainError(ProblemError):
+    """A box leaves a function's domain (log of <= 0, sqrt of < 0, ...): the box is invalid.
+
+    The fields say what a caller needs to phrase one line: ``expr`` (the function node, as
+    text), ``reason`` ("argument may be negative"), ``argument`` and ``arg_range`` (its
+    enclosure), ``domain``, ``index`` (which of the evaluated boxes), ``box`` (the variables
+    the argument depends on and their ranges in that box; filled by IntervalFunction),
+    and, set by whoever evaluated it, ``where`` ("dynamics x2") and ``over`` ("the state
+    box X"). Pickles like any exception (the fields travel in ``__dict__``).
+    """
+
+    def __init__(self, reason: str, expr: str = "", argument: str = "", arg_range: tuple[float, float] = (np.nan, np.nan),
+                 domain: str = "", index: int = 0) -> None:
+        super().__init__(reason)
+        self.reason = reason
+        self.expr = expr
+        self.argument = argument
+        self.arg_range = (float(arg_range[0]), float(arg_range[1]))
+        self.domain = domain
+        self.index = index
+        self.box: dict[str, tuple[float, float]] = {}
+        self.where = ""
+        self.over = ""
+        self.note = ""
+        self.over_word = "over"
+
+    def located(self, where: str = "", over: str = "", note: str = "") -> IntervalDomainError:
+        """The same error told where it happened (``where``) and over which box (``over``)."""
+        out = copy.copy(self)
+        out.box = dict(self.box)
+        out.where, out.over, out.note = where or self.where, over or self.over, note or self.note
+        return out
+
+    def __str__(self) -> str:
+        head = f"{self.where}: " if self.where else ""
+        text = f"{head}{self.expr}: {self.reason}" if self.expr else f"{head}{self.reason}"
+        if self.over:
+            text += f" {self.over_word} {self.over}"
+            if self.box:
+                text += f" ({describe_box(self.box)})"
+        else:
+            lo, hi = self.arg_range
+            text += (f": {self.argument} ranges over [{lo!r}, {hi!r}] in box {self.index}"
+                     + (f" ({describe_box(self.box)})" if self.box else "")
+                     + f", outside the domain {self.domain}; the box is invalid for this expression"
+                     " (or its enclosure is too coarse: split the box)")
+        return text + (f"{self.note}" if self.note else "")
+
+
+def widened_domain_error(exc: IntervalDomainError, widened: str = "the widened box", base: str = "the state box X",
+                         base_box: Mapping[str, tuple[float, float]] | None = None,
+                         hint: str = "shrink X or the initial set, or use a smaller ε, so that the widened box stays "
+                                     "inside the domain") -> IntervalDomainError:
+    """The error for a domain problem that lies only in a box wider than X (σ-widening, reached box).
+
+    ``exc`` is what IntervalFunction raised over the wider box (located or not); callers
+    re-raise the result, e.g. ``dynamics x2: sqrt(x1): argument may be negative only over the
+    widened box (x1 ∈ [-0.1, 1.1]), not over the state box X (x1 ∈ [0, 1]): shrink X ...``.
+    ``base_box`` (name -> (lo, hi)) shows X's ranges of the same variables.
+    """
+    out = exc.located(over=widened)
+    out.over_word = "only over"
+    note = f", not over {base}"
+    if base_box:
+        shown = {k: v for k, v in base_box.items() if k in exc.box} or dict(base_box)
+        note += f" ({describe_box(shown)})"
+    out.note = note + (f": {hint}" if hint else "")
+    return out
 
 
 # --------------------------------------------------------------------------- rounding
@@ -101,15 +185,12 @@ def _abs_iv(x: Interval) -> Interval:
     return mig, mag
 
 
-def _check_domain(expr: sympy.Basic, x: Interval, bad: NDArray[np.bool_], domain: str) -> None:
+def _check_domain(expr: sympy.Basic, x: Interval, bad: NDArray[np.bool_], domain: str, reason: str) -> None:
     """Refuse a box whose argument enclosure leaves the domain: the user's box is invalid."""
     if np.any(bad):
         k = int(np.argmax(bad))
-        raise IntervalDomainError(
-            f"{expr}: argument {sympy.sstr(expr.args[0])} ranges over "
-            f"[{x[0][k]!r}, {x[1][k]!r}] in box {k}, outside the domain {domain}; "
-            "the box is invalid for this expression (or its enclosure is too coarse: split the box)"
-        )
+        raise IntervalDomainError(reason, expr=sympy.sstr(expr), argument=sympy.sstr(expr.args[0]),
+                                  arg_range=(float(x[0][k]), float(x[1][k])), domain=domain, index=k)
 
 
 def _slack(v: Array) -> Array:
@@ -210,7 +291,7 @@ def _pow_int(n: int, _: sympy.Basic, x: Interval) -> Interval:
 def _sqrt(expr: sympy.Basic, x: Interval) -> Interval:
     """sqrt is correctly rounded by IEEE, so one ulp is enough."""
     a, b = x
-    _check_domain(expr, x, a < -_slack(a), "[0, inf)")
+    _check_domain(expr, x, a < -_slack(a), "[0, inf)", "argument may be negative")
     lo = np.maximum(_dn(np.sqrt(np.maximum(a, 0.0))), 0.0)
     hi = _up(np.sqrt(np.maximum(b, 0.0)))
     return lo, hi
@@ -219,7 +300,8 @@ def _sqrt(expr: sympy.Basic, x: Interval) -> Interval:
 def _pow_real(expr: sympy.Basic, x: Interval, e: Interval) -> Interval:
     """x**e for a base >= 0: monotone in x and in e separately, so extremes lie at corners."""
     a, b = x
-    _check_domain(expr, x, a < -_slack(a), "[0, inf) (non-integer exponent)")
+    _check_domain(expr, x, a < -_slack(a), "[0, inf) (non-integer exponent)",
+                  "base may be negative (a non-integer power needs a base >= 0)")
     a = np.maximum(a, 0.0)
     b = np.maximum(b, 0.0)
     c, d = e
@@ -286,7 +368,7 @@ def _exp(_: sympy.Basic, x: Interval) -> Interval:
 def _log(expr: sympy.Basic, x: Interval) -> Interval:
     """log: increasing; -inf where the interval reaches 0 (within rounding slack)."""
     a, b = x
-    _check_domain(expr, x, (a < -_slack(a)) | (b <= 0), "(0, inf)")
+    _check_domain(expr, x, (a < -_slack(a)) | (b <= 0), "(0, inf)", "argument may be <= 0")
     lo = np.where(a > 0, _dn_t(np.log(np.where(a > 0, a, 1.0))), -np.inf)
     return lo, _up_t(np.log(b))
 
@@ -316,7 +398,7 @@ def _cosh(_: sympy.Basic, x: Interval) -> Interval:
 def _asin(expr: sympy.Basic, x: Interval) -> Interval:
     """asin on [-1, 1]: increasing."""
     a, b = x
-    _check_domain(expr, x, (a < -1.0 - _slack(a)) | (b > 1.0 + _slack(b)), "[-1, 1]")
+    _check_domain(expr, x, (a < -1.0 - _slack(a)) | (b > 1.0 + _slack(b)), "[-1, 1]", "argument may leave [-1, 1]")
     a, b = np.clip(a, -1.0, 1.0), np.clip(b, -1.0, 1.0)
     lo = np.maximum(_dn_t(np.arcsin(a)), -_HALF_PI_HI)
     return lo, np.minimum(_up_t(np.arcsin(b)), _HALF_PI_HI)
@@ -325,7 +407,7 @@ def _asin(expr: sympy.Basic, x: Interval) -> Interval:
 def _acos(expr: sympy.Basic, x: Interval) -> Interval:
     """acos on [-1, 1]: decreasing."""
     a, b = x
-    _check_domain(expr, x, (a < -1.0 - _slack(a)) | (b > 1.0 + _slack(b)), "[-1, 1]")
+    _check_domain(expr, x, (a < -1.0 - _slack(a)) | (b > 1.0 + _slack(b)), "[-1, 1]", "argument may leave [-1, 1]")
     a, b = np.clip(a, -1.0, 1.0), np.clip(b, -1.0, 1.0)
     return np.maximum(_dn_t(np.arccos(b)), 0.0), np.minimum(_up_t(np.arccos(a)), _PI_HI)
 
@@ -565,6 +647,11 @@ class IntervalFunction:
 
     # -- evaluation
 
+    def _box_of(self, arg: sympy.Basic, lo: np.ndarray, hi: np.ndarray, k: int) -> dict[str, tuple[float, float]]:
+        """The variables ``arg`` depends on and their ranges in box ``k`` (for a domain error's message)."""
+        free = arg.free_symbols
+        return {str(s): (float(lo[i, k]), float(hi[i, k])) for i, s in enumerate(self.symbols) if s in free}
+
     def __call__(self, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Enclose every expression over every box (columns of ``lo``/``hi``)."""
         lo = np.asarray(lo, dtype=np.float64)
@@ -587,7 +674,11 @@ class IntervalFunction:
                     vals[i] = (np.full(nb, node[1]), np.full(nb, node[2]))
                 else:
                     _, handler, expr, ids = node
-                    r_lo, r_hi = handler(expr, *(vals[j] for j in ids))
+                    try:
+                        r_lo, r_hi = handler(expr, *(vals[j] for j in ids))
+                    except IntervalDomainError as exc:
+                        exc.box = self._box_of(expr.args[0] if expr.args else expr, lo, hi, exc.index)
+                        raise
                     bad = np.isnan(r_lo) | np.isnan(r_hi)
                     if bad.any():  # never expected; fall back to "anything" rather than NaN
                         r_lo, r_hi = np.where(bad, -np.inf, r_lo), np.where(bad, np.inf, r_hi)

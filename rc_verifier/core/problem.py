@@ -11,9 +11,19 @@ import numpy as np
 
 from .dynamics import Dynamics, SymbolicDynamics
 from .errors import InputError, ProblemError
-from .spec import Spec
+from .interval import IntervalDomainError, IntervalFunction, UnsupportedExpression
+from .spec import TIME, Spec
 
 MODES = ("tree", "grid")
+
+#: Most states, inputs and parameters of a problem. Resolution-complete sampling needs grids
+#: over X_init and U whose size is exponential in n and m, and the sound Lipschitz bounds
+#: enclose n·(n+m) Jacobian entries, so far fewer than 64 are ever decidable (the paper's
+#: problems have at most 4 states, the bench 6); 64 is generous and still refuses a
+#: 200-state file up front instead of letting it run without bound.
+MAX_STATES = 64
+MAX_INPUTS = 64
+MAX_PARAMS = 256
 
 
 @dataclass(frozen=True)
@@ -183,6 +193,10 @@ class Problem:
         for key, value in self.params.items():
             if not math.isfinite(value):
                 raise ProblemError(f"{where}: parameter {key} = {value} is not finite")
+        for what, count, limit in (("states", self.n, MAX_STATES), ("inputs", self.m, MAX_INPUTS),
+                                   ("parameters", len(self.params), MAX_PARAMS)):
+            if count > limit:
+                raise ProblemError(f"{where}: {count} {what} exceed the limit of {limit} (MAX_{what[:-1].upper()}S)")
         if isinstance(self.dynamics, SymbolicDynamics):
             names = tuple(str(s) for s in self.dynamics.states)
             if names != self.state_names:
@@ -190,12 +204,53 @@ class Problem:
             missing = {str(p) for p in self.dynamics.params} - set(self.params)
             if missing:
                 raise ProblemError(f"{where}: parameters without values: {sorted(missing)}")
+            self._check_domains(where)
         if self.transform is not None:
             self.transform.check(self.n, self.m)
         if self.plot_xy is not None:
             for c in self.plot_xy:
                 if c not in self.state_names:
                     raise ProblemError(f"{where}: plot coordinate {c!r} is not a state")
+
+    def _check_domains(self, where: str) -> None:
+        """Enclose f over X × U (parameters fixed) and each spec predicate over X × [0, D_T] once.
+
+        Why: sqrt, log, asin/acos and non-integer powers of an argument that may leave their
+        domain would otherwise surface deep inside a run as a traceback (or as nan). Interval
+        arithmetic is conservative, so an expression refused here may be fine pointwise; the
+        message says over which box, so the user can shrink it or rewrite the expression.
+        """
+        dyn = self.dynamics
+        assert isinstance(dyn, SymbolicDynamics)
+        kinds = {str(s): "the state box X" for s in dyn.states}
+        kinds.update({str(s): "the input box U" for s in dyn.inputs})
+        kinds.update({str(s): "the parameters" for s in dyn.params})
+        kinds[str(TIME)] = "the horizon [0, D_T]"
+        p_values = [float(self.params[str(s)]) for s in dyn.params]
+        lo = np.concatenate([self.state_box.lower, self.input_box.lower, p_values])
+        hi = np.concatenate([self.state_box.upper, self.input_box.upper, p_values])
+        checks = [(f"dynamics.{name}", rhs) for name, rhs in zip(self.state_names, dyn.rhs)]
+        for name, rhs in checks:
+            self._enclose_once(where, name, rhs, list(dyn.all_symbols), lo, hi, kinds)
+        s_lo = np.append(self.state_box.lower, 0.0)
+        s_hi = np.append(self.state_box.upper, self.duration)
+        for atom in self.spec.atoms:
+            label = f"spec {atom.describe()}"
+            label = label if len(label) <= 100 else label[:100] + "…"
+            self._enclose_once(where, label, atom.predicate.expr, [*dyn.states, TIME], s_lo, s_hi, kinds)
+
+    @staticmethod
+    def _enclose_once(where: str, name: str, expr: Any, symbols: list, lo: np.ndarray, hi: np.ndarray,
+                      kinds: Mapping[str, str]) -> None:
+        """One interval evaluation of ``expr``; a domain error is re-raised naming ``name`` and the box."""
+        try:
+            f = IntervalFunction([expr], symbols)
+            f(lo[:, None], hi[:, None])
+        except IntervalDomainError as exc:
+            parts = list(dict.fromkeys(kinds.get(v, v) for v in exc.box)) or ["X × U"]
+            raise exc.located(f"{where}: {name}", " and ".join(parts)) from None
+        except UnsupportedExpression as exc:
+            raise ProblemError(f"{where}: {name}: {exc}") from None
 
     # ------------------------------------------------------------------ run-time changes
 

@@ -2,6 +2,12 @@
 
 The format is documented in the README; the built-in problems in ``problems/*.yaml``
 use it too. A Python module that exposes ``PROBLEM`` (a Problem) or ``problem()`` also works.
+
+A problem file may come from anyone, so reading one is bounded before any key is looked
+at: the file size, YAML aliases (a "billion laughs" bomb expands a kilobyte into gigabytes)
+and anchors, duplicate keys (the last one would silently win), nesting depth, the number of
+values, and non-finite numbers anywhere (``.inf``, ``.nan``, ``1.0e+400``). Each refusal is
+one line naming the line or key path and the limit.
 """
 
 from __future__ import annotations
@@ -18,8 +24,8 @@ import yaml
 
 from .dynamics import SymbolicDynamics
 from .errors import ProblemError
-from .expressions import make_symbols, parse_expression
-from .problem import MODES, Box, Problem, Transform
+from .expressions import ExpressionBudget, make_symbols, parse_expression, shorten, shorten_path
+from .problem import MAX_INPUTS, MAX_PARAMS, MAX_STATES, MODES, Box, Problem, Transform
 from .spec import spec_from_config
 
 KNOWN_KEYS = {
@@ -27,19 +33,136 @@ KNOWN_KEYS = {
     "spec", "eps", "mode", "transform", "plot", "notes",
 }
 
+#: largest problem file read, in bytes (the built-ins are under 2 KB; a 10,000-node
+#: expression for each of a few states fits easily)
+MAX_FILE_BYTES = 1 << 20
+#: deepest nesting of mappings and lists (a spec at MAX_SPEC_DEPTH needs about twice that);
+#: PyYAML composes recursively, so this also keeps it far from Python's recursion limit
+MAX_CONFIG_DEPTH = 100
+#: most values (mappings, lists, scalars) in one problem configuration, counting a shared
+#: object at each place it is used (so a mapping built with shared references is bounded too)
+MAX_CONFIG_NODES = 100_000
+
+
+class _StrictLoader(yaml.SafeLoader):
+    """yaml.SafeLoader that refuses aliases, anchors, duplicate keys and deep nesting.
+
+    Aliases and anchors are refused while composing, so a bomb never expands; duplicate
+    keys while constructing, before problem_from_config looks at any key.
+    """
+
+    def __init__(self, stream: str) -> None:
+        super().__init__(stream)
+        self._depth = 0
+
+    @staticmethod
+    def _refuse(mark: Any, reason: str) -> ProblemError:
+        line = f"line {mark.line + 1}: " if mark is not None else ""
+        return ProblemError(f"{line}{reason}")
+
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        event = self.peek_event()
+        if isinstance(event, yaml.AliasEvent):
+            raise self._refuse(event.start_mark, f"YAML alias *{shorten(str(event.anchor), 40)} is not allowed in a "
+                                                 "problem file (aliases can expand a small file into gigabytes)")
+        anchor = getattr(event, "anchor", None)
+        if anchor is not None:
+            raise self._refuse(event.start_mark, f"YAML anchor &{shorten(str(anchor), 40)} is not allowed in a "
+                                                 "problem file (anchors and aliases can expand a small file into gigabytes)")
+        self._depth += 1
+        try:
+            if self._depth > MAX_CONFIG_DEPTH:
+                raise self._refuse(event.start_mark, f"the YAML nests deeper than the limit of {MAX_CONFIG_DEPTH} "
+                                                     "levels (MAX_CONFIG_DEPTH)")
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+    def construct_mapping(self, node: Any, deep: bool = False) -> Any:
+        seen: dict[Any, int] = {}
+        if isinstance(node, yaml.MappingNode):
+            for key_node, _ in node.value:
+                if key_node.tag == "tag:yaml.org,2002:merge":
+                    continue
+                key = self.construct_object(key_node, deep=True)
+                try:
+                    first = seen.get(key)
+                except TypeError:
+                    raise self._refuse(key_node.start_mark, "a mapping key must be a plain value") from None
+                if first is not None:
+                    raise self._refuse(key_node.start_mark,
+                                       f"duplicate key {shorten(repr(key), 60)} (first given on line {first})")
+                seen[key] = key_node.start_mark.line + 1
+        return super().construct_mapping(node, deep)
+
+
+def load_yaml_text(text: str, source: str) -> Any:
+    """Parse problem-file YAML with _StrictLoader; every refusal is one ProblemError naming ``source``."""
+    if len(text) > MAX_FILE_BYTES:
+        raise ProblemError(f"{source}: {len(text):,} characters exceed the limit of {MAX_FILE_BYTES:,} (MAX_FILE_BYTES)")
+    try:
+        return yaml.load(text, Loader=_StrictLoader)  # a SafeLoader subclass: no tags that run code
+    except ProblemError as exc:
+        raise ProblemError(f"{source}: {exc}") from None
+    except RecursionError:  # a safety net: MAX_CONFIG_DEPTH keeps the composer far from the limit
+        raise ProblemError(f"{source}: the YAML nests too deeply") from None
+    except (yaml.YAMLError, UnicodeDecodeError, ValueError) as exc:
+        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise ProblemError(f"{source}: not valid YAML: {first}") from None
+
+
+def check_config(cfg: Any) -> None:
+    """Walk a configuration (explicit stack): bounded depth and size, only finite numbers.
+
+    Run on every configuration, from a file or not (a recorded bag, a Python module), before
+    any key is interpreted; errors name the key path.
+    """
+    stack: list[tuple[Any, str, int]] = [(cfg, "", 0)]
+    count = 0
+    while stack:
+        value, path, depth = stack.pop()
+        count += 1
+        if count > MAX_CONFIG_NODES:
+            raise ProblemError(f"the configuration holds more than the limit of {MAX_CONFIG_NODES:,} values "
+                               "(MAX_CONFIG_NODES)")
+        if depth > MAX_CONFIG_DEPTH:
+            raise ProblemError(f"{shorten_path(path)}: nests deeper than the limit of {MAX_CONFIG_DEPTH} levels "
+                               "(MAX_CONFIG_DEPTH)")
+        where = shorten_path(path) or "the top level"
+        if isinstance(value, bool):
+            continue
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ProblemError(f"{where}: {value} is not a finite number (refused anywhere in a problem file)")
+        if isinstance(value, int) and abs(value) > 1.7976931348623157e308:
+            raise ProblemError(f"{where}: {shorten(str(value), 20)} overflows a double")
+        if isinstance(value, Mapping):
+            items = [(v, f"{path}.{shorten(str(k), 40)}" if path else shorten(str(k), 40)) for k, v in value.items()]
+        elif isinstance(value, (list, tuple)):
+            items = [(v, f"{path}[{i}]") for i, v in enumerate(value)]
+        else:
+            continue
+        if count + len(items) > MAX_CONFIG_NODES:
+            raise ProblemError(f"{where}: the configuration holds more than the limit of {MAX_CONFIG_NODES:,} values "
+                               "(MAX_CONFIG_NODES)")
+        stack.extend((v, p, depth + 1) for v, p in reversed(items))
+
 
 def _number(value: Any, where: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ProblemError(f"{where}: expected a number, got {value!r}")
-    if not math.isfinite(value):
+        raise ProblemError(f"{where}: expected a number, got {shorten(repr(value))}")
+    try:
+        number = float(value)
+    except OverflowError:
+        raise ProblemError(f"{where}: {shorten(str(value), 20)} is not finite (overflows a double)") from None
+    if not math.isfinite(number):
         raise ProblemError(f"{where}: {value} is not finite")
-    return float(value)
+    return number
 
 
 def _interval(value: Any, where: str) -> tuple[float, float]:
     if isinstance(value, (list, tuple)):
         if len(value) != 2:
-            raise ProblemError(f"{where}: expected [lower, upper], got {value!r}")
+            raise ProblemError(f"{where}: expected [lower, upper], got {shorten(repr(value))}")
         lo, hi = _number(value[0], where), _number(value[1], where)
     else:
         lo = hi = _number(value, where)
@@ -63,9 +186,14 @@ def problem_from_config(cfg: Mapping[str, Any], source: str = "<config>") -> Pro
     """Build a Problem from a parsed problem file; every error names the key."""
     if not isinstance(cfg, Mapping):
         raise ProblemError(f"{source}: a problem file must be a mapping")
-    unknown = set(cfg) - KNOWN_KEYS
+    try:
+        check_config(cfg)
+    except ProblemError as exc:
+        raise ProblemError(f"{source}: {exc}") from None
+    unknown = [k for k in cfg if k not in KNOWN_KEYS]
     if unknown:
-        raise ProblemError(f"{source}: unknown keys {sorted(unknown)}; known: {sorted(KNOWN_KEYS)}")
+        names = sorted(shorten(repr(k), 40) if not isinstance(k, str) else repr(shorten(k, 40)) for k in unknown)
+        raise ProblemError(f"{source}: unknown keys [{', '.join(names[:10])}]; known: {sorted(KNOWN_KEYS)}")
     try:
         return _build(cfg, source)
     except ProblemError as exc:
@@ -77,10 +205,15 @@ def _build(cfg: Mapping[str, Any], source: str) -> Problem:
     states_cfg = _mapping(cfg, "states")
     if not states_cfg:
         raise ProblemError("states: at least one state is required")
-    states = make_symbols(states_cfg, "state")
     inputs_cfg = _mapping(cfg, "inputs", required=False)
-    inputs = make_symbols(inputs_cfg, "input")
     params_cfg = _mapping(cfg, "params", required=False)
+    for key, given, limit, label in (("states", states_cfg, MAX_STATES, "MAX_STATES"),
+                                     ("inputs", inputs_cfg, MAX_INPUTS, "MAX_INPUTS"),
+                                     ("params", params_cfg, MAX_PARAMS, "MAX_PARAMS")):
+        if len(given) > limit:
+            raise ProblemError(f"{key}: {len(given)} entries exceed the limit of {limit} ({label})")
+    states = make_symbols(states_cfg, "state")
+    inputs = make_symbols(inputs_cfg, "input")
     params = make_symbols(params_cfg, "parameter")
     clash = (set(states) & set(inputs)) | (set(states) & set(params)) | (set(inputs) & set(params))
     if clash or "time" in states or "time" in inputs or "time" in params:
@@ -115,12 +248,13 @@ def _build(cfg: Mapping[str, Any], source: str) -> Problem:
     if missing or extra:
         raise ProblemError(f"dynamics: one expression per state (missing {missing}, unknown {extra})")
     symbols: dict[str, sympy.Symbol] = {**states, **inputs, **params}
-    rhs = tuple(parse_expression(dyn_cfg[k], symbols, f"dynamics.{k}") for k in states_cfg)
+    budget = ExpressionBudget()
+    rhs = tuple(parse_expression(dyn_cfg[k], symbols, f"dynamics.{k}", budget) for k in states_cfg)
     dynamics = SymbolicDynamics(tuple(states.values()), tuple(inputs.values()), tuple(params.values()), rhs)
 
     if "spec" not in cfg:
         raise ProblemError("missing required key 'spec'")
-    spec = spec_from_config(cfg["spec"], states)
+    spec = spec_from_config(cfg["spec"], states, budget=budget)
     dt = _number(cfg.get("dt"), "dt")
     horizon = cfg.get("horizon")
     if isinstance(horizon, bool) or not isinstance(horizon, int):
@@ -176,17 +310,24 @@ def _build(cfg: Mapping[str, Any], source: str) -> Problem:
 
 
 def load_problem_file(path: str | Path) -> Problem:
-    """Load a YAML problem file, or a Python module exposing PROBLEM or problem()."""
+    """Load a YAML problem file (at most MAX_FILE_BYTES), or a Python module exposing PROBLEM or problem()."""
     p = Path(path)
     if not p.is_file():
         raise ProblemError(f"problem file {str(p)!r} does not exist")
     if p.suffix == ".py":
         return _load_python(p)
     try:
-        cfg = yaml.safe_load(p.read_text(encoding="utf-8"))
-    except (yaml.YAMLError, UnicodeDecodeError) as exc:
-        first = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise ProblemError(f"{p}: not valid YAML: {first}") from None
+        with p.open("rb") as handle:
+            data = handle.read(MAX_FILE_BYTES + 1)
+    except OSError as exc:
+        raise ProblemError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    if len(data) > MAX_FILE_BYTES:
+        raise ProblemError(f"{p}: the file is larger than the limit of {MAX_FILE_BYTES:,} bytes (MAX_FILE_BYTES)")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ProblemError(f"{p}: not valid YAML: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    cfg = load_yaml_text(text, str(p))
     return problem_from_config(cfg, str(p))
 
 

@@ -10,11 +10,9 @@ from __future__ import annotations
 from functools import lru_cache
 from importlib import metadata, resources
 
-import yaml
-
 from .errors import UnknownProblemError
 from .problem import Problem
-from .problem_file import problem_from_config
+from .problem_file import load_yaml_text, problem_from_config
 
 ENTRY_POINT_GROUP = "rc_verifier.problems"
 
@@ -24,7 +22,7 @@ def _builtin_configs() -> dict[str, dict]:
     out: dict[str, dict] = {}
     for entry in sorted(resources.files("rc_verifier.core.problems").iterdir(), key=lambda e: e.name):
         if entry.name.endswith(".yaml"):
-            cfg = yaml.safe_load(entry.read_text(encoding="utf-8"))
+            cfg = load_yaml_text(entry.read_text(encoding="utf-8"), f"built-in {entry.name}")
             out[cfg["name"]] = cfg
     return out
 

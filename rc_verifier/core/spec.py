@@ -17,12 +17,16 @@ import numpy as np
 import sympy
 
 from .errors import ProblemError
-from .expressions import parse_expression
+from .expressions import ExpressionBudget, parse_expression, shorten_path
 
 #: The trajectory's time in spec expressions (dynamics carry time as a state instead).
 TIME = sympy.Symbol("time", real=True)
 
 TEMPORAL_KINDS = ("always", "eventually", "final")
+#: deepest all/any nesting of a spec: the tree is walked recursively (parse, combine, describe)
+MAX_SPEC_DEPTH = 32
+#: most temporal atoms in one spec: each is compiled and given its own sound constants
+MAX_SPEC_ATOMS = 256
 PredicateFn = Callable[[np.ndarray, float], np.ndarray]
 
 
@@ -158,15 +162,17 @@ class Spec:
 # --------------------------------------------------------------------------- config parsing
 
 
-def _vector(value: Any, length: int, where: str, symbols: Mapping[str, sympy.Symbol]) -> list[sympy.Expr]:
+def _vector(value: Any, length: int, where: str, symbols: Mapping[str, sympy.Symbol],
+            budget: ExpressionBudget | None = None) -> list[sympy.Expr]:
     if not isinstance(value, (list, tuple)):
         value = [value] * length
     if len(value) != length:
         raise ProblemError(f"{where}: expected {length} values, got {len(value)}")
-    return [parse_expression(v, symbols, where) for v in value]
+    return [parse_expression(v, symbols, where, budget) for v in value]
 
 
-def _geometric(kind: str, cfg: Mapping[str, Any], states: Mapping[str, sympy.Symbol], where: str) -> Predicate:
+def _geometric(kind: str, cfg: Mapping[str, Any], states: Mapping[str, sympy.Symbol], where: str,
+               budget: ExpressionBudget | None = None) -> Predicate:
     if not isinstance(cfg, Mapping):
         raise ProblemError(f"{where}: expected a mapping with coords/center/{'radius' if 'ball' in kind else 'half_width'}")
     coords = cfg.get("coords")
@@ -177,13 +183,15 @@ def _geometric(kind: str, cfg: Mapping[str, Any], states: Mapping[str, sympy.Sym
             raise ProblemError(f"{where}.coords: {c!r} is not a state; states are {list(states)}")
     k = len(coords)
     time_only = {"time": TIME}
-    center = _vector(cfg.get("center", 0.0), k, f"{where}.center", time_only)
+    if len(coords) > len(states):
+        raise ProblemError(f"{where}.coords: {len(coords)} coordinates for {len(states)} states")
+    center = _vector(cfg.get("center", 0.0), k, f"{where}.center", time_only, budget)
     xs = [states[c] for c in coords]
     diffs = [x - c for x, c in zip(xs, center)]
     # sup |d center/d time| over the horizon is bounded later (time_rate None) unless constant.
     moving = any(c.has(TIME) for c in center)
     if kind.endswith("box"):
-        half = _vector(cfg.get("half_width"), k, f"{where}.half_width", {})
+        half = _vector(cfg.get("half_width"), k, f"{where}.half_width", {}, budget)
         for h in half:
             if not h.is_number or float(h) <= 0:
                 raise ProblemError(f"{where}.half_width: must be positive numbers")
@@ -192,7 +200,7 @@ def _geometric(kind: str, cfg: Mapping[str, Any], states: Mapping[str, sympy.Sym
         lipschitz = 1.0
         shape = f"box(coords={list(coords)}, center={[str(c) for c in center]}, half_width={[float(h) for h in half]})"
     else:
-        radius = parse_expression(cfg.get("radius"), {}, f"{where}.radius")
+        radius = parse_expression(cfg.get("radius"), {}, f"{where}.radius", budget)
         if not radius.is_number or float(radius) <= 0:
             raise ProblemError(f"{where}.radius: must be a positive number")
         outside = sympy.sqrt(sum(d**2 for d in diffs)) - radius
@@ -210,13 +218,14 @@ def _geometric(kind: str, cfg: Mapping[str, Any], states: Mapping[str, sympy.Sym
     )
 
 
-def predicate_from_config(cfg: Any, states: Mapping[str, sympy.Symbol], where: str) -> Predicate:
+def predicate_from_config(cfg: Any, states: Mapping[str, sympy.Symbol], where: str,
+                          budget: ExpressionBudget | None = None) -> Predicate:
     """Parse one predicate: inside_box / outside_box / inside_ball / outside_ball / expr."""
     if not isinstance(cfg, Mapping) or len(cfg) != 1:
         raise ProblemError(f"{where}: expected exactly one of inside_box, outside_box, inside_ball, outside_ball, expr")
     (kind, body), = cfg.items()
     if kind in ("inside_box", "outside_box", "inside_ball", "outside_ball"):
-        return _geometric(kind, body, states, f"{where}.{kind}")
+        return _geometric(kind, body, states, f"{where}.{kind}", budget)
     if kind == "expr":
         if isinstance(body, Mapping):
             text, lip = body.get("expr"), body.get("lipschitz")
@@ -224,10 +233,10 @@ def predicate_from_config(cfg: Any, states: Mapping[str, sympy.Symbol], where: s
             text, lip = body, None
         symbols = dict(states)
         symbols["time"] = TIME
-        expr = parse_expression(text, symbols, f"{where}.expr")
+        expr = parse_expression(text, symbols, f"{where}.expr", budget)
         pred = Predicate(expr=expr, label=f"expr({text})", time_rate=None)
         if lip is not None:
-            if not isinstance(lip, (int, float)) or not math.isfinite(lip) or lip <= 0:
+            if isinstance(lip, bool) or not isinstance(lip, (int, float)) or not math.isfinite(lip) or lip <= 0:
                 raise ProblemError(f"{where}.expr.lipschitz: must be a positive number")
             pred.lipschitz = float(lip)
             pred.lipschitz_source = "user-given"
@@ -237,19 +246,34 @@ def predicate_from_config(cfg: Any, states: Mapping[str, sympy.Symbol], where: s
     raise ProblemError(f"{where}: unknown predicate {kind!r}; use inside_box, outside_box, inside_ball, outside_ball or expr")
 
 
-def spec_from_config(cfg: Any, states: Mapping[str, sympy.Symbol], where: str = "spec") -> Spec:
-    """Parse the spec tree of a problem file."""
-    return Spec(_node(cfg, states, where))
+def spec_from_config(cfg: Any, states: Mapping[str, sympy.Symbol], where: str = "spec",
+                     budget: ExpressionBudget | None = None) -> Spec:
+    """Parse the spec tree of a problem file (at most MAX_SPEC_DEPTH deep, MAX_SPEC_ATOMS atoms)."""
+    return Spec(_node(cfg, states, where, budget, 1, [0]))
 
 
-def _node(cfg: Any, states: Mapping[str, sympy.Symbol], where: str) -> SpecNode:
+def _node(cfg: Any, states: Mapping[str, sympy.Symbol], where: str, budget: ExpressionBudget | None,
+          depth: int, atoms: list[int]) -> SpecNode:
+    if depth > MAX_SPEC_DEPTH:
+        raise ProblemError(
+            f"{shorten_path(where)}: the spec nests deeper than the limit of {MAX_SPEC_DEPTH} levels of "
+            "all/any/always/... (MAX_SPEC_DEPTH)"
+        )
     if not isinstance(cfg, Mapping) or len(cfg) != 1:
         raise ProblemError(f"{where}: expected exactly one of always, eventually, final, all, any")
     (key, body), = cfg.items()
     if key in TEMPORAL_KINDS:
-        return Atom(kind=key, predicate=predicate_from_config(body, states, f"{where}.{key}"))
+        atoms[0] += 1
+        if atoms[0] > MAX_SPEC_ATOMS:
+            raise ProblemError(f"{where}: the spec has more than the limit of {MAX_SPEC_ATOMS} temporal atoms (MAX_SPEC_ATOMS)")
+        return Atom(kind=key, predicate=predicate_from_config(body, states, f"{where}.{key}", budget))
     if key in ("all", "any"):
         if not isinstance(body, list) or not body:
             raise ProblemError(f"{where}.{key}: expected a non-empty list")
-        return Combination(op=key, children=[_node(c, states, f"{where}.{key}[{i}]") for i, c in enumerate(body)])
-    raise ProblemError(f"{where}: unknown key {key!r}; use always, eventually, final, all or any")
+        if len(body) > MAX_SPEC_ATOMS:
+            raise ProblemError(
+                f"{where}.{key}: {len(body):,} parts exceed the limit of {MAX_SPEC_ATOMS} temporal atoms (MAX_SPEC_ATOMS)"
+            )
+        children = [_node(c, states, f"{where}.{key}[{i}]", budget, depth + 1, atoms) for i, c in enumerate(body)]
+        return Combination(op=key, children=children)
+    raise ProblemError(f"{where}: unknown key {str(key)[:40]!r}; use always, eventually, final, all or any")
