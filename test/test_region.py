@@ -144,7 +144,8 @@ def test_a_task_is_pure_in_its_box() -> None:
     req = _request()
     task = req.task("11", {"kp": (3.1, 6.0), "kd": (3.1, 6.0)})
     a, b = decide_box(task), decide_box(json.loads(json.dumps(task)))
-    a.pop("wall_time"), b.pop("wall_time")
+    for r in (a, b):
+        r.pop("wall_time"), r.pop("cpu_time")
     assert a == b and a["verdict"] == "verified"
 
 

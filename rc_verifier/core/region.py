@@ -67,6 +67,11 @@ class RegionSettings:
             raise InputError(f"eps must be > 0, got {self.eps}")
         if self.probe_batch < 1 or self.probe_rounds < 0:
             raise InputError("probe batch must be ≥ 1 and probe rounds ≥ 0")
+        if self.method == "reach":
+            try:
+                from .reach import verify_reach  # noqa: F401
+            except ImportError as exc:
+                raise InputError(f"the reach method is not available here ({exc}); use --method uniform") from None
 
 
 # ---------------------------------------------------------------------------------------- the task
@@ -109,8 +114,10 @@ def _probe(problem: Problem, settings: RegionSettings) -> tuple[Any, float, int]
     batch = settings.probe_batch
 
     def decode(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        x0 = x_lo[:, None] + x_w[:, None] * z[:n]
-        u = u_lo[None, :, None] + u_w[None, :, None] * z[n:].reshape(k_seg, m, z.shape[1])
+        # clipped: lo + (hi - lo)·1 may round one ulp past hi, and the parameter point must lie in its box
+        x0 = np.clip(x_lo[:, None] + x_w[:, None] * z[:n], p.initial_box.lower[:, None], p.initial_box.upper[:, None])
+        u = np.clip(u_lo[None, :, None] + u_w[None, :, None] * z[n:].reshape(k_seg, m, z.shape[1]),
+                    p.input_box.lower[None, :, None], p.input_box.upper[None, :, None])
         return x0, u
 
     # round 0: centre, all corners of the (n + m)-dimensional box with constant inputs, random bang-bang, uniform
@@ -178,12 +185,12 @@ def _prove(problem: Problem, eps: float, settings: RegionSettings) -> tuple[str,
 
 
 def decide_box(task: Mapping[str, Any]) -> dict[str, Any]:
-    """Decide one box. ``task`` is JSON-able: config, ranges, inputs, box, path, settings (see ``make_task``).
+    """Decide one box. ``task`` is JSON-able: config, ranges, inputs, box, path, settings (see ``RegionRequest.task``).
 
     Pure in its task: the same task gives the same answer on any process. Errors inside the engine
     make the box undecided with the one-line cause (they never end the paving).
     """
-    started = time.perf_counter()
+    started, cpu = time.perf_counter(), time.process_time()
     settings = RegionSettings(**task["settings"])
     box = {k: (float(v[0]), float(v[1])) for k, v in task["box"].items()}
     out: dict[str, Any] = {"path": task["path"], "params": {k: [lo, hi] for k, (lo, hi) in box.items()},
@@ -214,6 +221,7 @@ def decide_box(task: Mapping[str, Any]) -> dict[str, Any]:
     except Exception as exc:  # one box's failure must not end the paving: reported in the box
         out.update(verdict="undecided", message=f"internal error {type(exc).__name__}: {exc}")
     out["wall_time"] = time.perf_counter() - started
+    out["cpu_time"] = time.process_time() - cpu  # this process's CPU: what a task costs on an unshared core
     return out
 
 
@@ -353,7 +361,7 @@ def pave(
     started = time.perf_counter()
     final: dict[str, dict[str, Any]] = {}
     inflight: dict[str, dict[str, tuple[float, float]]] = {"": dict(request.ranges)}
-    stats: dict[str, Any] = {"tasks": 0, "task_time": 0.0}
+    stats: dict[str, Any] = {"tasks": 0, "task_time": 0.0, "task_cpu_time": 0.0}
     state = {"partial": False, "reason": ""}
     counts = {v: 0 for v in VERDICTS}
 
@@ -368,6 +376,7 @@ def pave(
             falsified[path] = result
         stats["tasks"] += 1
         stats["task_time"] += float(result.get("wall_time", 0.0))
+        stats["task_cpu_time"] += float(result.get("cpu_time", 0.0))
         counts[result["verdict"]] += 1
         children: list[dict[str, Any]] = []
         # a falsified box may hold safe values too: it is bisected like an undecided one, so the red
@@ -443,6 +452,7 @@ def region_json(request: RegionRequest, final: Mapping[str, dict[str, Any]], *, 
             "values in it may be safe. falsified_fraction is the area of such boxes, not of unsafe gains."
         ),
         "timing": {"runner": runner, "wall_time": wall, "tasks": tasks, "task_time": float(stats.get("task_time", 0.0)),
+                   "task_cpu_time": float(stats.get("task_cpu_time", 0.0)),
                    "tasks_per_second": tasks / wall if wall > 0 else None},
     }
 
