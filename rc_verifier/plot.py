@@ -36,6 +36,7 @@ COLORS = {
     "OVER_BUDGET": "#9467bd",
     "ERROR": "#555555",
     "RUNNING": "#bbbbbb",
+    "UNKNOWN": "#dddddd",  # no verdict (a lifecycle pause cancelled the run): drawn, never as a proof
 }
 
 
@@ -414,7 +415,7 @@ def plot_bag(bag: Path, out: Path) -> str:
     strip.set_yticks([])
     strip.set_ylim(0, 1)
     strip.set_ylabel("verdict", fontsize=11)
-    seen = sorted({s.verdict_label for _, s in final}, key=list(COLORS).index)
+    seen = sorted({s.verdict_label for _, s in final}, key=lambda label: list(COLORS).index(label) if label in COLORS else len(COLORS))
     handles: list[Any] = [Patch(color=COLORS[v], label=v) for v in seen if v in COLORS and v != "ERROR"]
     if errors:
         handles.append(Line2D([], [], marker="X", color="black", ls="", ms=9, label="ERROR (bad input)"))

@@ -45,6 +45,8 @@ from rc_verifier.ros.recorder import BagRecorder, RecordedTopic
 REPO = Path(__file__).resolve().parents[1]
 PARAMS = REPO / "launch_scripts" / "rc_verifier.params.yaml"
 NODE = "/rc_verifier"
+#: pause after each verdict before the next input (s); see the loop in run_session
+STEP_GAP_S = 0.4
 TOPICS = [
     RecordedTopic(f"{NODE}/controller_params", ControllerParams),
     RecordedTopic(f"{NODE}/disturbance_bounds", DisturbanceBounds),
@@ -139,6 +141,9 @@ def run_session(bag: Path, storage: str, steps: list[Step], log_dir: Path | None
                 msg = client.wait_final(timeout=timeout, run_id=running.run_id)
             else:
                 raise ValueError(step.kind)
+            # replay stamps a replayed status at its input's time plus the replayed compute time: a next input
+            # sooner than that reorders the replay's output bag, and a replay of that bag no longer matches
+            time.sleep(STEP_GAP_S)
             mark = "" if msg.verdict_label == step.expected else f"   !! expected {step.expected}"
             ok = ok and not mark
             detail = msg.detail.split("; input ignored")[0] if msg.verdict_label == "ERROR" else f"robustness {msg.robustness:+.4f}"

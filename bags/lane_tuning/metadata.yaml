@@ -3,20 +3,20 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 7815740036
+    nanoseconds: 8655645567
   files:
   - duration:
-      nanoseconds: 7815740036
+      nanoseconds: 8655645567
     message_count: 25
     path: lane_tuning.mcap
     starting_time:
-      nanoseconds_since_epoch: 1797489397792925902
+      nanoseconds_since_epoch: 1797489982091136310
   message_count: 25
   relative_file_paths:
   - lane_tuning.mcap
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 1797489397792925902
+    nanoseconds_since_epoch: 1797489982091136310
   storage_identifier: mcap
   topics_with_message_count:
   - message_count: 4

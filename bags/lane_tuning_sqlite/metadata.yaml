@@ -3,20 +3,20 @@ rosbag2_bagfile_information:
   compression_mode: ''
   custom_data: null
   duration:
-    nanoseconds: 4900747130
+    nanoseconds: 7813179598
   files:
   - duration:
-      nanoseconds: 4900747130
+      nanoseconds: 7813179598
     message_count: 20
     path: lane_tuning_sqlite.db3
     starting_time:
-      nanoseconds_since_epoch: 1797489413388882194
+      nanoseconds_since_epoch: 1797489998865205063
   message_count: 20
   relative_file_paths:
   - lane_tuning_sqlite.db3
   ros_distro: rosbags
   starting_time:
-    nanoseconds_since_epoch: 1797489413388882194
+    nanoseconds_since_epoch: 1797489998865205063
   storage_identifier: sqlite3
   topics_with_message_count:
   - message_count: 3

@@ -16,9 +16,21 @@ process (``worker.py``) so the executor stays responsive; ``~/verify`` (Verify a
 goals there too, queued behind the topic run in progress. One MCAP file per node run goes to
 ``log_dir`` (``mcap_log.py``).
 
-Parameters (see the descriptors below): problem, eps, mode, budget, controller.names/values,
-disturbance.names/lower/upper, log_dir, frame_id, run_on_start, cancel_grace, run_timeout, the topic names.
-Changing ``problem`` alone resets eps and the defaults to the new problem's (pre-set callback).
+Following the user's controller (``follow.py``): with ``controller_node`` (e.g. ``/lane_controller``) the
+node reads that node's parameters (names mapped by ``controller_map``, identity by default) when it
+appears, then follows ``/parameter_events``; each change is an input like a ControllerParams message
+(logged as one on the params topic, so that replay reproduces it). A missing, lost or restarting
+controller is a diagnostics state, never a crash.
+
+Lifecycle: a managed node (``rclpy.lifecycle``): configure loads the problem and starts the worker and
+the outputs, activate subscribes and verifies, deactivate pauses (the run in flight is answered UNKNOWN),
+cleanup stops the worker. ``autostart`` (default true) configures and activates in the constructor.
+
+Parameters (see the descriptors below): problem, problem_file (a YAML problem read at start-up), eps,
+mode, budget, controller.names/values, disturbance.names/lower/upper, controller_node, controller_map,
+log_dir, frame_id, run_on_start, autostart, cancel_grace, run_timeout, the topic names. Changing
+``problem`` alone resets eps and the defaults to the new problem's (pre-set callback). The process
+environment (ROS_DOMAIN_ID, ROS_AUTOMATIC_DISCOVERY_RANGE) is used as given: tests and demos set loopback.
 
 Watchdog: a run still working after ``run_timeout`` seconds (default 60, 0 = off) gets the worker
 killed and restarted and an ERROR status naming the timeout; the next input is answered normally.
@@ -1366,7 +1378,8 @@ class VerifierNode(LifecycleNode):
         return self._log.path
 
     @property
-    def worker(self) -> WorkerHandle:
+    def worker(self) -> WorkerHandle | None:
+        """The worker process handle; None while unconfigured."""
         return self._worker
 
     def close(self) -> int:
