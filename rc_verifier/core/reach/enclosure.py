@@ -114,6 +114,44 @@ def _hull_eval(fn, lo: np.ndarray, hi: np.ndarray, dims: int, pieces: int) -> tu
     return elo.min(axis=1, keepdims=True), ehi.max(axis=1, keepdims=True)
 
 
+def _quadratic(model: Model, hlo: np.ndarray, hhi: np.ndarray, zq: Zonotope, zs: np.ndarray, dist: np.ndarray,
+               lin_err: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centre and radius of the remainder f(z) − f(z*) − A(z − z*) for z ∈ zq (second-order form).
+
+    With Hm = mid of the interval Hessians over hull(T, z*) and dH = |[H] − Hm|:
+    ½ dᵀ H(ξ) d ∈ ½ dᵀ Hm d ± ½ Σ dH_ab dist_a dist_b, and the quadratic form over the zonotope
+    d = d0 + G β is enclosed termwise (β_j² ∈ [0, 1], β_j β_k ∈ [−1, 1]); plus |J(z*) − A|·dist.
+    """
+    n, big = model.n, model.dim
+    i, ia, ib = model.hess_index.T
+    g = zq.g
+    if g.shape[1] * g.shape[1] * n > 4_000_000:
+        return np.zeros(n), np.full(n, np.inf)
+    hm = 0.5 * (hlo + hhi)
+    dh = safe_up(np.maximum(hhi - hm, hm - hlo))
+    mats = np.zeros((n, big, big))
+    mats[i, ia, ib] = hm
+    mats[i, ib, ia] = hm
+    dmat = np.zeros((n, big, big))
+    dmat[i, ia, ib] = dh
+    dmat[i, ib, ia] = dh
+    d0 = zq.c - zs
+    hd0 = mats @ d0  # (n, N)
+    qc = 0.5 * (hd0 @ d0)
+    lin = np.abs(hd0 @ g).sum(axis=1)  # Σ_j |(Hm d0)·g_j|
+    m = (g.T[None, :, :] @ mats) @ g  # (n, p, p): G^T Hm_i G
+    diag = np.einsum("ijj->ij", m)
+    off = np.abs(m).sum(axis=(1, 2)) - np.abs(diag).sum(axis=1)
+    centre = qc + 0.25 * diag.sum(axis=1)
+    radius = 0.25 * np.abs(diag).sum(axis=1) + 0.5 * off + lin
+    radius = radius + 0.5 * np.einsum("iab,a,b->i", dmat, dist, dist)
+    # rounding: every term above is a sum of products of |d0|, |G| and |Hm| entries
+    mag = np.abs(d0) + abs_rowsum(g)
+    gamma = 4.0 * (2 * big + g.shape[1] + 10) * U
+    radius = radius + gamma * (np.einsum("iab,a,b->i", np.abs(mats), mag, mag) + np.abs(centre))
+    return centre, safe_up(radius) + lin_err
+
+
 def _box(model: Model, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     flo, fhi = model.f(lo.reshape(-1, 1), hi.reshape(-1, 1))
     return flo[:, 0], fhi[:, 0]
@@ -142,12 +180,14 @@ def _step(model: Model, z: Zonotope, h: float, hint: tuple[np.ndarray, np.ndarra
     fslo, fshi = fjlo[:n], fjhi[:n]
     vc = np.zeros(big)
     vr = np.zeros(big)
-    vc[:n], vr0 = _mid_rad(fslo, fshi)
+    vc0, vr0 = _mid_rad(fslo, fshi)
+    vc[:n] = vc0
     jlo = fjlo[n:].reshape(n, big)
     jhi = fjhi[n:].reshape(n, big)
     a = np.zeros((big, big))
     a[:n] = 0.5 * (jlo + jhi)
     da = safe_up(np.maximum(jhi - a[:n], a[:n] - jlo))
+    during: Zonotope | None = None
     for refine in range(REFINE + 1):
         hlo, hhi = np.minimum(tlo, zs), np.maximum(thi, zs)  # hull(T, z*): convex, holds every segment [z*, z]
         dist = safe_up(np.maximum(np.abs(hhi - zs), np.abs(zs - hlo)))  # |z − z*| ≤ dist on hull(T, z*)
@@ -169,9 +209,18 @@ def _step(model: Model, z: Zonotope, h: float, hint: tuple[np.ndarray, np.ndarra
         # or, by the mean-value theorem per component, f_i(z) − f_i(z*) − A_i(z − z*) = (∇f_i(ξ_i) − A_i)(z − z*)
         # with ξ_i ∈ hull(T, z*): bounded by |[J(hull)] − A|·dist; both bound the same quantity, so take the smaller
         mv = safe_up(np.maximum(np.abs(jhhi - a[:n]), np.abs(a[:n] - jhlo)) @ dist)
-        rem = np.minimum(lin_err + lag, mv) * REMAINDER_SCALE
-        lag = rem
-        vr[:n] = safe_up(vr0 + rem)
+        rem = np.minimum(lin_err + lag, mv)
+        shift = np.zeros(n)
+        if during is not None and nh:
+            # second order over the previous pass's time-interval zonotope (it holds z([t, t+h]))
+            qc, qr = _quadratic(model, hl[:nh, 0], hh[:nh, 0], during, zs, dist, lin_err)
+            better = qr < rem
+            shift = np.where(better, qc, 0.0)
+            rem = np.where(better, qr, rem)
+        shift, rem = shift * REMAINDER_SCALE, rem * REMAINDER_SCALE
+        lag = rem + np.abs(shift)
+        vc[:n] = vc0 + shift
+        vr[:n] = safe_up(vr0 + rem + U * np.abs(vc[:n]))
         if not (np.all(np.isfinite(vr)) and np.all(np.isfinite(a))):
             raise StepFailure("remainder is not finite")
         flow = linear_flow(a, h)
