@@ -323,6 +323,7 @@ class BagReader:
         self.metadata: list[tuple[str, dict[str, str]]] = []
         self.truncation: Truncation | None = None
         self.damage: dict[str, str] = {}
+        self.stored_types: dict[str, set[str]] = {}  # topic -> the types its storage files give it (directory bags)
         self.storage = ""
         self._records: list[Record] = []
         self._embedded: dict[str, Any] = {}
@@ -350,7 +351,7 @@ class BagReader:
             files = _mcap_files(path)
             if not files:
                 raise BagError(f"{path}: cannot read the bag: {first}") from None
-            self.topics, self._records, self._embedded, self.damage = {}, [], {}, {}  # nothing half-read is kept
+            self.topics, self._records, self._embedded, self.damage, self.stored_types = {}, [], {}, {}, {}  # nothing half-read
             self._open_torn(files, wanted, first)
         files = _mcap_files(path) if self.truncation is None else []
         for file in files:  # MCAP metadata records (rosbags does not expose them)
@@ -396,6 +397,7 @@ class BagReader:
             for storage in getattr(getattr(sub, "storage", None), "storages", None) or []:
                 for c in getattr(storage, "connections", []):
                     stored.setdefault(c.topic, []).append((Path(str(storage.path)).name, c.msgtype, int(c.msgcount)))
+                    self.stored_types.setdefault(c.topic, set()).add(c.msgtype)
         for topic in sorted(checked):
             info = self.topics[topic]
             got = read.get(topic, 0)

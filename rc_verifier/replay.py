@@ -479,9 +479,10 @@ def _refuse_damage(reader: BagReader, chosen: Mapping[str, str | None], notes: l
     role_of = {t: role for role, t in chosen.items() if t}
     for role, default in DEFAULT_TOPICS.items():
         role_of.setdefault(default, role)
-    for t, info in reader.topics.items():
+    for t in {*reader.topics, *reader.stored_types}:
+        types = {reader.topics[t].msgtype} if t in reader.topics else set()
         for role in ("params", "bounds", "status"):
-            if info.msgtype == TOPIC_TYPES[role]:
+            if TOPIC_TYPES[role] in types | reader.stored_types.get(t, set()):
                 role_of.setdefault(t, role)
     for topic, text in sorted(reader.damage.items()):
         role = role_of.get(topic)
