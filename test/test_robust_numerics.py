@@ -116,10 +116,12 @@ def test_minimal_case_of_issue_11_runs_in_every_method(method: str) -> None:
     assert result.witness.times[-1] == 6 * 0.3
 
 
-def test_safe_case_with_a_listed_dt_is_verified_adaptively() -> None:
-    problem = problem_from_config(_integrator(dt=0.7, horizon=6, spec="4.5 - x"))  # x ≤ 4.2
-    result = verify(problem, method="adaptive")
-    assert result.verdict is Verdict.VERIFIED, result.message
+def test_safe_case_with_a_listed_dt_re_simulates_its_relaxed_witness() -> None:
+    """A safe case (x ≤ 4.2 < 4.25) whose relaxed falsifier is re-simulated: it crashed there too."""
+    problem = problem_from_config(_integrator(dt=0.7, horizon=6, spec="4.25 - x"))
+    result = verify(problem, 0.2, mode="grid")
+    assert result.verdict is Verdict.INCONCLUSIVE and result.witness is not None and result.witness.g > 0
+    assert verify(problem, method="adaptive").verdict is Verdict.VERIFIED
 
 
 # ------------------------------------------------------------------------------ non-smooth dynamics
