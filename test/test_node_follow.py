@@ -105,13 +105,17 @@ def test_bad_value_is_error_naming_the_parameter(session: Session) -> None:
 
 
 def test_controller_goes_away_and_comes_back(session: Session) -> None:
-    """Missing at start-up (waiting), appears, goes away (lost, no crash), comes back with other gains (new verdict)."""
-    node, client = start_verifier(session, controller_node="/lane_controller", run_on_start=False, **VERIFIED_BOX)
+    """Missing at start-up (waiting), appears, goes away (lost, no crash), comes back with other gains (new verdict).
+
+    run_on_start is on (the default): following a controller, the first run is still for the controller's gains.
+    """
+    node, client = start_verifier(session, controller_node="/lane_controller", **VERIFIED_BOX)
     waiting = controller_diag(client, "waiting")
     assert waiting.level == DiagnosticStatus.WARN and "/lane_controller" in waiting.message
 
     first = controller(session, GOOD)
     assert wait_gains(client, GOOD).verdict == VerificationStatus.VERIFIED
+    assert client.statuses[0].params_seq >= 1, "no start-up run on the defaults while following a controller"
     session.remove(first)
     lost = controller_diag(client, "lost")
     assert lost.level == DiagnosticStatus.WARN and "lost" in lost.message

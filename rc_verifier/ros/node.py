@@ -490,7 +490,9 @@ class VerifierNode(LifecycleNode):
             self._serving = True
             self._activations += 1
             reason = "start-up" if self._activations == 1 else "activated"
-            run = bool(self._param("run_on_start"))
+            # following a controller, the first run is for its gains (read when it appears), never for the defaults:
+            # a start-up verdict on defaults would look like a verdict on the controller that is running
+            run = bool(self._param("run_on_start")) and self._follower is None
             self._log_config(reason, starts_run=run)
             if run:
                 self._start_run(reason)
