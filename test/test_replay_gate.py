@@ -278,6 +278,20 @@ def test_stored_topic_that_metadata_does_not_list(capsys: pytest.CaptureFixture[
     assert code == 2 and f"topic {PARAMS} is stored (3 messages of {PARAMS_TYPE} in lane_tuning_sqlite.db3) but not listed" in line
 
 
+def test_stored_input_topic_under_another_name_that_metadata_does_not_list(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    """A second ControllerParams topic in the database only: the replay cannot tell which one the node heard; refused."""
+    bag = sqlite_copy(
+        tmp_path / "extra",
+        f"INSERT INTO topics (id, name, type, serialization_format, offered_qos_profiles, type_description_hash) SELECT 99, "
+        f"'/tuner/gains', type, serialization_format, offered_qos_profiles, type_description_hash FROM topics WHERE name = '{PARAMS}'",
+        f"INSERT INTO messages (topic_id, timestamp, data) SELECT 99, timestamp + 1, data FROM messages WHERE topic_id = "
+        f"(SELECT id FROM topics WHERE name = '{PARAMS}')",
+    )
+    code, _, err = run(capsys, "replay", str(bag), "--check", "--out", str(tmp_path / "out"))
+    line = one_error_line(err)
+    assert code == 2 and "topic /tuner/gains is stored (3 messages of" in line and f"expected {PARAMS_TYPE} on /tuner/gains" in line
+
+
 def test_a_second_final_status_for_the_same_inputs(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     """A forged final status for run 2's inputs (another verdict) recorded just before the real one: before, the later
     one silently replaced it; now both are compared and the gate fails."""
