@@ -29,7 +29,7 @@ without --time-limit, if its predicted time exceeds $RC_VERIFIER_MAX_SECONDS (de
 Runs predicted longer than a second print their predicted cost and progress on stderr."""
 
 
-#: states + inputs above which preparing alone may take seconds (a stage line after 1 s, else 5 s)
+#: states + inputs above which preparing alone may take seconds (a stage line after 1 s; none below)
 LARGE_PROBLEM = 16
 
 
@@ -189,9 +189,10 @@ class _Progress:
     progress every ``every`` seconds while nothing else was printed, so that a long preparation
     (bounding a 200-state Jacobian) or one long batch still shows that the run is alive.
 
-    A stage line (no search progress yet) waits ``stage_first`` seconds: a small problem's bad
-    input is found while it is prepared and must stay one line on stderr; the command sets 1 s
-    for a large problem once it is read (none while the problem file is read).
+    A stage line (no search progress yet) waits ``stage_first`` seconds after its stage began:
+    the command sets 1 s for a large problem once it is read, and none for a small one (its
+    bad input is found while it is prepared, in well under a second of work, and must stay one
+    line on stderr even when a loaded machine makes that take seconds).
     """
 
     def __init__(self, label: str = "of predicted work", first: float = 1.0, every: float = 2.0) -> None:
@@ -201,6 +202,7 @@ class _Progress:
         self.first, self.every = first, every
         self.stage_first = math.inf
         self.stage = "starting"
+        self.stage_since = self.start
         self.state: tuple[float, int] | None = None
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -226,15 +228,19 @@ class _Progress:
 
     def notice(self, kind: str, text: str) -> None:
         if kind == "plan":
+            self.first = min(self.first, 1.0)  # a long run was announced: progress from its first second
             self._print(text)
         else:
-            self.stage, self.state = text, None
+            self.stage, self.state, self.stage_since = text, None, time.perf_counter()
 
     def _beat(self) -> None:
         while not self._stop.wait(0.1):
             now = time.perf_counter()
-            first = self.first if self.state is not None else self.stage_first
-            if now - self.start >= first and now - max(self.last, self.start) >= (self.every if self.last > self.start else 0):
+            if self.state is not None:
+                due = now - self.start >= self.first
+            else:
+                due = now - self.stage_since >= self.stage_first
+            if due and now - max(self.last, self.start) >= (self.every if self.last > self.start else 0):
                 self._print(self._line())
 
     def __enter__(self) -> _Progress:
@@ -291,7 +297,8 @@ def _format_adaptive(r: VerificationResult) -> str:
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
-    progress = _Progress("certified" if args.method == "adaptive" else "of predicted work")
+    # a uniform run predicted short shows progress only if it runs 5 s anyway (its errors stay one line)
+    progress = _Progress("certified", first=1.0) if args.method == "adaptive" else _Progress(first=5.0)
     progress.stage = "reading the problem"
     with progress:
         return _verify_with(args, progress)
@@ -301,7 +308,8 @@ def _verify_with(args: argparse.Namespace, progress: _Progress) -> int:
     from .core.verify import verify
 
     problem = _load_problem(args)
-    progress.stage_first = 1.0 if problem.n + problem.m > LARGE_PROBLEM else 5.0
+    if problem.n + problem.m > LARGE_PROBLEM:
+        progress.stage_first = 1.0
     budget = _number(args.budget, "--budget")
     if budget is not None and budget <= 0:
         raise CLIError("--budget must be > 0")
@@ -312,6 +320,7 @@ def _verify_with(args: argparse.Namespace, progress: _Progress) -> int:
                 pass
         except OSError as exc:
             raise CLIError(f"--out {args.out}: cannot write: {exc.strerror}") from None
+    command_start, progress.start = progress.start, time.perf_counter()  # progress counts from the run, as before
     result = verify(
         problem,
         _number(args.eps, "--eps"),
@@ -324,7 +333,7 @@ def _verify_with(args: argparse.Namespace, progress: _Progress) -> int:
         bound=args.bound or "auto",
         progress=progress,
         method=args.method,
-        time_limit=_remaining(_number(args.time_limit, "--time-limit"), progress.start),
+        time_limit=_remaining(_number(args.time_limit, "--time-limit"), command_start),
         metric=args.metric,
         notice=progress.notice,
     )

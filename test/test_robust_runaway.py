@@ -298,3 +298,15 @@ def test_the_exit_statuses_are_documented(capsys: pytest.CaptureFixture[str]) ->
     out = capsys.readouterr().out
     for needle in ("exit status:", "internal error", "130", "RC_VERIFIER_MAX_MEMORY", "RC_VERIFIER_MAX_SECONDS"):
         assert needle in out, needle
+
+
+def test_sample_grids_over_more_than_32_axes() -> None:
+    """np.meshgrid refuses more than 32 arrays: a 40-state problem ended in an internal error."""
+    from rc_verifier.core.problem import Box
+    from rc_verifier.core.sampling import grid
+
+    box = Box(np.zeros(40), np.concatenate([[1.0, 2.0], np.zeros(38)]))
+    points = grid(box, [2, 3] + [1] * 38)
+    assert points.shape == (40, 6)
+    np.testing.assert_array_equal(points[0], [0.25, 0.25, 0.25, 0.75, 0.75, 0.75])  # first axis slowest
+    np.testing.assert_allclose(points[1], [1 / 3, 1.0, 5 / 3] * 2)

@@ -18,9 +18,20 @@ def axis_points(lower: float, upper: float, count: int) -> np.ndarray:
 
 
 def grid(box: Box, counts: Sequence[int]) -> np.ndarray:
-    """Product grid of shape (dim, Π counts), first axis slowest."""
+    """Product grid of shape (dim, Π counts), first axis slowest.
+
+    Built axis by axis (repeat within, tile across) rather than with np.meshgrid, which
+    refuses more than 32 axes (a 60-state problem ended in an internal error); the values
+    and their order are the same.
+    """
     if box.dim == 0:
         return np.zeros((0, 1))
     axes = [axis_points(lo, hi, int(c)) for lo, hi, c in zip(box.lower, box.upper, counts)]
-    mesh = np.meshgrid(*axes, indexing="ij")
-    return np.stack([m.reshape(-1) for m in mesh])
+    sizes = [a.size for a in axes]
+    total = int(np.prod(sizes, dtype=np.int64))
+    out = np.empty((len(axes), total))
+    inner = total
+    for i, a in enumerate(axes):
+        inner //= sizes[i]
+        out[i] = np.tile(np.repeat(a, inner), total // (inner * sizes[i]))
+    return out
