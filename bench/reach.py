@@ -3,7 +3,8 @@ robot models of bench/models/, one table, written to bench/reach.json.
 
 Published times are those the benchmark folder's README quotes (a secondary, unverified copy of one
 year's ARCH tables); their machines differ from ours, so the ratio is indicative only.
-`--quick` runs only Laub–Loomis W = 0.01 (a smoke run); `--limit S` caps each run (default 60 s).
+The "cpu s" column is the process time: on a loaded shared machine it is closer to what the run takes
+alone than the wall time. `--quick` runs only Laub–Loomis W = 0.01 (a smoke run); `--limit S` caps each run (default 60 s).
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ MODELS = ROOT / "bench" / "models"
 SOURCE = "arch-nln/README.md (secondary copy of one year's ARCH tables: JuliaReach)"
 #: (file, fastest published time s or None, options for reach)
 CASES: list[tuple[Path, float | None, dict]] = [
-    (ARCH / "lalo_W001.yaml", 1.1, {"max_step": 0.125}),
+    (ARCH / "lalo_W001.yaml", 1.1, {"max_step": 0.125, "refine": 0}),
     (ARCH / "lalo_W005.yaml", 0.7, {"max_step": 0.0625}),
     (ARCH / "lalo_W01.yaml", 0.9, {"max_step": 0.0625}),
     (ARCH / "cvdp23.yaml", 0.4, {"max_step": 0.05}),
@@ -85,18 +86,18 @@ def main() -> None:
     args = ap.parse_args()
     cases = CASES[:1] if args.quick else CASES
     rows = []
-    print(f"{'problem':18} {'n':>3} {'m':>2} {'K':>4} {'verdict':13} {'ours s':>8} {'published s':>11} {'ratio':>7} {'proven g ≥':>11}  note")
+    print(f"{'problem':18} {'n':>3} {'m':>2} {'K':>4} {'verdict':13} {'ours s':>8} {'cpu s':>7} {'published s':>11} {'ratio':>7} {'g ≥':>9}  note")
     for path, published, opts in cases:
         prob = load_problem_file(path)
-        limit = args.limit if published is None else min(args.limit, max(10 * published, 10.0))
-        t = time.perf_counter()
+        limit = args.limit  # the same cap for all: the 10× target is judged from the times, not enforced
+        t, c = time.perf_counter(), time.process_time()
         res = verify_reach(prob, prob.default_eps or 0.05, time_limit=limit, **opts)
-        wall = time.perf_counter() - t
+        wall, cpu = time.perf_counter() - t, time.process_time() - c
         ratio = wall / published if published else math.nan
         cov = res.coverage or {}
         row = {
             "problem": prob.name, "n": prob.n, "m": prob.m, "K": prob.horizon, "verdict": res.verdict.value,
-            "time_s": round(wall, 3), "published_s": published, "published_source": SOURCE if published else None,
+            "time_s": round(wall, 3), "cpu_s": round(cpu, 3), "published_s": published, "published_source": SOURCE if published else None,
             "ratio": None if math.isnan(ratio) else round(ratio, 2), "g_lower_bound": res.robustness,
             "time_limit_s": limit, "options": opts, "steps": cov.get("steps"), "parts": cov.get("parts_total"),
             "tightest": cov.get("tightest"), "message": res.message,
@@ -110,8 +111,8 @@ def main() -> None:
         rows.append(row)
         pub = f"{published:g}" if published else "—"
         rat = f"{ratio:.1f}×" if published else "—"
-        print(f"{prob.name:18} {prob.n:3d} {prob.m:2d} {prob.horizon:4d} {res.verdict.value:13} {wall:8.2f} {pub:>11} {rat:>7} "
-              f"{res.robustness:11.4g}  {res.message[:90]}", flush=True)
+        print(f"{prob.name:18} {prob.n:3d} {prob.m:2d} {prob.horizon:4d} {res.verdict.value:13} {wall:8.2f} {cpu:7.2f} {pub:>11} {rat:>7} "
+              f"{res.robustness:9.4g}  {res.message[:90]}", flush=True)
     Path(args.out).write_text(json.dumps({"rows": rows, "note": "published times: other machines; ratio indicative only"},
                                          indent=1, default=str))
 

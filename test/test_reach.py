@@ -212,7 +212,7 @@ def test_girard_reduction_contains_the_original() -> None:
 
 def test_laub_loomis_w001_verified() -> None:
     prob = load_problem_file(ARCH / "lalo_W001.yaml")
-    res = verify_reach(prob, 0.05, max_step=0.125)
+    res = verify_reach(prob, 0.05, max_step=0.125, refine=0)
     assert res.verdict is Verdict.VERIFIED, res.message
     assert res.mode == "reach" and 0 < res.robustness < 4.5 - 4.0
     cov = res.coverage or {}
@@ -244,6 +244,8 @@ def test_bad_input_and_hooks() -> None:
         verify_reach(prob, 0.05, nonsense=3)
     with pytest.raises(InputError):
         verify_reach(prob, 0.05, max_order=float("nan"))
+    with pytest.raises(InputError):
+        verify_reach(prob, 0.05, max_step=0)
     with pytest.raises(Cancelled):
         verify_reach(prob, 0.05, cancel=lambda: True)
     res = verify_reach(prob, 0.05, budget=5)

@@ -28,6 +28,7 @@ DEFAULTS: dict[str, Any] = {
     "max_order": 30,  # generators per dimension kept by Girard's reduction
     "max_parts": 64,  # most initial sub-boxes (splitting)
     "max_halvings": 6,  # a step that cannot be validated is halved at most this often
+    "refine": 1,  # passes that tighten each step's box by its time-interval enclosure (0: none)
 }
 
 
@@ -138,7 +139,7 @@ def run_part(run: _Run, lo: np.ndarray, hi: np.ndarray, weight: float) -> PartRe
             hh = h / 2**depth
             run.tick((t0 - 0.0) / total, weight)
             try:
-                st = enclosure.step(model, z, hh, hint)
+                st = enclosure.step(model, z, hh, hint, refine=int(run.opts["refine"]))
             except enclosure.StepFailure as exc:
                 if depth >= int(run.opts["max_halvings"]):
                     res.reason = f"step at t = {t0:.4g} not validated with h = {hh:.3g}: {exc}"
@@ -235,7 +236,8 @@ def verify_reach_impl(problem: Problem, eps: float, time_limit: float | None, bu
         raise InputError(f"reach: unknown option(s) {sorted(unknown)}; known: {sorted(DEFAULTS)}")
     opts = {**DEFAULTS, **options}
     for key, value in opts.items():
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0 \
+                or (value == 0 and key != "refine"):
             raise InputError(f"reach: option {key} must be a positive number, got {value!r}")
     if not isinstance(eps, (int, float)) or not math.isfinite(eps) or eps <= 0:
         raise InputError(f"eps must be a positive number, got {eps!r}")

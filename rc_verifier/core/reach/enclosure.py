@@ -20,7 +20,7 @@ from .zonotope import U, Zonotope, abs_rowsum, safe_up
 REMAINDER_SCALE = 1.0
 #: the box of the remainder's Hessians/Jacobian is cut in SUBDIV_PIECES along its SUBDIV_DIMS widest coordinates
 SUBDIV_DIMS = 3
-SUBDIV_PIECES = 3
+SUBDIV_PIECES = 1
 #: refinements of the step's box by the time-interval enclosure (each costs one pass of the Hessians)
 REFINE = 1
 
@@ -157,15 +157,16 @@ def _box(model: Model, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.n
     return flo[:, 0], fhi[:, 0]
 
 
-def step(model: Model, z: Zonotope, h: float, hint: tuple[np.ndarray, np.ndarray] | None = None) -> Step:
+def step(model: Model, z: Zonotope, h: float, hint: tuple[np.ndarray, np.ndarray] | None = None,
+         refine: int = REFINE) -> Step:
     """Enclose one step of size h from z (raises StepFailure); ``hint``: see :func:`apriori`."""
     try:
-        return _step(model, z, h, hint)
+        return _step(model, z, h, hint, refine)
     except (IntervalDomainError, ValueError, ZeroDivisionError, FloatingPointError, OverflowError, np.linalg.LinAlgError) as exc:
         raise StepFailure(f"enclosure failed: {exc}") from None
 
 
-def _step(model: Model, z: Zonotope, h: float, hint: tuple[np.ndarray, np.ndarray] | None) -> Step:
+def _step(model: Model, z: Zonotope, h: float, hint: tuple[np.ndarray, np.ndarray] | None, passes: int) -> Step:
     n, big = model.n, model.dim
     c, g = z.c, z.g
     blo, bhi = z.box()
@@ -188,7 +189,7 @@ def _step(model: Model, z: Zonotope, h: float, hint: tuple[np.ndarray, np.ndarra
     a[:n] = 0.5 * (jlo + jhi)
     da = safe_up(np.maximum(jhi - a[:n], a[:n] - jlo))
     during: Zonotope | None = None
-    for refine in range(REFINE + 1):
+    for refine in range(passes + 1):
         hlo, hhi = np.minimum(tlo, zs), np.maximum(thi, zs)  # hull(T, z*): convex, holds every segment [z*, z]
         dist = safe_up(np.maximum(np.abs(hhi - zs), np.abs(zs - hlo)))  # |z − z*| ≤ dist on hull(T, z*)
         # Hessians and J·f over hull(T, z*) ⊇ T, in one pass
@@ -253,7 +254,7 @@ def _step(model: Model, z: Zonotope, h: float, hint: tuple[np.ndarray, np.ndarra
         if not (np.all(np.isfinite(end.c)) and np.all(np.isfinite(end.g)) and np.all(np.isfinite(dur_r))):
             raise StepFailure("enclosure is not finite")
         during = Zonotope(dur_c, dur_g).add_box(safe_up(dur_r))
-        if refine < REFINE:
+        if refine < passes:
             # both T and `during` hold z([t, t + h]): so does their intersection, a tighter box for the remainder
             dlo, dhi = during.box()
             tlo, thi = np.maximum(tlo, dlo), np.minimum(thi, dhi)
