@@ -127,6 +127,20 @@ def test_safe_case_with_a_listed_dt_re_simulates_its_relaxed_witness() -> None:
 # ------------------------------------------------------------------------------ non-smooth dynamics
 
 
+def test_sign_and_heaviside_enclosures_are_interval_slopes_across_zero() -> None:
+    """The first derivatives of abs/max/min: sign ∈ [−1, 1] and Heaviside ∈ [0, 1] on a box across 0 (Clarke)."""
+    import sympy
+
+    from rc_verifier.core.interval import enclose
+
+    x = sympy.Symbol("x", real=True)
+    assert enclose(sympy.sign(x), {x: (-0.5, 2.0)}) == (-1.0, 1.0)
+    assert enclose(sympy.Heaviside(x), {x: (-0.5, 2.0)}) == (0.0, 1.0)
+    assert enclose(sympy.diff(sympy.Abs(x), x), {x: (-1e-9, 1e-9)}) == (-1.0, 1.0)
+    lo, hi = enclose(sympy.diff(sympy.Max(x, 0), x), {x: (-1.0, 1.0)})
+    assert lo <= 0.0 and hi >= 1.0
+
+
 @pytest.mark.parametrize("term", ["abs(x)", "max(x, 0)", "min(x, 0)", "abs(v)*v"])
 def test_adaptive_handles_abs_min_max_soundly(term: str) -> None:
     """Their second derivatives hold DiracDelta: the kink cells fall back to the first-order remainder, still sound."""

@@ -1124,6 +1124,7 @@ class AdaptiveSearch:
         for i in np.argsort(g):
             if g[i] >= 0:
                 break
+            self._tick()
             w = self._witness(x0[i], uc[i])
             self.checked += 1
             if w.genuine:
@@ -1168,7 +1169,7 @@ class AdaptiveSearch:
         p = self.p
         open_parts = [(c, b) for c, b in stack if len(c)]
         cov.open = max(0.0, 1.0 - cov.certified - cov.floor)  # includes a batch left unprocessed at a stop
-        cov.cells_open = int(sum(len(c) for c, _ in open_parts))
+        cov.cells_open = int(sum(len(c) for c, _ in open_parts)) + int(self.unbounded_root)
         lows = [b.g_lo for _, b in open_parts] + [b.g_lo for _, b in floor_cells]
         g_lower = min((float(np.min(x)) for x in lows if x.size), default=math.inf)
         # g ≥ g_lower for every trajectory: the smallest proven lower bound over all cells, certified ones
@@ -1256,7 +1257,7 @@ class AdaptiveSearch:
             result.message = (
                 f"verified: X_init × U split into {cov.cells_certified} cells (deepest {result.counts['max_depth']} splits); on every "
                 "cell its bound (sensitivities for the linear part, local constants for the remainder) proves g ≥ 0 "
-                f"(every trajectory has g ≥ {_round_down(cov.g_lower, 4):.4g}), so no trajectory violates the spec (docs/adaptive.md)."
+                f"(every trajectory has g ≥ {_floor_sig(cov.g_lower):.4g}), so no trajectory violates the spec (docs/adaptive.md)."
             )
             return result
         if lowest_relaxed is not None:
@@ -1271,9 +1272,13 @@ class AdaptiveSearch:
                 return result
         result.robustness = cov.g_lower  # the best proven lower bound of g (−inf: none proven)
         delta = -cov.g_lower
-        certified = f"{100 * cov.certified:.4g} % of X_init × U certified safe; every trajectory has g ≥ {cov.g_lower:.4g}"
+        if math.isfinite(cov.g_lower):
+            bound = f"every trajectory has g ≥ {_floor_sig(cov.g_lower):.4g} (the spec holds relaxed by δ = {_ceil_sig(delta):.4g})"
+        else:
+            bound = "no lower bound of g is proven for the open cells"
+        certified = f"{100 * cov.certified:.4g} % of X_init × U certified safe; {bound}"
         if stopped:
-            result.message = f"inconclusive: {stopped}. {certified} (the spec holds relaxed by δ = {delta:.4g}); {cov.cells_open} cell(s) still open."
+            result.message = f"inconclusive: {stopped}. {certified}; {cov.cells_open} cell(s) still open."
         else:
             result.message = (
                 f"inconclusive: {cov.cells_floor} cell(s) cannot be refined further (their bound width is ≤ ε = {self.eps:g}, "
@@ -1295,6 +1300,20 @@ class OuterBoxLeft(Exception):
         super().__init__("tube left the outer box")
         self.box = box
         self.segments = segments  # spent before the restart: they count against the budget
+
+
+def _ceil_sig(value: float, digits: int = 4) -> float:
+    """``value`` rounded up to ``digits`` significant digits (any sign): a shown bound never claims more than proven."""
+    if value == 0 or not math.isfinite(value):
+        return value
+    scale = 10.0 ** (math.floor(math.log10(abs(value))) - digits + 1)
+    rounded = math.ceil(value / scale) * scale
+    return rounded if rounded >= value else rounded + scale
+
+
+def _floor_sig(value: float, digits: int = 4) -> float:
+    """``value`` rounded down to ``digits`` significant digits (any sign)."""
+    return -_ceil_sig(-value, digits)
 
 
 def _jump(expr: sympy.Expr) -> sympy.Expr:
