@@ -153,3 +153,16 @@ def test_parse_map() -> None:
             assert words in str(exc)
         else:
             raise AssertionError(bad)
+
+
+def test_shipped_example_controller_is_followed(session: Session) -> None:
+    """The example controller of the quick start (kp=1, kd=1.2 as parameters) is followed without a map."""
+    from rc_verifier.ros.example_controller import NODE_NAME, ExampleController
+
+    ctrl = session.add(ExampleController(context=session.context))
+    _, client = start_verifier(session, controller_node=f"/{NODE_NAME}", **VERIFIED_BOX)
+    assert wait_gains(client, GOOD).verdict == VerificationStatus.VERIFIED
+    assert ctrl.set_parameters_atomically([Parameter("kp", value=BAD[0]), Parameter("kd", value=BAD[1])]).successful
+    assert wait_gains(client, BAD).verdict == VerificationStatus.FALSIFIED
+    refused = ctrl.set_parameters([Parameter("kp", value=1000.0)])[0]  # outside the example's range: no event, no run
+    assert not refused.successful
