@@ -310,3 +310,17 @@ def test_sample_grids_over_more_than_32_axes() -> None:
     assert points.shape == (40, 6)
     np.testing.assert_array_equal(points[0], [0.25, 0.25, 0.25, 0.75, 0.75, 0.75])  # first axis slowest
     np.testing.assert_allclose(points[1], [1 / 3, 1.0, 5 / 3] * 2)
+
+
+def test_a_cold_transformation_search_honours_the_time_limit(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The search for T (Nelder–Mead, 0.3–3 s cold) stops at the deadline, and its cut-short T is not remembered."""
+    monkeypatch.setenv("RC_VERIFIER_TRANSFORM_CACHE", "0")
+    problem = get_problem("paper-3")
+    verify(problem, 0.5)  # warm everything else (constants, imports)
+    dispersion._TRANSFORM_CACHE.clear()
+    dispersion._PLAN_CACHE.clear()
+    started = time.perf_counter()
+    r = verify(problem, 0.02, mode="tree", budget=1e11, time_limit=0.05)
+    assert time.perf_counter() - started < 0.6
+    assert r.verdict.value == "inconclusive" and "while preparing" in r.message, r.message
+    assert not dispersion._TRANSFORM_CACHE

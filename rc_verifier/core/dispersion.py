@@ -13,6 +13,7 @@ import hashlib
 import json
 import math
 import os
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -269,12 +270,15 @@ _PLAN_CACHE: dict[tuple, SamplingPlan] = {}
 
 
 def search_transform(
-    problem: Problem, bounds: EntryBounds, eps: float, l_b: float, mode: str, reserve: float, seed: int = 0, kind: str = "norm"
+    problem: Problem, bounds: EntryBounds, eps: float, l_b: float, mode: str, reserve: float, seed: int = 0, kind: str = "norm",
+    deadline: float | None = None,
 ) -> Transform:
     """The diagonal transformation (Theorem 3) with the cheapest admissible dispersions.
 
     T_c is fixed to 1: a uniform scaling changes nothing (Corollary 1), and L_x̄ δt̄ does
-    not depend on T_c, which only enters through max(T_c, ‖T_x‖).
+    not depend on T_c, which only enters through max(T_c, ‖T_x‖). Past ``deadline``
+    (time.perf_counter()) the best transformation so far is returned and not remembered
+    (any diagonal T is sound; only the cost differs).
     """
     key = (
         kind, mode, float(eps), float(l_b), float(reserve), seed, problem.dt, problem.horizon,
@@ -285,7 +289,9 @@ def search_transform(
     if cached is None:
         cached = _disk_get(key, problem.n, problem.m)
         if cached is None:
-            cached = _search_transform(problem, bounds, eps, l_b, mode, reserve, seed, kind)
+            cached, complete = _search_transform(problem, bounds, eps, l_b, mode, reserve, seed, kind, deadline)
+            if not complete:
+                return cached
             _disk_put(key, cached)
         if len(_TRANSFORM_CACHE) >= 256:
             _TRANSFORM_CACHE.pop(next(iter(_TRANSFORM_CACHE)))
@@ -362,9 +368,14 @@ def _disk_put(key: tuple, t: Transform) -> None:
         pass  # a read-only or full cache only costs the next process the search again
 
 
+class _OutOfTime(Exception):
+    """The transformation search's deadline passed."""
+
+
 def _search_transform(
-    problem: Problem, bounds: EntryBounds, eps: float, l_b: float, mode: str, reserve: float, seed: int, kind: str
-) -> Transform:
+    problem: Problem, bounds: EntryBounds, eps: float, l_b: float, mode: str, reserve: float, seed: int, kind: str,
+    deadline: float | None = None,
+) -> tuple[Transform, bool]:
     n, m = problem.n, problem.m
     target = eps / l_b * (1.0 - reserve)
     half_range = 0.5 * math.log(MAX_CONDITION)
@@ -375,6 +386,8 @@ def _search_transform(
         return Transform(np.exp(z[:n]), np.exp(z[n:]), 1.0)
 
     def objective(z: np.ndarray, smooth: bool = True) -> float:
+        if deadline is not None and smooth and time.perf_counter() >= deadline:
+            raise _OutOfTime
         t = transform_of(z)
         if kind == "lognorm":
             lx, lu, _ = transformed_lognorm(bounds.jx, bounds.jx_diag_hi, bounds.ju, t)
@@ -404,11 +417,16 @@ def _search_transform(
                 best_z, best_val = z0, val
         evals = int(TRANSFORM_SEARCH_WORK / (dims * dims + _THETAS_COARSE.size * dims))
         runs = [(best_z, evals, evals)] if evals > 2 * (dims + 1) else []
+    complete = True
     for z0, maxiter, maxfev in runs:
         options = {"maxiter": maxiter, "xatol": 1e-2, "fatol": 1e-3}
         if maxfev is not None:
             options["maxfev"] = maxfev
-        res = minimize(objective, z0, method="Nelder-Mead", options=options)
+        try:
+            res = minimize(objective, z0, method="Nelder-Mead", options=options)
+        except _OutOfTime:
+            complete = False
+            break
         val = objective(res.x, smooth=False)
         if val < best_val - 1e-9:
             best_z, best_val = res.x, val
@@ -416,7 +434,7 @@ def _search_transform(
     # normalise: round to 4 significant digits so reports are readable (any T is sound)
     tx = np.array([float(f"{v:.4g}") for v in t.tx / t.tx.max()])
     tu = np.array([float(f"{v:.4g}") for v in t.tu / t.tx.max()]) if m else t.tu
-    return Transform(tx, tu, 1.0)
+    return Transform(tx, tu, 1.0), complete
 
 
 def min_eps_for_budget(

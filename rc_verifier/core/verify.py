@@ -318,8 +318,9 @@ def prepare(
     transform: Transform | str | None = "auto",
     bound: GrowthBound | str | None = None,
     reserve: float = DEFAULT_RESERVE,
+    deadline: float | None = None,
 ) -> Prepared:
-    """Constants, transformation and RC coefficients for one run (no search yet)."""
+    """Constants, transformation and RC coefficients for one run (no search yet; ``deadline`` cuts the T search short)."""
     eps = _check_eps(eps, problem)
     mode = mode or problem.default_mode
     if mode not in MODES:
@@ -347,7 +348,7 @@ def prepare(
         chosen, source = problem.transform, "from the problem definition"
     elif symbolic and isinstance(bound, IntervalLipschitzBound):
         eb = bound.entry_bounds(problem, problem.state_box)
-        chosen = search_transform(problem, eb, eps, l_b, mode, reserve, kind=kind)
+        chosen = search_transform(problem, eb, eps, l_b, mode, reserve, kind=kind, deadline=deadline)
         source = "searched over diagonal T_x, T_u (Theorem 3) for the fewest predicted segments"
         if _cost(problem, identity, bound, eps, l_b, mode, reserve) <= _cost(problem, chosen, bound, eps, l_b, mode, reserve):
             chosen, source = identity, "identity (Theorem 2): no diagonal transformation predicted fewer segments"
@@ -496,11 +497,17 @@ def _verify(
     if notice is not None:
         notice("stage", f"bounding the dynamics ({problem.n} states, {problem.m} inputs) and choosing the dispersions")
     if bound == "auto":
-        prep, plan = _cheapest(problem, eps, mode, transform, alpha_x, alpha_u, reserve)
+        prep, plan = _cheapest(problem, eps, mode, transform, alpha_x, alpha_u, reserve, deadline)
     else:
-        prep = prepare(problem, eps, mode, transform, bound, reserve)
+        prep = prepare(problem, eps, mode, transform, bound, reserve, deadline)
         plan = plan_for(prep, alpha_x, alpha_u, reserve)
     result = _base_result(prep, plan, budget)
+    if deadline is not None and time.perf_counter() >= deadline:
+        # the limit passed while preparing: the transformation may be a cut-short search's, so no
+        # over-budget figure either (it would rest on that transformation)
+        result.wall_time = time.perf_counter() - started
+        _timed_out(result, prep, plan, SearchOutcome(timed_out=True), float(time_limit or 0.0), result.wall_time, "while preparing")
+        return result
     if plan.predicted_segments > budget:
         smallest = min_eps_for_budget(
             problem, prep.transform, prep.constants.l_x, prep.constants.l_u, prep.l_b, budget, prep.mode, reserve, prep.constants.kind
@@ -566,7 +573,8 @@ def _check_cost(cost: Cost, prep: Prepared, plan: SamplingPlan, time_limit: floa
 
 
 def _timed_out(
-    result: VerificationResult, prep: Prepared, plan: SamplingPlan, out: SearchOutcome, limit: float, elapsed: float
+    result: VerificationResult, prep: Prepared, plan: SamplingPlan, out: SearchOutcome, limit: float, elapsed: float,
+    where: str = "",
 ) -> None:
     """An inconclusive verdict that says the time limit was hit, and how far the search got."""
     predicted = plan.predicted_segments
@@ -579,7 +587,7 @@ def _timed_out(
     result.counts["work_fraction"] = fraction
     result.counts["max_depth"] = out.max_depth
     result.message = (
-        f"inconclusive: the time limit of {limit:.3g} s was reached after {elapsed:.3g} s, with {fraction:.3%} of the "
+        f"inconclusive: the time limit of {limit:.3g} s was reached {where + ' ' if where else ''}after {elapsed:.3g} s, with {fraction:.3%} of the "
         f"predicted work done ({out.segments} of {predicted:.3g} segments, depth {out.max_depth} of {prep.problem.horizon}"
         f"{', plus ' + str(out.probe_segments) + ' in the dive' if out.probe_segments else ''}); nothing is proven.{least}"
         " More time, a larger ε or --method adaptive may decide."
@@ -595,12 +603,13 @@ def _cheapest(
     alpha_x: float | None,
     alpha_u: float | None,
     reserve: float,
+    deadline: float | None = None,
 ) -> tuple[Prepared, SamplingPlan]:
     """The paper's bound and the one-sided bound: keep the one predicting fewer segments (ties: the paper's)."""
     best: tuple[Prepared, SamplingPlan] | None = None
     kinds = ["paper", "lognorm"] if isinstance(problem.dynamics, SymbolicDynamics) else ["paper"]
     for kind in kinds:
-        prep = prepare(problem, eps, mode, transform, kind, reserve)
+        prep = prepare(problem, eps, mode, transform, kind, reserve, deadline)
         plan = plan_for(prep, alpha_x, alpha_u, reserve)
         if best is None or plan.predicted_segments < best[1].predicted_segments:
             best = (prep, plan)
