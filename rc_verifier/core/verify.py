@@ -527,7 +527,7 @@ def _verify(
     f = problem.dynamics.batch(problem.params)
     cost = predict_cost(prep, plan, steps, f)
     _check_cost(cost, prep, plan, time_limit)
-    result.counts["predicted_seconds"] = round(cost.seconds, 3)
+    # the predicted time is measured (machine and load): announced, never stored, so results stay deterministic
     result.counts["predicted_memory_bytes"] = int(cost.memory)
     if cost.seconds > ANNOUNCE_AFTER_S and notice is not None:
         notice("plan", cost.describe() + (f"; time limit {time_limit:.3g} s" if time_limit is not None else ""))
