@@ -246,3 +246,47 @@ def test_installed_node_with_params_file_and_namespace(clone: Path, tmp_path: Pa
                 with contextlib.suppress(OSError):
                     os.unlink(path)
     assert code == 0, (tmp_path / "node.log").read_text()
+
+
+def test_installed_example_controller_under_a_namespace(clone: Path, tmp_path: Path) -> None:
+    """``install/rc_verifier/lib/rc_verifier/example_controller -r __ns:=/ns`` joins the graph as
+    /ns/lane_controller with its gains as parameters; SIGINT ends it with status 0."""
+    import time
+
+    from rclpy.node import Node
+
+    from rc_verifier.ros.harness import Session, lease_domain
+
+    if not (clone / "rc_verifier" / "ros" / "example_controller.py").is_file():
+        pytest.skip("rc_verifier/ros/example_controller.py is not in this tree yet")
+    lease = lease_domain()
+    shm_before = _shm()
+    out = (tmp_path / "controller.log").open("w")
+    cmd = sourced(clone, f"exec install/rc_verifier/lib/rc_verifier/example_controller --ros-args -r __ns:={NAMESPACE} -p kp:=0.5")
+    proc = subprocess.Popen(cmd, cwd=clone, env=fresh_shell_env(lease.domain_id), stdout=out, stderr=subprocess.STDOUT)
+    killed = False
+    session = Session(lease, discovery="LOCALHOST")
+    try:
+        probe = session.add(Node("graph_probe", context=session.context))
+        deadline = time.monotonic() + 30.0
+        while ("lane_controller", NAMESPACE) not in probe.get_node_names_and_namespaces():
+            assert proc.poll() is None, f"example_controller exited with {proc.returncode}"
+            assert time.monotonic() < deadline, f"no {NAMESPACE}/lane_controller in {probe.get_node_names_and_namespaces()}"
+            time.sleep(0.2)
+        while "kp=0.5" not in (tmp_path / "controller.log").read_text():  # its start-up line names the gains it holds
+            assert time.monotonic() < deadline, (tmp_path / "controller.log").read_text()
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGINT)
+        code = proc.wait(timeout=10.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            killed = True
+            proc.wait()
+        session.close()
+        out.close()
+        if killed:
+            for path in _shm() - shm_before:
+                with contextlib.suppress(OSError):
+                    os.unlink(path)
+    assert code == 0, (tmp_path / "controller.log").read_text()
