@@ -22,7 +22,7 @@ from rc_verifier.cli import main
 from rc_verifier.core import expressions, interval, problem_file, spec
 from rc_verifier.core.errors import ProblemError, RCVerifierError
 from rc_verifier.core.expressions import parse_expression
-from rc_verifier.core.interval import IntervalDomainError, IntervalFunction, UnsupportedExpression, widened_domain_error
+from rc_verifier.core.interval import IntervalDomainError, IntervalFunction, UnsupportedExpression
 from rc_verifier.core.problem_file import load_problem_file, problem_from_config
 
 TEMPLATE = """\
@@ -320,11 +320,12 @@ def billion_laughs(levels: int) -> str:
 def test_billion_laughs_under_notes_is_refused_before_expanding(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """9 levels would expand to 387 million strings; the refusal comes at the first anchor."""
+    """6 levels expand to 531,441 strings (over MAX_CONFIG_NODES; the issue's 9 levels, 387 million, ran
+    past 2.6 GB); the refusal comes at the first anchor, before problem_from_config is reached."""
     constructed: list[int] = []
     original = problem_file.problem_from_config
     monkeypatch.setattr(problem_file, "problem_from_config", lambda *a, **k: constructed.append(1) or original(*a, **k))
-    refused(tmp_path, capsys, problem_text(extra=billion_laughs(9)), "line 11", "anchor", "not allowed")
+    refused(tmp_path, capsys, problem_text(extra=billion_laughs(6)), "line 11", "anchor", "not allowed")
     assert not constructed, "the bomb reached problem_from_config"
 
 
@@ -373,7 +374,7 @@ def test_domain_error_fields_and_widened_message() -> None:
     assert exc.box == {"x1": (-0.1, 1.1)} and exc.arg_range == (-0.1, 1.1)
     located = exc.located("dynamics.x2", "the state box X")
     assert str(located) == "dynamics.x2: sqrt(x1): argument may be negative over the state box X (x1 ∈ [-0.1, 1.1])"
-    wide = widened_domain_error(exc.located("dynamics.x2"), "the widened box B", base_box={"x1": (0.0, 1.0)})
+    wide = interval.widened_domain_error(exc.located("dynamics.x2"), "the widened box B", base_box={"x1": (0.0, 1.0)})
     message = str(wide)
     assert message.startswith("dynamics.x2: sqrt(x1): argument may be negative only over the widened box B (x1 ∈ [-0.1, 1.1])")
     assert "not over the state box X (x1 ∈ [0, 1])" in message and "shrink X" in message

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -24,6 +25,12 @@ MODES = ("tree", "grid")
 MAX_STATES = 64
 MAX_INPUTS = 64
 MAX_PARAMS = 256
+
+
+@lru_cache(maxsize=512)
+def _interval_function(expr: Any, symbols: tuple) -> IntervalFunction:
+    """Compiled once per expression: validate() runs on every parameter change (the node's hot path)."""
+    return IntervalFunction([expr], symbols)
 
 
 @dataclass(frozen=True)
@@ -231,26 +238,27 @@ class Problem:
         hi = np.concatenate([self.state_box.upper, self.input_box.upper, p_values])
         checks = [(f"dynamics.{name}", rhs) for name, rhs in zip(self.state_names, dyn.rhs)]
         for name, rhs in checks:
-            self._enclose_once(where, name, rhs, list(dyn.all_symbols), lo, hi, kinds)
+            self._enclose_once(where, lambda name=name: name, rhs, dyn.all_symbols, lo, hi, kinds)
         s_lo = np.append(self.state_box.lower, 0.0)
         s_hi = np.append(self.state_box.upper, self.duration)
         for atom in self.spec.atoms:
-            label = f"spec {atom.describe()}"
-            label = label if len(label) <= 100 else label[:100] + "…"
-            self._enclose_once(where, label, atom.predicate.expr, [*dyn.states, TIME], s_lo, s_hi, kinds)
+            def label(atom: Any = atom) -> str:
+                text = f"spec {atom.describe()}"
+                return text if len(text) <= 100 else text[:100] + "…"
+
+            self._enclose_once(where, label, atom.predicate.expr, (*dyn.states, TIME), s_lo, s_hi, kinds)
 
     @staticmethod
-    def _enclose_once(where: str, name: str, expr: Any, symbols: list, lo: np.ndarray, hi: np.ndarray,
-                      kinds: Mapping[str, str]) -> None:
-        """One interval evaluation of ``expr``; a domain error is re-raised naming ``name`` and the box."""
+    def _enclose_once(where: str, name: Callable[[], str], expr: Any, symbols: tuple, lo: np.ndarray,
+                      hi: np.ndarray, kinds: Mapping[str, str]) -> None:
+        """One interval evaluation of ``expr``; a domain error is re-raised naming ``name()`` and the box."""
         try:
-            f = IntervalFunction([expr], symbols)
-            f(lo[:, None], hi[:, None])
+            _interval_function(expr, symbols)(lo[:, None], hi[:, None])
         except IntervalDomainError as exc:
             parts = list(dict.fromkeys(kinds.get(v, v) for v in exc.box)) or ["X × U"]
-            raise exc.located(f"{where}: {name}", " and ".join(parts)) from None
+            raise exc.located(f"{where}: {name()}", " and ".join(parts)) from None
         except UnsupportedExpression as exc:
-            raise ProblemError(f"{where}: {name}: {exc}") from None
+            raise ProblemError(f"{where}: {name()}: {exc}") from None
 
     # ------------------------------------------------------------------ run-time changes
 
