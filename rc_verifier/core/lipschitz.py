@@ -111,7 +111,11 @@ def check_lipschitz(problem: Problem, dyn: SymbolicDynamics) -> None:
     for i, state in enumerate(dyn.states):
         row = [jx[i, j] for j in range(n)] + [ju[i, j] for j in range(m)]
         if any(e.has(sympy.DiracDelta) or e.has(sympy.Derivative) for e in row):
-            culprit = next((a for a in sympy.preorder_traversal(dyn.rhs[i]) if isinstance(a, _JUMPS)), dyn.rhs[i])
+            culprit = next((a for a in sympy.preorder_traversal(dyn.rhs[i]) if isinstance(a, _JUMPS)), None)
+            if culprit is None:
+                raise ProblemError(
+                    f"dynamics {state}: {sympy.sstr(dyn.rhs[i])} has no symbolic derivative: no Lipschitz constant can be derived"
+                )
             raise ProblemError(
                 f"dynamics {state}: {sympy.sstr(culprit)} is discontinuous: no Lipschitz constant, the uniform search cannot "
                 "verify it (the adaptive search certifies only cells whose trajectories stay off the jump: --method adaptive)"
