@@ -1,6 +1,6 @@
 """Region pavings: serial vs a Dask LocalCluster, side by side in one run, same request, same answer.
 
-    .venv/bin/python bench/region.py                 # lane-keeping, |w| ≤ 1, depth 6, 2 workers (≈ 2–4 min)
+    .venv/bin/python bench/region.py                 # lane-keeping, |w| ≤ 1, depth 7, 2 workers (≈ 3–5 min)
     .venv/bin/python bench/region.py --depth 4       # a shorter run
     .venv/bin/python bench/region.py --scheduler tcp://HOST:8786   # the Dask run on an existing cluster
 
@@ -41,7 +41,7 @@ def _request(args: argparse.Namespace) -> RegionRequest:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--depth", type=int, default=6)
+    ap.add_argument("--depth", type=int, default=7)
     ap.add_argument("--w", type=float, default=1.0, help="disturbance bound |w| ≤ W")
     ap.add_argument("--budget", type=float, default=400.0, help="reach enclosure steps per box")
     ap.add_argument("--workers", type=int, default=2)
@@ -96,6 +96,11 @@ def main(argv: list[str] | None = None) -> int:
           f"on average (max {max(result_bytes)} B: a falsified box's witness); load average {os.getloadavg()[0]:.1f}")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
+    paving = out.with_name(out.stem + "_region.json")
+    paving.write_text(json.dumps(serial_region, indent=1) + "\n")
+    from rc_verifier.region_plot import plot_region
+
+    print(f"the serial paving: {paving}, {plot_region(serial_region, out.with_name(out.stem + '_region.png'))}")
     out.write_text(json.dumps({
         "depth": args.depth, "w": args.w, "budget": args.budget, "rows": rows, "speedup": speedup, "identical": same,
         "cluster_start_s": start_s, "noop_s_per_task": noop_s, "task_bytes": task_bytes,

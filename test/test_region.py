@@ -259,6 +259,19 @@ def test_unreachable_scheduler_is_one_line_exit_2(tmp_path, capsys) -> None:
 # ------------------------------------------------------------------------------------------ Dask
 
 
+def _diff(a: dict, b: dict) -> str:
+    """The first differences between two pavings, for the assertion message."""
+    if a == b:
+        return ""
+    keys = [k for k in set(a) | set(b) if a.get(k) != b.get(k)]
+    boxes_a = {x["path"]: x for x in a.get("boxes", [])}
+    boxes_b = {x["path"]: x for x in b.get("boxes", [])}
+    diff = [(p, (boxes_a.get(p) or {}).get("verdict"), (boxes_b.get(p) or {}).get("verdict"),
+             (boxes_a.get(p) or {}).get("message", "")[:120], (boxes_b.get(p) or {}).get("message", "")[:120])
+            for p in sorted(set(boxes_a) | set(boxes_b)) if boxes_a.get(p) != boxes_b.get(p)]
+    return f"keys differ: {keys}; boxes differ: {diff[:4]}"
+
+
 @needs_dask
 def test_local_cluster_gives_the_serial_answer_even_when_a_worker_is_killed() -> None:
     request = _request(depth=2)  # 7 tasks: kept small, the machine is shared
@@ -266,7 +279,8 @@ def test_local_cluster_gives_the_serial_answer_even_when_a_worker_is_killed() ->
     assert {b["verdict"] for b in expected["boxes"]} >= {"verified", "falsified"}
     with distributed.DaskRunner(workers=2) as runner:
         same = pave(request, runner)
-        assert deterministic_part(same) == expected  # serial and LocalCluster(2 processes): identical
+        got = deterministic_part(same)
+        assert got == expected, _diff(expected, got)  # serial and LocalCluster(2 processes): identical
         assert same["timing"]["runner"].startswith("dask LocalCluster")
 
         pids = runner.client.run(os.getpid)
@@ -282,4 +296,5 @@ def test_local_cluster_gives_the_serial_answer_even_when_a_worker_is_killed() ->
         again = pave(request, runner, progress=progress)
         after = runner.client.run(os.getpid)
     assert killed and killed[0] not in after.values()  # the worker process really died (its nanny started another)
-    assert deterministic_part(again) == expected  # the killed worker's tasks were redone: same result
+    got = deterministic_part(again)
+    assert got == expected, _diff(expected, got)  # the killed worker's tasks were redone: same result
