@@ -191,6 +191,8 @@ def integrate_segments(
 
 #: a cold compile is not started with less time than this left before a deadline (measured 10–20 s)
 COLD_COMPILE_S = 30.0
+#: nor a cached kernel loaded into a process that has not loaded it yet (numba's import and the load ≈ 1 s)
+LOAD_S = 2.0
 
 
 def _pick_kernel(
@@ -223,12 +225,13 @@ def _pick_kernel(
             return None
         if not compiled.is_cached(key) and done + work < compiled.AUTO_COLD_AFTER_COLUMN_STEPS:
             return None
-        if not compiled.is_cached(key) and deadline is not None and deadline - time.perf_counter() < COLD_COMPILE_S:
-            return None
+        if deadline is not None and deadline - time.perf_counter() < (LOAD_S if compiled.is_cached(key) else COLD_COMPILE_S):
+            return None  # importing numba and loading even a cached kernel takes ≈ 1 s, and cannot be interrupted
     if not compiled.available():
         return None
     kern = compiled.load(source)
-    return None if kern is None else (kern, mode == "numba" or total >= compiled.AUTO_COLD_COLUMN_STEPS)
+    roomy = deadline is None or deadline - time.perf_counter() >= COLD_COMPILE_S  # the parallel variant may be a cold compile
+    return None if kern is None else (kern, (mode == "numba" or total >= compiled.AUTO_COLD_COLUMN_STEPS) and roomy)
 
 
 #: elements of recorded states handed to a hook per kernel call (16 MiB)
