@@ -386,3 +386,23 @@ def test_domain_error_fields_and_widened_message() -> None:
 def test_interval_module_keeps_its_public_names() -> None:
     for name in ("IntervalDomainError", "UnsupportedExpression", "widened_domain_error", "describe_box"):
         assert hasattr(interval, name)
+
+
+@pytest.mark.parametrize(
+    ("source", "needle"),
+    [
+        pytest.param("def problem():\n    return problem()\n", "RecursionError", id="recursing problem()"),
+        pytest.param("def problem():\n    raise KeyError('x')\n", "KeyError", id="raising problem()"),
+        pytest.param("import sympy\nx = sympy.Symbol('x', real=True)\nPROBLEM = {'name': 'p', 'states': {'x': [-1, 1]}, "
+                     "'initial': {'x': 0}, 'dynamics': {'x': 'log(x)'}, 'dt': 0.1, 'horizon': 1, "
+                     "'spec': {'always': {'expr': '2 - x'}}}\n", "log(x)", id="mapping with a domain error"),
+    ],
+)
+def test_python_problem_files_do_not_crash(tmp_path: Path, capsys: pytest.CaptureFixture[str], source: str,
+                                           needle: str) -> None:
+    path = tmp_path / "user_problem.py"
+    path.write_text(source, encoding="utf-8")
+    code = main(["verify", "--problem-file", str(path)])
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert needle in err

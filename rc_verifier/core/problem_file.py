@@ -340,10 +340,15 @@ def _load_python(path: Path) -> Problem:
     try:
         spec.loader.exec_module(module)
     except Exception as exc:  # the user's code: report, do not crash
-        raise ProblemError(f"{path}: importing failed: {type(exc).__name__}: {exc}") from None
+        raise ProblemError(f"{path}: importing failed: {type(exc).__name__}: {shorten(str(exc))}") from None
     obj = getattr(module, "PROBLEM", None)
     if obj is None and callable(getattr(module, "problem", None)):
-        obj = module.problem()
+        try:
+            obj = module.problem()
+        except ProblemError as exc:
+            raise ProblemError(f"{path}: problem(): {exc}") from None
+        except Exception as exc:  # the user's code: report, do not crash
+            raise ProblemError(f"{path}: problem() failed: {type(exc).__name__}: {shorten(str(exc))}") from None
     if isinstance(obj, Mapping):
         return problem_from_config(obj, str(path))
     if not isinstance(obj, Problem):
