@@ -191,6 +191,21 @@ def test_long_chains_within_the_limit_parse_quickly() -> None:
     assert float(expr.subs(x, 0.0).evalf()) == pytest.approx(sum(math.sin(k) for k in range(300)))
 
 
+def test_product_whose_jacobian_would_explode_is_refused() -> None:
+    """300 distinct factors are 1,800 nodes, but sympy's derivative has ~360,000 (it took 8 s; 1,000 factors, minutes)."""
+    text = "*".join(f"sin(x1 + {k})" for k in range(300))
+    started = time.perf_counter()
+    with pytest.raises(ProblemError, match=r"dynamics\.x2: .*derivative would have about .* \(MAX_DERIVATIVE_NODES"):
+        parse_expression(text, {"x1": sympy.Symbol("x1", real=True)}, "dynamics.x2")
+    assert time.perf_counter() - started < 2.0
+
+
+def test_derivative_size_estimate_is_from_above_on_a_product() -> None:
+    x = sympy.Symbol("x1", real=True)
+    expr = parse_expression("*".join(f"sin(x1 + {k})" for k in range(30)), {"x1": x}, "d")
+    assert expressions.derivative_size(expr) >= sympy.count_ops(sympy.diff(expr, x))
+
+
 def test_100000_unary_minus_names_the_limit(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     refused(tmp_path, capsys, problem_text(dyn="-" * 100_000 + "x1"), "dynamics.x2", "MAX_EXPRESSION_CHARS")
 

@@ -70,6 +70,10 @@ MAX_PROBLEM_NODES = 50_000
 #: interval compiler recurse a few Python frames per level, so this stays far below the
 #: interpreter's recursion limit (1000)
 MAX_NESTING_DEPTH = 100
+#: largest estimated size of one derivative of an expression: the sound Lipschitz bounds
+#: need the symbolic Jacobian, and a product of k distinct factors has a derivative of about
+#: k times its size (1,000 factors, within MAX_EXPRESSION_NODES, would take sympy minutes)
+MAX_DERIVATIVE_NODES = 100_000
 #: chains longer than this are built in one sympy call (Add(*terms)); shorter ones
 #: operation by operation, exactly as Python's operators would (the built-in problems)
 _FOLD_LIMIT = 16
@@ -376,6 +380,43 @@ def check_finite(expr: sympy.Expr) -> None:
         stack.extend(node.args)
 
 
+def derivative_size(expr: sympy.Expr) -> int:
+    """An estimate (from above, for trees) of the node count of d expr / d v for any variable v.
+
+    Post-order over an explicit stack: a product's derivative repeats the product once per
+    factor (Σ_i (S - s_i + d_i)), a sum's is the sum of its terms', and any other node's is its
+    arguments' plus a copy of them (the chain rule). Constants count 0.
+    """
+    size: dict[int, int] = {}
+    deriv: dict[int, int] = {}
+    stack: list[tuple[sympy.Basic, bool]] = [(expr, False)]
+    while stack:
+        node, ready = stack.pop()
+        key = id(node)
+        if key in size:
+            continue
+        if not node.args:
+            size[key], deriv[key] = 1, (1 if node.free_symbols else 0)
+            continue
+        if not ready:
+            stack.append((node, True))
+            stack.extend((a, False) for a in node.args if id(a) not in size)
+            continue
+        sizes = [size[id(a)] for a in node.args]
+        derivs = [deriv[id(a)] for a in node.args]
+        total = 1 + sum(sizes)
+        if not node.free_symbols:
+            d = 0
+        elif isinstance(node, sympy.Add):
+            d = sum(derivs)
+        elif isinstance(node, sympy.Mul):
+            d = sum(total - s + dv for s, dv in zip(sizes, derivs) if dv)
+        else:
+            d = total + sum(derivs)
+        size[key], deriv[key] = total, d
+    return deriv[id(expr)]
+
+
 def parse_expression(
     text: object, symbols: Mapping[str, sympy.Symbol], where: str, budget: ExpressionBudget | None = None
 ) -> sympy.Expr:
@@ -411,6 +452,13 @@ def parse_expression(
         check_finite(expr)
     except ProblemError as exc:
         raise ProblemError(f"{where}: {shorten(text)!r}: {exc}") from None
+    estimate = derivative_size(expr)
+    if estimate > MAX_DERIVATIVE_NODES:
+        raise ProblemError(
+            f"{where}: {shorten(text)!r}: its derivative would have about {estimate:,} nodes, over the limit of "
+            f"{MAX_DERIVATIVE_NODES:,} (MAX_DERIVATIVE_NODES; the sound bounds need the Jacobian): "
+            "a product of many distinct factors is the usual cause"
+        )
     if budget is not None:
         budget.charge(parser.nodes, where)
     return expr
