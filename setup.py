@@ -112,7 +112,7 @@ setup(
     entry_points={
         "console_scripts": [
             "rc-verifier = rc_verifier.cli:main",
-            "node = rc_verifier.ros.node:main",
+            "node = rc_verifier.ros.node:run",
             "example_controller = rc_verifier.ros.example_controller:main",
         ],
     },

@@ -25,7 +25,7 @@ BUILD_MSGS = REPO / "scripts" / "build_msgs.sh"
 
 #: the executables `ros2 run rc_verifier <name>` offers, and the function each runs
 EXECUTABLES = {
-    "node": "rc_verifier.ros.node:main",
+    "node": "rc_verifier.ros.node:run",
     "example_controller": "rc_verifier.ros.example_controller:main",
     "rc-verifier": "rc_verifier.cli:main",
 }

@@ -1589,5 +1589,14 @@ def exit_now(code: int) -> NoReturn:
     os._exit(code)
 
 
+def run() -> NoReturn:
+    """The console script's entry point (colcon's and pip's ``lib/rc_verifier/node``): main, then a fast exit.
+
+    A console script ends with ``sys.exit(main())``, whose interpreter teardown took 1-2 s after SIGINT
+    here; :func:`exit_now` keeps the 2 s exit promise for every install path.
+    """
+    exit_now(main())
+
+
 if __name__ == "__main__":
     exit_now(main())
