@@ -35,10 +35,10 @@ CASES: list[tuple[Path, float | None, dict]] = [
     (ARCH / "lalo_W005.yaml", 0.7, {"max_step": 0.0625}),
     (ARCH / "lalo_W01.yaml", 0.9, {"max_step": 0.0625}),
     (ARCH / "cvdp23.yaml", 0.4, {"max_step": 0.05}),
-    (ARCH / "vdp1.yaml", None, {"max_step": 0.0625}),
-    (ARCH / "vdp2.yaml", None, {"max_step": 0.03125}),
-    (ARCH / "quad_D01.yaml", None, {"max_step": 0.05}),
-    (ARCH / "quad_D04.yaml", None, {"max_step": 0.05}),
+    (ARCH / "vdp1.yaml", None, {"max_step": 0.02}),
+    (ARCH / "vdp2.yaml", None, {"max_step": 0.02}),
+    (ARCH / "quad_D01.yaml", None, {"max_step": 0.05, "refine": 0}),
+    (ARCH / "quad_D04.yaml", None, {"max_step": 0.05, "refine": 0}),
     (MODELS / "cartpole.yaml", None, {"max_step": 0.0625}),
     (MODELS / "quadrotor_planar.yaml", None, {"max_step": 0.0625}),
     (MODELS / "quadrotor12.yaml", None, {"max_step": 0.0625}),
@@ -81,10 +81,13 @@ def margins(path: Path, opts: dict, limit: float) -> tuple[float | None, list[di
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--only", nargs="*", default=None, help="problem file stems to run (default: all)")
     ap.add_argument("--limit", type=float, default=60.0)
     ap.add_argument("--out", default=str(ROOT / "bench" / "reach.json"))
     args = ap.parse_args()
     cases = CASES[:1] if args.quick else CASES
+    if args.only:
+        cases = [c for c in cases if c[0].stem in args.only]
     rows = []
     print(f"{'problem':18} {'n':>3} {'m':>2} {'K':>4} {'verdict':13} {'ours s':>8} {'cpu s':>7} {'published s':>11} {'ratio':>7} {'g ≥':>9}  note")
     for path, published, opts in cases:
@@ -113,8 +116,14 @@ def main() -> None:
         rat = f"{ratio:.1f}×" if published else "—"
         print(f"{prob.name:18} {prob.n:3d} {prob.m:2d} {prob.horizon:4d} {res.verdict.value:13} {wall:8.2f} {cpu:7.2f} {pub:>11} {rat:>7} "
               f"{res.robustness:9.4g}  {res.message[:90]}", flush=True)
-    Path(args.out).write_text(json.dumps({"rows": rows, "note": "published times: other machines; ratio indicative only"},
-                                         indent=1, default=str))
+    out = Path(args.out)
+    if args.only and out.exists():  # a partial run replaces its rows in the existing table
+        names = {r["problem"] for r in rows}
+        old = [r for r in json.loads(out.read_text()).get("rows", []) if r["problem"] not in names]
+        order = [load_problem_file(c[0]).name for c in CASES]
+        rows = sorted(old + rows, key=lambda r: order.index(r["problem"]) if r["problem"] in order else len(order))
+    out.write_text(json.dumps({"rows": rows, "note": "published times: other machines; ratio indicative only"},
+                              indent=1, default=str))
 
 
 if __name__ == "__main__":
