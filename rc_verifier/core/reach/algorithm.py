@@ -110,6 +110,7 @@ def run_part(run: _Run, lo: np.ndarray, hi: np.ndarray, weight: float) -> PartRe
     q = len(run.preds)
     running = np.array([math.inf if p.kind == "always" else -math.inf for p in run.preds])
     where_t = np.full(q, math.nan)
+    is_always = np.array([p.kind == "always" for p in run.preds], dtype=bool)
     c0 = 0.5 * (lo + hi)
     r0 = safe_up(np.maximum(hi - c0, c0 - lo))
     z = Zonotope(c0, np.diag(r0)).drop_zero()
@@ -173,6 +174,17 @@ def run_part(run: _Run, lo: np.ndarray, hi: np.ndarray, weight: float) -> PartRe
                     running[a], where_t[a] = lb, t0
                 elif pb.kind == "eventually" and lb > running[a]:
                     running[a], where_t[a] = lb, t0
+            # early exit: `always` bounds only fall, so if even +inf for every other atom cannot lift
+            # g's bound above 0, this part cannot be proven (efficiency only: it is split or reported)
+            ceiling = np.where(is_always, running, np.inf)
+            if not float(prob.spec.combine(ceiling.reshape(-1, 1))[0]) > 0:
+                res.atoms = [float(v) for v in running]
+                res.reason = f"the bound of g falls to ≤ 0 at t ∈ [{t0:.4g}, {t0 + hh:.4g}]"
+                res.time_reached = t0 + hh
+                res.bound = -math.inf  # the rest of the horizon is not enclosed: no lower bound of g
+                res.tightest_atom, res.tightest_time = int(np.argmin(ceiling)), t0
+                res.sensitivity = st.linear[:n, :n] @ phi
+                return res
             # sensitivity (for choosing a split direction only; not part of the proof)
             phi = st.linear[:n, :n] @ phi
             z = reduce_girard(st.end, max_order)
