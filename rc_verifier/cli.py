@@ -259,8 +259,32 @@ class _Progress:
 
 
 def format_result(r: VerificationResult) -> str:
-    if r.mode == "adaptive":
-        return _format_adaptive(r)
+    text = _format_adaptive(r) if r.mode == "adaptive" else _format_set(r) if r.mode in ("reach", "probe", "auto") else _format_uniform(r)
+    if r.attempts:
+        tried = "; ".join(f"{a.get('method')} {a.get('verdict')} ({float(a.get('wall_time') or 0.0):.3g} s)" for a in r.attempts)
+        text += f"\n  auto: decided by {r.method or '-'}; tried {tried}"
+    return text
+
+
+def _format_set(r: VerificationResult) -> str:
+    """A reach result (its certificate in ``coverage``) or a probe's falsification (a witness, no constants)."""
+    cov = r.coverage or {}
+    lines = [
+        f"{r.problem}: {r.verdict.value.upper()}",
+        f"  {r.message}",
+        f"  ε = {r.eps:g}, method = {r.method or r.mode}",
+        f"  proven g ≥ {cov.get('g_lower_bound', r.robustness)}" + (f", tightest at {cov['tightest']}" if cov.get("tightest") else "")
+        if r.mode == "reach" else "",
+        *(f"  {c}" for c in r.checks[:12]),
+        f"  counts: {r.counts}" if r.counts else "",
+        f"  robustness = {r.robustness:.6g}, wall time = {r.wall_time:.3f} s",
+    ]
+    if r.witness is not None:
+        lines.append(f"  witness: {r.witness.summary()}")
+    return "\n".join(line for line in lines if line)
+
+
+def _format_uniform(r: VerificationResult) -> str:
     lines = [
         f"{r.problem}: {r.verdict.value.upper()}",
         f"  {r.message}",
@@ -296,9 +320,21 @@ def _format_adaptive(r: VerificationResult) -> str:
     return "\n".join(lines)
 
 
+#: options of the uniform search: given without --method, they choose it (they mean nothing to the others)
+UNIFORM_OPTIONS = ("mode", "alpha_x", "alpha_u", "tx", "tu", "tc", "bound")
+
+
+def _method(args: argparse.Namespace) -> str:
+    """--method, or auto unless an option of the uniform search was given."""
+    if args.method is not None:
+        return str(args.method)
+    return "uniform" if any(getattr(args, name, None) is not None for name in UNIFORM_OPTIONS) else "auto"
+
+
 def cmd_verify(args: argparse.Namespace) -> int:
+    args.method = _method(args)
     # a uniform run predicted short shows progress only if it runs 5 s anyway (its errors stay one line)
-    progress = _Progress("certified", first=1.0) if args.method == "adaptive" else _Progress(first=5.0)
+    progress = _Progress("certified", first=1.0) if args.method in ("adaptive", "reach", "auto") else _Progress(first=5.0)
     progress.stage = "reading the problem"
     with progress:
         return _verify_with(args, progress)
@@ -467,9 +503,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--go-on", action="store_true", help="do not stop at the first genuine counterexample")
     p.add_argument(
         "--method",
-        choices=["uniform", "adaptive"],
-        default="uniform",
-        help="uniform: the paper's search at the RC dispersions; adaptive: local bounds, refine only where needed",
+        choices=["auto", "uniform", "adaptive", "reach"],
+        default=None,
+        help="auto (default): a cheap uniform search, a falsification probe, then reach and adaptive until one decides; "
+        "uniform: the paper's search at the RC dispersions (the default when --mode, --alpha-x, --alpha-u, --tx/--tu/--tc "
+        "or --bound is given: those are its options); adaptive: local bounds, refine only where needed; "
+        "reach: set-based reachability with zonotopes (docs/reach.md)",
     )
     p.add_argument(
         "--time-limit",
@@ -497,6 +536,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--check", action="store_true", help="exit 1 when a replayed verdict differs from the recorded one")
     p.add_argument("--json", action="store_true", help="print the rows as JSON")
     p.add_argument("--out", help="write the inputs and replayed statuses to this new bag (default: BAG_replay next to BAG)")
+    from .region_cli import add_parser as add_region_parser
+
+    add_region_parser(sub)
     p = sub.add_parser("plot", help="draw a result JSON (trajectories, unsafe set, witness) or a bag (verdict timeline) as PNG")
     p.add_argument("source", help="a result JSON (`verify --out`) or a bag")
     p.add_argument("-o", "--output", required=True, help="the PNG file to write")
@@ -504,6 +546,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--y", help="state on the vertical axis")
     p.add_argument("--problem-file", help="the problem file of a result whose problem is not registered")
     return parser
+
+
+def _cmd_region(args: argparse.Namespace) -> int:
+    from .region_cli import run
+
+    return run(args)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -523,6 +571,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             "demo": cmd_demo,
             "replay": cmd_replay,
             "plot": cmd_plot,
+            "region": _cmd_region,
         }[args.command]
         return handler(args)
     except RCVerifierError as exc:

@@ -80,6 +80,7 @@ from rc_verifier.bagio import (
 from rc_verifier.core.errors import Cancelled, RCVerifierError
 from rc_verifier.core.problem import Problem
 from rc_verifier.inputs import Inputs, bounds_from_msg, effective, params_from_msg, to_float
+from rc_verifier.ros.worker import ANYTIME_LIMIT_S, ANYTIME_MODES
 from rc_verifier.status_codes import RUNNING as RUNNING  # re-exported: older callers took it from here
 from rc_verifier.status_codes import VERDICT_CODES, VERDICT_LABELS, is_running, label_of
 
@@ -551,7 +552,8 @@ def _run_engine(row: Row, cancel_after: float | None) -> None:
 
     try:
         problem = c.problem.with_params(params).with_input_box(lower, upper, names)
-        result = verify(problem, c.eps, mode=c.mode or None, budget=c.budget, cancel=cancel).to_dict()
+        time_limit = ANYTIME_LIMIT_S if c.mode in ANYTIME_MODES else None  # what the node's worker gives such runs
+        result = verify(problem, c.eps, mode=c.mode or None, budget=c.budget, cancel=cancel, time_limit=time_limit).to_dict()
     except Cancelled:
         assert cancel_after is not None
         row.skipped = (

@@ -226,8 +226,8 @@ def test_bad_arguments_are_refused() -> None:
     problem = get_problem("lane-keeping")
     with pytest.raises(InputError, match="time limit"):
         verify(problem, method="adaptive", time_limit=-1)
-    with pytest.raises(InputError, match="method='adaptive'"):
-        verify(problem, time_limit=1.0)
+    with pytest.raises(InputError, match="time limit"):
+        verify(problem, time_limit=float("nan"))
     with pytest.raises(InputError, match="method"):
         verify(problem, method="fast")
     with pytest.raises(InputError, match="metric"):
@@ -240,8 +240,9 @@ def test_cli_adaptive() -> None:
     assert out.returncode == 0, out.stderr
     data = json.loads(out.stdout)
     assert data["verdict"] == "verified" and data["mode"] == "adaptive" and data["coverage"]["certified_fraction"] == 1.0
-    bad = subprocess.run([*exe, "verify", "lane-keeping", "--time-limit", "3"], capture_output=True, text=True, timeout=120)
-    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and "adaptive" in bad.stderr
+    bad = subprocess.run([*exe, "verify", "lane-keeping", "--method", "adaptive", "--time-limit", "-3"],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1 and "time limit" in bad.stderr
 
 
 def _scalar(c: float) -> dict:

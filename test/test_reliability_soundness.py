@@ -14,6 +14,7 @@ solve_ivp first.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Sequence
 
 import numpy as np
@@ -27,11 +28,20 @@ from scipy.linalg import expm
 from rc_verifier.core.problem import Problem
 from rc_verifier.core.problem_file import problem_from_config
 from rc_verifier.core.registry import get_problem
-from rc_verifier.core.result import Verdict
+from rc_verifier.core.result import Verdict, VerificationResult
 from rc_verifier.core.verify import verify
 
 #: float round-off of the oracle (expm, sums): well below any ε used here
 TOL = 1e-9
+#: examples of the random-linear-system property: 200, derandomised, in make test (repeatable in CI);
+#: make stress sets RC_SOUNDNESS_EXAMPLES (test/stress/test_stress_soundness.py) for a larger, random sweep
+EXAMPLES = int(os.environ.get("RC_SOUNDNESS_EXAMPLES", "200"))
+SOUNDNESS_SETTINGS = settings(
+    max_examples=EXAMPLES,
+    deadline=None,
+    derandomize="RC_SOUNDNESS_SEED_RANDOM" not in os.environ,
+    suppress_health_check=[HealthCheck.too_slow],
+)
 
 
 # ------------------------------------------------------------------------------------ the oracle
@@ -170,13 +180,27 @@ def exact_final_worst(cfg: dict) -> tuple[float, np.ndarray, np.ndarray]:
     return worst_inside_box(lo, hi, coords, box["center"], box["half_width"]), a, b
 
 
-@settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@SOUNDNESS_SETTINGS
 @given(linear_problems())
 def test_random_linear_systems_are_never_wrongly_verified(case: tuple[Problem, dict]) -> None:
     """verified ⇒ exact worst g ≥ 0; falsified ⇒ its witness has exact g < 0 (and so does the worst case)."""
     problem, cfg = case
-    worst, a, b = exact_final_worst(cfg)
     result = verify(problem, budget=2e5)
+    _check_against_exact(result, cfg)
+
+
+@settings(max_examples=max(20, EXAMPLES // 5), deadline=None, derandomize="RC_SOUNDNESS_SEED_RANDOM" not in os.environ,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(linear_problems())
+def test_random_linear_systems_are_never_wrongly_verified_by_auto(case: tuple[Problem, dict]) -> None:
+    """The default method (auto: uniform, probe, reach, adaptive) under the same exact oracle."""
+    problem, cfg = case
+    result = verify(problem, budget=2e5, method="auto", time_limit=3.0)
+    _check_against_exact(result, cfg)
+
+
+def _check_against_exact(result: VerificationResult, cfg: dict) -> None:
+    worst, a, b = exact_final_worst(cfg)
     if result.verdict is Verdict.VERIFIED:
         assert worst >= -TOL, f"VERIFIED but the exact worst g is {worst:.6g}: {cfg}"
     elif result.verdict is Verdict.FALSIFIED:
@@ -190,8 +214,8 @@ def test_random_linear_systems_are_never_wrongly_verified(case: tuple[Problem, d
         assert g < TOL and g == pytest.approx(w.g, abs=1e-6), (g, w.g, cfg)
         assert worst <= g + TOL
         assert np.all(w.input_sequence >= cfg["inputs"]["u"][0] - TOL) and np.all(w.input_sequence <= cfg["inputs"]["u"][1] + TOL)
-    if worst >= result.eps + TOL and result.verdict is Verdict.FALSIFIED:
-        pytest.fail(f"falsified although every trajectory has g ≥ {worst:.4g} > ε: {cfg}")
+    if worst >= TOL and result.verdict is Verdict.FALSIFIED:
+        pytest.fail(f"falsified although every trajectory has g ≥ {worst:.4g} > 0: {cfg}")
 
 
 # ---------------------------------------------------------------------------- lane-keeping

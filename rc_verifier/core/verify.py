@@ -44,8 +44,9 @@ _SHARED_LOGNORM = IntervalLogNormBound(_SHARED_BOUND)
 
 #: names a caller may give for ``bound``; "auto" (verify's default) takes the cheaper of the two
 BOUNDS = ("paper", "lognorm", "auto")
-#: "uniform": the paper's search at the RC dispersions; "adaptive": local bounds and refinement
-METHODS = ("uniform", "adaptive")
+#: "uniform": the paper's search at the RC dispersions; "adaptive": local bounds and refinement; "reach": set-based
+#: reachability (zonotopes, docs/reach.md); "auto": probe, then the method that decides (core/auto.py)
+METHODS = ("uniform", "adaptive", "reach", "auto")
 
 #: what a run may use before it starts: bytes (else this fraction of the memory available now)
 MEMORY_ENV, MEMORY_FRACTION = "RC_VERIFIER_MAX_MEMORY", 0.5
@@ -450,13 +451,24 @@ def verify(
     Floating-point warnings are silenced: every place where an overflow matters checks for
     non-finite values itself and raises an error that names the problem.
     """
-    if mode == "adaptive":  # the node's and the replay's ``mode`` parameter may name the adaptive search
-        method, mode = "adaptive", None
+    if mode in ("adaptive", "reach", "auto"):  # the node's and the replay's ``mode`` parameter may name a method
+        method, mode = mode, None
     if method not in METHODS:
         raise InputError(f"method must be one of {METHODS}, got {method!r}")
     if time_limit is not None and not (isinstance(time_limit, (int, float)) and time_limit > 0 and math.isfinite(time_limit)):
         raise InputError(f"time limit must be a finite number of seconds > 0, got {time_limit}")
     check_horizon(problem)
+    if method == "auto":
+        from .auto import verify_auto
+
+        return verify_auto(
+            problem, _check_eps(eps, problem), budget=budget, time_limit=time_limit, stop_at_first=stop_at_first,
+            cancel=cancel, progress=progress, run=verify,
+        )
+    if method == "reach":
+        from .reach import verify_reach
+
+        return verify_reach(problem, _check_eps(eps, problem), time_limit=time_limit, budget=None, cancel=cancel, progress=progress)
     if method == "adaptive":
         from .adaptive import verify_adaptive
 
@@ -889,11 +901,17 @@ def _decide(
         )
         return
     result.robustness = out.min_g
+    result.counts["least_chain_g"] = out.min_g
     if result.rc_holds:
+        # every real trajectory is within the RC radius of an explored chain: g* ≥ min g − L_b·(λα_x + γα_u) − margin,
+        # rounded down (never in our favour); > 0 because the RC inequality holds and every chain has g ≥ ε
+        proven = float(np.nextafter(out.min_g - l_b * lhs, -np.inf))
+        result.robustness = proven
         result.verdict = Verdict.VERIFIED
         result.message = (
             f"verified: no chain has g < ε = {prep.eps:g} (least robust explored chain g = {out.min_g:.6g}) and the RC "
-            f"inequality holds, so no trajectory violates the spec ({theorems}).{guarantee}"
+            f"inequality holds, so no trajectory violates the spec ({theorems}); every trajectory has "
+            f"g ≥ {proven:.6g} (the least chain's g minus L_b times the RC radius and margin).{guarantee}"
         )
     else:
         result.verdict = Verdict.INCONCLUSIVE

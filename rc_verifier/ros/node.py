@@ -184,7 +184,7 @@ def _descriptor(
 
 
 #: the values the ``mode`` parameter takes besides '' (the problem's default): the one place they are listed
-MODE_CHOICES: tuple[str, ...] = (*MODES, "adaptive")
+MODE_CHOICES: tuple[str, ...] = (*MODES, "adaptive", "reach", "auto")
 #: the ``mode`` parameter's default: '' = the problem's own default mode
 DEFAULT_MODE = ""
 

@@ -43,6 +43,12 @@ PARENT_CHECK_S = 0.5
 PUMP_TIMEOUT_S = 0.1
 
 
+#: modes whose runs are bounded by time rather than by the budget (auto: probe, reach, adaptive; reach), and their
+#: limit: under the watchdog's default run_timeout of 60 s, so a long proof attempt ends inconclusive, not killed
+ANYTIME_MODES = ("auto", "reach")
+ANYTIME_LIMIT_S = 30.0
+
+
 @dataclass(frozen=True)
 class Job:
     """One run to do: everything the worker needs to rebuild the problem (a Problem does not pickle)."""
@@ -109,7 +115,8 @@ def run_job(job: Job, cancel: Callable[[], bool], progress: Callable[[float, int
     problem = _problem_of(job).with_params(job.params)
     if job.input_names:
         problem = problem.with_input_box(job.lower, job.upper, job.input_names)
-    result = verify(problem, job.eps, mode=job.mode or None, budget=job.budget, cancel=cancel, progress=progress)
+    time_limit = ANYTIME_LIMIT_S if job.mode in ANYTIME_MODES else None
+    result = verify(problem, job.eps, mode=job.mode or None, budget=job.budget, cancel=cancel, progress=progress, time_limit=time_limit)
     return result.to_dict()
 
 
