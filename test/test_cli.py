@@ -107,14 +107,17 @@ def test_paper_problems_verify_at_their_default_eps(
     assert data["schema_version"] == 1 and data["problem"] == name and data["eps"] == eps
     assert data["verdict"] == "verified", data["message"]
     assert data["rc_holds"] is True and data["rc_lhs"] < data["sigma"]
-    assert data["robustness"] >= eps and data["witness"] is None
+    # robustness is the proven lower bound of g: > 0, below the least explored chain's g (which is ≥ ε)
+    assert 0 < data["robustness"] <= data["counts"]["least_chain_g"] and data["counts"]["least_chain_g"] >= eps
+    assert data["witness"] is None and data["method"] == "uniform"
     assert data["wall_time"] < 5.0, f"{name} took {data['wall_time']:.2f} s"
     assert seconds < 30.0  # the whole process, interpreter start included, on a loaded machine
 
 
 def test_paper1_robustness_is_the_analytic_one(paper_runs: dict[str, tuple[subprocess.CompletedProcess[str], float]]) -> None:
     data = json.loads(paper_runs["paper-1"][0].stdout)
-    assert data["robustness"] == pytest.approx(8.1, abs=1e-6)  # g = 8.1 for every u (see the module doc)
+    assert data["counts"]["least_chain_g"] == pytest.approx(8.1, abs=1e-6)  # g = 8.1 for every u (see the module doc)
+    assert 0 < data["robustness"] <= 8.1  # the proven lower bound
 
 
 def test_paper2_robustness_brackets_the_analytic_one(
@@ -124,11 +127,13 @@ def test_paper2_robustness_brackets_the_analytic_one(
     true_g = paper2_true_robustness()
     assert 0.38 < true_g < 0.39
     # tree chains are true trajectories: above g*, and within the RC radius of it
-    assert true_g - data["margin"]["total"] - 1e-9 <= data["robustness"] <= true_g + data["L_b"] * data["rc_lhs"]
+    least = data["counts"]["least_chain_g"]
+    assert true_g - data["margin"]["total"] - 1e-9 <= least <= true_g + data["L_b"] * data["rc_lhs"]
+    assert 0 < data["robustness"] <= true_g  # the proven lower bound never exceeds the true worst g
 
 
 def test_paper2_is_inconclusive_at_eps_half(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["verify", "paper-2", "--eps", "0.5", "--json"]) == 0
+    assert main(["verify", "paper-2", "--eps", "0.5", "--method", "uniform", "--json"]) == 0
     data = json.loads(capsys.readouterr().out)
     assert data["verdict"] == "inconclusive", data["message"]
     suggested = data["suggested_eps"]
@@ -139,7 +144,7 @@ def test_paper2_is_inconclusive_at_eps_half(capsys: pytest.CaptureFixture[str]) 
     assert paper2_true_robustness() - 1e-9 <= w["g"] < 0.5
     assert suggested < w["g"]
     assert suggested < paper2_true_robustness()  # below g*: a rerun at the suggestion must decide
-    assert main(["verify", "paper-2", "--eps", repr(suggested), "--json"]) == 0
+    assert main(["verify", "paper-2", "--eps", repr(suggested), "--method", "uniform", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["verdict"] == "verified"
 
 
@@ -234,8 +239,8 @@ ERRORS: dict[str, tuple[list[str], list[str]]] = {
 #: cases that currently end in a traceback (engine bugs): same contract, expected to fail
 #: engine failures that must surface as one-line errors (found by these tests, now fixed)
 ENGINE_FAILURES: dict[str, tuple[list[str], list[str]]] = {
-    "finite-time blow-up": (["verify", "--problem-file", "{blowup}"], ["blow"]),
-    "huge eps": (["verify", "paper-2", "--eps", "1e308"], ["ε"]),
+    "finite-time blow-up": (["verify", "--problem-file", "{blowup}", "--method", "uniform"], ["blow"]),
+    "huge eps": (["verify", "paper-2", "--eps", "1e308", "--method", "uniform"], ["ε"]),
 }
 
 #: transformations so extreme that the dispersions underflow: an honest over_budget, no noise on stderr
