@@ -42,18 +42,24 @@ $(STAMP_MSGS): $(STAMP_PY) $(MSG_SOURCES) | $(STAMP_TARGETS)
 lint: setup
 	$(VENV)/bin/ruff check rc_verifier test bench scripts launch_scripts
 
+# --durations: the slowest tests are named in every run, so a creeping suite is seen
 test: setup lint
-	$(PY) -m pytest -q test
+	$(PY) -m pytest -q --durations=15 test
 
 demo: setup
 	$(VENV)/bin/rc-verifier demo
 	$(PY) scripts/demo.py
+	mkdir -p out
+	$(VENV)/bin/rc-verifier region lane-keeping --param kp=0.2:6 --param kd=0.2:6 --input w=-1,1 --depth 5 \
+		--out out/region.json --plot out/region.png
 
 # numba (the limit kernel, and the engine's compiled kernel) is an engine dependency: setup installs it
 bench: setup
 	$(PY) bench/node_latency.py --updates 60
 	$(PY) bench/run.py
 	$(PY) bench/family.py
+	$(PY) bench/reach.py
+	$(PY) bench/region.py
 
 # slow load and fault tests (flood from a second process, signals, full disk): not part of make test;
 # -s: the tests print their tables (throughput, latencies, RSS, exit times), also saved in out/stress/
