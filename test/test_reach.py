@@ -258,3 +258,7 @@ def test_bad_input_and_hooks() -> None:
     with pytest.raises(ProblemError):
         verify_reach(black, 0.05)
     assert math.isfinite(verify_reach(prob, 0.05, max_step=0.0625).robustness)
+    # Taylor's remainder needs f ∈ C²: a kink in the dynamics is refused, not linearised across
+    kink = dict(NONLINEAR["vdp"][0], dynamics={"x": "y", "y": "(1 - Abs(x))*y - x"})
+    with pytest.raises(ProblemError, match="smooth"):
+        verify_reach(problem_from_config(kink), 0.05)

@@ -44,6 +44,10 @@ class Model:
         return self.n + self.m
 
 
+#: functions whose derivatives sympy gives only piecewise: Taylor's theorem with a Lagrange remainder (and
+#: Picard–Lindelöf's uniqueness) need f ∈ C², so reach refuses them in the dynamics
+NONSMOOTH = (sympy.Piecewise, sympy.Heaviside, sympy.sign, sympy.floor, sympy.ceiling, sympy.Abs, sympy.Max, sympy.Min)
+
 #: keyed by the dynamics object's id; the value keeps the object alive so the id is never reused
 _CACHE: dict[tuple, tuple[object, Model]] = {}
 
@@ -64,6 +68,11 @@ def build_model(problem: Problem) -> Model:
         return hit[1]
     subs = {p: _exact(problem.params[str(p)]) for p in dyn.params}
     exprs = [sympy.sympify(e).xreplace(subs) for e in dyn.rhs]
+    for sym, e in zip(dyn.states, exprs):
+        rough = [type(a).__name__ for a in e.atoms(*NONSMOOTH)]
+        if rough:
+            raise ProblemError(f"problem {problem.name!r}: method reach needs smooth (C²) dynamics; the right-hand side "
+                               f"of {sym} uses {sorted(set(rough))}")
     symbols = list(dyn.states) + list(dyn.inputs)
     n, m = len(dyn.states), len(dyn.inputs)
     big = n + m

@@ -16,6 +16,9 @@ from ..interval import IntervalDomainError, IntervalFunction, UnsupportedExpress
 from ..spec import TIME, Spec
 from .zonotope import Zonotope, safe_up
 
+#: discontinuous functions: a predicate using one gets only the natural interval extension
+JUMPS = (sympy.Piecewise, sympy.Heaviside, sympy.sign, sympy.floor, sympy.ceiling)
+
 
 @dataclass
 class PredicateBound:
@@ -41,10 +44,13 @@ def compile_spec(spec: Spec, states: list[sympy.Symbol]) -> list[PredicateBound]
         coords = np.array([i for i, s in enumerate(states) if s in expr.free_symbols], dtype=np.int64)
         grads = [sympy.diff(expr, s) for s in states]
         grad = None
-        try:
-            grad = IntervalFunction([expr, *grads], symbols)
-        except UnsupportedExpression:
-            grad = None
+        # the centred form is the mean-value theorem: valid for a Lipschitz h (Abs, Max, Min have interval
+        # "gradients" that cover every a.e. gradient), not across a jump: no centred form then
+        if not expr.atoms(*JUMPS):
+            try:
+                grad = IntervalFunction([expr, *grads], symbols)
+            except UnsupportedExpression:
+                grad = None
         out.append(PredicateBound(atom.predicate.label, atom.kind, value, grad, coords))
     return out
 
