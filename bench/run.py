@@ -106,6 +106,16 @@ QUICK: dict[str, Any] = {
 # ---------------------------------------------------------------------------- engine rows
 
 
+
+def _finite_or_none(value: object) -> float | None:
+    """A JSON-able number: None for what is missing or not finite."""
+    try:
+        number = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        return None
+    return number if math.isfinite(number) else None
+
+
 def _counts(r: VerificationResult) -> tuple[int, int, int]:
     c = r.counts
     return int(c.get("segments", 0) or 0), int(c.get("probe_segments", 0) or 0), int(c.get("rk_steps", 0) or 0)
@@ -154,6 +164,9 @@ def run_engine(
         "mode": r.mode,
         "verdict": r.verdict.value,
         "robustness": None if not math.isfinite(r.robustness) else r.robustness,
+        # the least explored chain's g (what a baseline re-running the same chains measures); for a verified
+        # run ``robustness`` is the proven lower bound of g instead
+        "least_chain_g": _finite_or_none(r.counts.get("least_chain_g", r.robustness)),
         "segments": segs,
         "probe_segments": probe,
         "segments_total": total,
@@ -371,9 +384,9 @@ def baseline_rows(cfg: dict[str, Any]) -> list[dict[str, Any]]:
                 "verdict_engine": row["verdict"],
                 "verdict_baseline": b.verdict,
                 "verdict_match": b.verdict == row["verdict"],
-                "robustness_engine": row["robustness"],
+                "robustness_engine": row["least_chain_g"],
                 "robustness_baseline": b.min_g,
-                "robustness_diff": abs(b.min_g - row["robustness"]) if row["robustness"] is not None else None,
+                "robustness_diff": abs(b.min_g - row["least_chain_g"]) if row["least_chain_g"] is not None else None,
                 "steps_per_segment": steps,
                 "baseline_rhs_evals_per_segment": b.rhs_evals / max(1, b.segments),
                 "wall_engine_s": row["wall_s"],

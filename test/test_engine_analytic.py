@@ -285,13 +285,17 @@ def test_comfortable_margin_is_verified(system: System, kind: str, mode: str, bo
     check_fields(result, system)
     assert result.rc_holds and result.rc_lhs < result.sigma
     assert result.witness is None and result.counts["relaxed_falsifiers"] == 0
-    # robustness is the least robust explored chain: chains sample the reachable set, so it is
-    # above g* (tree chains are true trajectories; grid chains may jump by < the cell size) and
-    # within the RC radius L_b (λα_x + γα_u + margin) of it
+    # the least robust explored chain: chains sample the reachable set, so it is above g* (tree chains
+    # are true trajectories; grid chains may jump by < the cell size) and within the RC radius
+    # L_b (λα_x + γα_u + margin) of it
     assert result.margin is not None
+    least = result.counts["least_chain_g"]
     slack = result.margin.total + 1e-9 if mode == "tree" else result.l_b * result.rc_lhs
-    assert true_g - slack <= result.robustness <= true_g + result.l_b * result.rc_lhs + 1e-9
-    assert result.robustness >= system.eps  # no relaxed falsifier means every chain has g ≥ ε
+    assert true_g - slack <= least <= true_g + result.l_b * result.rc_lhs + 1e-9
+    assert least >= system.eps  # no relaxed falsifier means every chain has g ≥ ε
+    # robustness is the proven lower bound: positive, never above the true worst g
+    assert 0 < result.robustness <= true_g + 1e-12
+    assert result.robustness == pytest.approx(least - result.l_b * result.rc_lhs, rel=1e-12, abs=1e-15)
 
 
 @pytest.mark.parametrize("bound", BOUNDS)
@@ -391,7 +395,7 @@ def test_point_initial_set_has_no_state_dispersion() -> None:
     assert result.alpha_x == 0 and result.counts["initial_samples"] == 1
     assert result.margin is not None
     assert result.rc_lhs == pytest.approx(result.gamma * result.alpha_u + result.margin.total, rel=1e-9)
-    assert true_g <= result.robustness + 1e-9
+    assert true_g <= result.counts["least_chain_g"] + 1e-9 and 0 < result.robustness <= true_g + 1e-12
 
 
 # --------------------------------------------------------------------------- soundness outside X

@@ -84,7 +84,7 @@ def test_running_then_verdict_with_witness(session: Session) -> None:
     verified = client.wait_final(bounds_seq=seq)
     assert verified.verdict == VerificationStatus.VERIFIED and verified.run_id == 3
     assert not verified.has_witness and verified.rc_lhs < verified.rc_sigma
-    assert verified.robustness >= verified.eps and verified.segments > 0
+    assert 0 < verified.robustness and verified.segments > 0  # the proven lower bound of g
     client.wait_until(lambda: client.paths and len(client.paths[-1].poses) == 0, 5.0, "an empty path after VERIFIED")
     diag = diag_for(client, 3, "VERIFIED")
     values = {kv.key: kv.value for kv in diag.values}
