@@ -364,7 +364,8 @@ def test_state_named_like_a_numpy_function(name: str) -> None:
     result = verify(problem, 0.2)
     # ẋ = 0 for x ≥ 0: x stays 0.5, g = 2.5 − 0.5 = 2, far above ε
     assert result.verdict is Verdict.VERIFIED
-    assert result.robustness == pytest.approx(2.0, abs=1e-6)
+    assert result.counts["least_chain_g"] == pytest.approx(2.0, abs=1e-6)
+    assert 0 < result.robustness <= 2.0  # the proven lower bound
 
 
 @pytest.mark.parametrize("text", ["-x + 9**9**5", "x**(10**6)", "9**9**9**9", "2**-2000"])
