@@ -158,7 +158,7 @@ def test_cli_refuses_a_horizon_of_hours_fast(tmp_path: Path, capsys: pytest.Capt
     path = tmp_path / "long.yaml"
     path.write_text(text.replace("horizon: 3", "horizon: 8").replace("name: lane-keeping", "name: lane-keeping-8"), encoding="utf-8")
     started = time.monotonic()
-    assert main(["verify", "--problem-file", str(path), "--json"]) == 0
+    assert main(["verify", "--problem-file", str(path), "--json", "--method", "uniform"]) == 0
     took = time.monotonic() - started
     data = json.loads(capsys.readouterr().out)
     assert data["verdict"] == "over_budget" and took < 10.0

@@ -127,7 +127,7 @@ def test_a_horizon_of_1e9_as_a_real_process_is_one_line(tmp_path: Path) -> None:
 
 def test_budget_1e30_at_eps_1e_3_is_refused_with_its_predicted_time(capsys: pytest.CaptureFixture[str]) -> None:
     started = time.perf_counter()
-    code = main(["verify", "lane-keeping", "--budget", "1e30", "--eps", "1e-3"])
+    code = main(["verify", "lane-keeping", "--budget", "1e30", "--eps", "1e-3", "--method", "uniform"])
     elapsed = time.perf_counter() - started
     line = one_error_line(capsys.readouterr().err, code)
     assert "predicted 1.57e+09 segments" in line and "--time-limit" in line and "3600 s" in line, line
@@ -136,7 +136,7 @@ def test_budget_1e30_at_eps_1e_3_is_refused_with_its_predicted_time(capsys: pyte
 
 def test_the_time_cap_can_be_raised_and_is_checked(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
     monkeypatch.setenv("RC_VERIFIER_MAX_SECONDS", "soon")
-    code = main(["verify", "lane-keeping"])
+    code = main(["verify", "lane-keeping", "--method", "uniform"])
     assert "RC_VERIFIER_MAX_SECONDS" in one_error_line(capsys.readouterr().err, code)
 
 
@@ -155,7 +155,7 @@ def run_json(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, 
 @pytest.mark.parametrize(
     "argv",
     [
-        ["verify", "lane-keeping", "--budget", "1e30", "--eps", "1e-3"],  # 8192 RK steps per segment: long batches
+        ["verify", "lane-keeping", "--budget", "1e30", "--eps", "1e-3", "--method", "uniform"],  # 8192 RK steps per segment: long batches
         ["verify", "paper-3", "--budget", "1e11", "--eps", "0.04", "--mode", "grid"],
         ["verify", "paper-3", "--budget", "1e11", "--eps", "0.02", "--mode", "tree"],
     ],
@@ -187,7 +187,7 @@ def test_a_verified_run_within_its_limit_is_unchanged() -> None:
 
 def test_memory_above_the_cap_is_refused(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
     monkeypatch.setenv("RC_VERIFIER_MAX_MEMORY", "8K")  # paper-3 at ε = 0.2 plans ≈ 20 kB
-    code = main(["verify", "paper-3", "--eps", "0.2", "--budget", "1e9", "--time-limit", "5"])
+    code = main(["verify", "paper-3", "--eps", "0.2", "--budget", "1e9", "--time-limit", "5", "--method", "uniform"])
     line = one_error_line(capsys.readouterr().err, code)
     assert "at its peak" in line and "RC_VERIFIER_MAX_MEMORY" in line, line
     monkeypatch.setenv("RC_VERIFIER_MAX_MEMORY", "lots")
@@ -222,7 +222,7 @@ def test_a_large_problem_prints_its_predicted_cost_before_the_first_integration(
 
     monkeypatch.setattr(search_module, "integrate_segments", marked)
     started = time.perf_counter()
-    code = main(["verify", "--problem-file", chain_file(tmp_path, 24, 6), "--eps", "0.01", "--budget", "1e15", "--time-limit", "4"])
+    code = main(["verify", "--problem-file", chain_file(tmp_path, 24, 6), "--eps", "0.01", "--budget", "1e15", "--time-limit", "4", "--method", "uniform"])
     elapsed = time.perf_counter() - started
     err = capsys.readouterr().err
     assert code == 0, err
