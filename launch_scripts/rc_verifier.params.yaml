@@ -6,8 +6,9 @@
 /**:
   ros__parameters:
     problem: lane-keeping          # a registered problem (rc-verifier problems)
+    problem_file: ""               # or a YAML problem file of your own system, read at start-up ("" = use problem)
     eps: 0.2                       # resolution ε (> 0); the problem's default is 0.2
-    mode: ""                       # "" = the problem's default (tree), or tree / grid / adaptive (docs/adaptive.md)
+    mode: ""                       # "" = the problem's default (tree), or tree / grid / adaptive / reach / auto (docs/cli.md)
     budget: 2.0e+7                 # work budget in simulated segments
     # Defaults a ControllerParams / DisturbanceBounds message overrides (names it omits keep these).
     controller:
@@ -25,3 +26,6 @@
     run_on_start: true             # verify the defaults above at start-up
     cancel_grace: 2.0              # s a stale run may take to stop before the worker is restarted
     run_timeout: 60.0              # s a run may take before the watchdog restarts the worker (0 = off)
+    controller_node: ""            # follow this node's gains through its parameters, e.g. /lane_controller ("" = off)
+    # controller_map: ["kp:=gains.p", "kd:=gains.d"]   # problem parameter := controller parameter (default: same names)
+    autostart: true                # configure and activate at start-up; false: drive the lifecycle (ros2 lifecycle set)

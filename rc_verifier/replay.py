@@ -82,7 +82,7 @@ from rc_verifier.core.problem import Problem
 from rc_verifier.inputs import Inputs, bounds_from_msg, effective, params_from_msg, to_float
 from rc_verifier.ros.worker import ANYTIME_LIMIT_S, ANYTIME_MODES
 from rc_verifier.status_codes import RUNNING as RUNNING  # re-exported: older callers took it from here
-from rc_verifier.status_codes import VERDICT_CODES, VERDICT_LABELS, is_running, label_of
+from rc_verifier.status_codes import VERDICT_CODES, VERDICT_LABELS, is_final, label_of
 
 SCHEMA_VERSION = 1
 NODE = "/rc_verifier"
@@ -701,7 +701,8 @@ def replay(
 
     statuses = [(r.time_ns, reader.decode(r)) for r in by_role.get("status", [])]
     _require_cited_inputs(reader, chosen, statuses)
-    final = [(t, s) for t, s in statuses if not is_running(int(s.verdict), s.verdict_label)]  # label: old numbering too
+    # label: old numbering too; UNKNOWN answers a run the node's lifecycle paused: no verdict to compare
+    final = [(t, s) for t, s in statuses if is_final(int(s.verdict), s.verdict_label)]
     if require_statuses and not final:
         where = chosen["status"] or DEFAULT_TOPICS["status"]
         raise ReplayError(f"--check: {path} has no final VerificationStatus on {where} to compare with")

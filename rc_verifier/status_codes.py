@@ -37,3 +37,8 @@ def label_of(verdict: int, verdict_label: str = "") -> str:
 def is_running(verdict: int, verdict_label: str = "") -> bool:
     """Whether a recorded status is a RUNNING one (old and new numbering alike, see :func:`label_of`)."""
     return label_of(verdict, verdict_label) == "RUNNING"
+
+
+def is_final(verdict: int, verdict_label: str = "") -> bool:
+    """Whether a recorded status answers a run: not RUNNING, and not UNKNOWN (a run the lifecycle paused)."""
+    return label_of(verdict, verdict_label) not in ("RUNNING", "UNKNOWN")

@@ -310,3 +310,13 @@ def test_verify_action_types() -> None:
     out = round_trip(request)
     assert out == request
     assert list(out.goal_id.uuid) == list(range(16))
+
+
+def test_only_verdicts_are_final_statuses() -> None:
+    """Replay compares final statuses: RUNNING and UNKNOWN (a run the lifecycle paused) answer no run."""
+    from rc_verifier.status_codes import VERDICT_CODES, is_final
+
+    assert not is_final(VERDICT_CODES["running"]) and not is_final(VERDICT_CODES["unknown"])
+    assert not is_final(0, "UNKNOWN") and not is_final(4, "RUNNING")  # the recorded label wins (old numbering)
+    for name in ("verified", "falsified", "inconclusive", "over_budget", "error"):
+        assert is_final(VERDICT_CODES[name])
