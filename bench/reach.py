@@ -26,7 +26,8 @@ from rc_verifier.core.problem import Problem  # noqa: E402
 from rc_verifier.core.problem_file import load_problem_file, problem_from_config  # noqa: E402
 from rc_verifier.core.reach import verify_reach  # noqa: E402
 
-ARCH = ROOT.parent / "shared" / "benchmarks" / "arch-nln" / "verify"
+#: the ARCH-COMP NLN problem files, copied into the repository (bench/arch-nln/README.md says where from)
+ARCH = ROOT / "bench" / "arch-nln" / "verify"
 MODELS = ROOT / "bench" / "models"
 SOURCE = "arch-nln/README.md (secondary copy of one year's ARCH tables: JuliaReach)"
 #: (file, fastest published time s or None, options for reach)

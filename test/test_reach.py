@@ -25,7 +25,8 @@ from rc_verifier.core.reach import algorithm, enclosure, verify_reach
 from rc_verifier.core.reach.zonotope import Zonotope, reduce_girard
 from rc_verifier.core.result import Verdict
 
-ARCH = Path(__file__).resolve().parents[2] / "shared" / "benchmarks" / "arch-nln" / "verify"
+#: the ARCH-COMP NLN problem files, copied into the repository (bench/arch-nln/README.md)
+ARCH = Path(__file__).resolve().parents[1] / "bench" / "arch-nln" / "verify"
 TOL = 1e-9
 
 
