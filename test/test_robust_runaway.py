@@ -222,7 +222,8 @@ def test_a_large_problem_prints_its_predicted_cost_before_the_first_integration(
 
     monkeypatch.setattr(search_module, "integrate_segments", marked)
     started = time.perf_counter()
-    code = main(["verify", "--problem-file", chain_file(tmp_path, 24, 6), "--eps", "0.01", "--budget", "1e15", "--time-limit", "4", "--method", "uniform"])
+    code = main(["verify", "--problem-file", chain_file(tmp_path, 24, 6), "--eps", "0.01", "--budget", "1e15", "--time-limit", "4",
+                 "--method", "uniform"])
     elapsed = time.perf_counter() - started
     err = capsys.readouterr().err
     assert code == 0, err
