@@ -138,26 +138,30 @@ def verify_auto(
             return finish(first, "uniform")
         keep(first)
 
-    # 2. the falsification probe
-    if left() > 0.05:
+    def run_probe(seconds: float, seed: int) -> Any:
+        """The falsification probe as one attempt: its ProbeOutcome, or None after an error (recorded)."""
         t0 = time.perf_counter()
         try:
-            found = probe(problem, time_limit=min(PROBE_CAP, PROBE_SHARE * limit, max(0.0, left())), cancel=cancel)
+            found = probe(problem, time_limit=max(0.0, seconds), seed=seed, cancel=cancel)
         except Cancelled:
             raise
         except RCVerifierError as exc:
             errors.append(f"probe: {exc}")
-            attempts.append({"method": "probe", "verdict": "error", "wall_time": time.perf_counter() - t0, "robustness": None,
-                             "message": f"probe: {exc}"})
-            found = None
-        if found is not None:
-            attempts.append({
-                "method": "probe", "verdict": "falsified" if found.witness else "no counterexample",
-                "wall_time": round(found.wall_time, 6), "robustness": found.best_g if math.isfinite(found.best_g) else None,
-                "message": found.message,
-            })
-            if found.witness is not None:
-                return finish(_falsified(problem, eps, found, first), "probe")
+            attempts.append({"method": "probe", "verdict": "error", "wall_time": round(time.perf_counter() - t0, 6),
+                             "robustness": None, "message": f"probe: {exc}"})
+            return None
+        attempts.append({
+            "method": "probe", "verdict": "falsified" if found.witness else "no counterexample",
+            "wall_time": round(found.wall_time, 6), "robustness": found.best_g if math.isfinite(found.best_g) else None,
+            "message": found.message,
+        })
+        return found
+
+    # 2. the falsification probe
+    if left() > 0.05:
+        found = run_probe(min(PROBE_CAP, PROBE_SHARE * limit, left()), seed=0)
+        if found is not None and found.witness is not None:
+            return finish(_falsified(problem, eps, found), "probe")
 
     # 3. set-based reachability, 4. the adaptive search
     if symbolic:
@@ -183,20 +187,9 @@ def verify_auto(
 
     # 6. a last probe with what is left
     if left() > 0.5:
-        t0 = time.perf_counter()
-        try:
-            found = probe(problem, time_limit=max(0.0, left() - 0.1), seed=1, cancel=cancel)
-        except RCVerifierError as exc:
-            found = None
-            errors.append(f"probe: {exc}")
-        if found is not None:
-            attempts.append({
-                "method": "probe", "verdict": "falsified" if found.witness else "no counterexample",
-                "wall_time": round(found.wall_time, 6), "robustness": found.best_g if math.isfinite(found.best_g) else None,
-                "message": found.message,
-            })
-            if found.witness is not None:
-                return finish(_falsified(problem, eps, found, first), "probe")
+        found = run_probe(left() - 0.1, seed=1)
+        if found is not None and found.witness is not None:
+            return finish(_falsified(problem, eps, found), "probe")
 
     if best is None:
         if errors:
@@ -212,7 +205,7 @@ def verify_auto(
     return finish(out, out.method or "auto")
 
 
-def _falsified(problem: Problem, eps: float, found: Any, first: VerificationResult | None) -> VerificationResult:
+def _falsified(problem: Problem, eps: float, found: Any) -> VerificationResult:
     """A result around the probe's genuine witness (robustness is the witness's g)."""
     w = found.witness
     return VerificationResult(

@@ -55,7 +55,7 @@ def _symbols(problem: Problem) -> tuple[sympy.Symbol, ...]:
     return tuple(sympy.Symbol(n, real=True) for n in problem.state_names)
 
 
-class _Scorer:
+class Scorer:
     """Sampled robustness of a batch of chains: the spec's atoms tracked after every DP5 step."""
 
     def __init__(self, problem: Problem, steps: int) -> None:
@@ -102,7 +102,50 @@ class _Scorer:
         return np.where(np.isnan(g), np.inf, g)  # a chain that blew up is no evidence; the reference decides
 
 
-def _judge_eventually(problem: Problem, scorer: _Scorer, w: Witness, x0: np.ndarray, inputs: list[np.ndarray]) -> Witness:
+Decoder = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+
+
+def confirm(
+    problem: Problem,
+    scorer: Scorer,
+    decode: Decoder,
+    best_z: np.ndarray,
+    best_g: np.ndarray,
+    checked: set[bytes],
+    deadline: float = math.inf,
+) -> Witness | None:
+    """Re-simulate the least robust candidates (sorted, columns of ``best_z``) until one is genuine.
+
+    Candidates whose sampled g is clearly positive are not tried; ``checked`` remembers those already
+    re-simulated. A genuine witness needs the reference trajectory's g (raised by the time-sampling
+    bound for ``eventually`` atoms, with sound rates) below zero.
+    """
+    p = problem
+    for j in range(best_z.shape[1]):
+        if best_g[j] >= 0.05 * (1.0 + abs(best_g[0])) and best_g[j] > 0:
+            break
+        key = best_z[:, j].tobytes()
+        if key in checked:
+            continue
+        checked.add(key)
+        x0j, uj = decode(best_z[:, j : j + 1])
+        inputs = [uj[i, :, 0] for i in range(p.horizon)] if p.m else [np.zeros(0) for _ in range(p.horizon)]
+        try:
+            w = reference.witness(
+                p.spec, scorer.preds, scorer.f, p.state_names, p.input_names, x0j[:, 0], inputs, p.dt, [0.0] * len(scorer.atoms)
+            )
+            if w.genuine and any(a.kind == "eventually" for a in scorer.atoms):
+                w = _judge_eventually(p, scorer, w, x0j[:, 0], inputs)
+        except NumericalError:
+            continue
+        if w.genuine:
+            return w
+        if time.perf_counter() > deadline:
+            break
+    return None
+
+
+def _judge_eventually(problem: Problem, scorer: Scorer, w: Witness, x0: np.ndarray, inputs: list[np.ndarray]) -> Witness:
     """Re-judge a witness with sound time rates: the sampled max of an ``eventually`` atom may miss a peak.
 
     The rates (sup |d/dt h(x(t), t)|) are taken by interval arithmetic over X, or over the box the
@@ -124,7 +167,8 @@ def _judge_eventually(problem: Problem, scorer: _Scorer, w: Witness, x0: np.ndar
     )
 
 
-def _steps(problem: Problem) -> int:
+def steps_for(problem: Problem) -> int:
+    """DP5 steps per segment for scoring candidates (their reference re-simulation decides)."""
     return max(MIN_STEPS, min(64, math.ceil(problem.dt / max(problem.duration, 1e-9) * 400)))
 
 
@@ -143,7 +187,7 @@ def probe(
     n, m, k_seg = p.n, p.m, p.horizon
     x_lo, x_w = p.initial_box.lower, p.initial_box.widths
     u_lo, u_w = p.input_box.lower, p.input_box.widths
-    scorer = _Scorer(p, _steps(p))
+    scorer = Scorer(p, steps_for(p))
     dims = n + k_seg * m
 
     def decode(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -190,29 +234,7 @@ def probe(
         order = np.argsort(all_g, kind="stable")[:ELITE]
         best_z, best_g = all_z[:, order], all_g[order]
         # confirm promising candidates with the reference integrator (the only judge of genuineness)
-        for j in range(best_z.shape[1]):
-            if best_g[j] >= 0.05 * (1.0 + abs(best_g[0])) and best_g[j] > 0:
-                break
-            key = best_z[:, j].tobytes()
-            if key in checked:
-                continue
-            checked.add(key)
-            x0j, uj = decode(best_z[:, j : j + 1])
-            inputs = [uj[i, :, 0] for i in range(k_seg)] if m else [np.zeros(0) for _ in range(k_seg)]
-            try:
-                w = reference.witness(
-                    p.spec, scorer.preds, scorer.f, p.state_names, p.input_names, x0j[:, 0], inputs, p.dt,
-                    [0.0] * len(scorer.atoms),
-                )
-                if w.genuine and any(a.kind == "eventually" for a in scorer.atoms):
-                    w = _judge_eventually(p, scorer, w, x0j[:, 0], inputs)
-            except NumericalError:
-                continue
-            if w.genuine:
-                witness = w
-                break
-            if time.perf_counter() > deadline:
-                break
+        witness = confirm(p, scorer, decode, best_z, best_g, checked, deadline)
         if witness is not None:
             message = f"genuine counterexample after {trajectories} simulated chains ({rounds} rounds)"
             break
@@ -239,4 +261,4 @@ def probe(
     )
 
 
-__all__ = ["ProbeOutcome", "probe"]
+__all__ = ["ELITE", "ProbeOutcome", "Scorer", "confirm", "probe", "steps_for"]

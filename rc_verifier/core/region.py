@@ -30,7 +30,6 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from . import reference
 from .errors import Cancelled, InputError, NumericalError, RCVerifierError
 from .problem import Problem
 from .problem_file import problem_from_config
@@ -102,7 +101,7 @@ def _probe(problem: Problem, settings: RegionSettings) -> tuple[Any, float, int]
     a stopping rule in work (rounds × batch) instead of wall time, so that every box's verdict is
     reproducible on any worker. Returns (witness or None, least sampled g, simulated chains).
     """
-    from .falsify import ELITE, _Scorer, _steps  # the engine's batched scorer; the reference integrator judges
+    from .falsify import ELITE, Scorer, confirm, steps_for  # the engine's batched scorer; the reference integrator judges
 
     rng = np.random.default_rng(settings.seed)
     p = problem
@@ -110,7 +109,7 @@ def _probe(problem: Problem, settings: RegionSettings) -> tuple[Any, float, int]
     dims = n + k_seg * m
     x_lo, x_w = p.initial_box.lower, p.initial_box.widths
     u_lo, u_w = p.input_box.lower, p.input_box.widths
-    scorer = _Scorer(p, _steps(p))
+    scorer = Scorer(p, steps_for(p))
     batch = settings.probe_batch
 
     def decode(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -140,23 +139,9 @@ def _probe(problem: Problem, settings: RegionSettings) -> tuple[Any, float, int]
         all_z, all_g = np.concatenate([best_z, z], axis=1), np.concatenate([best_g, g])
         order = np.argsort(all_g, kind="stable")[:ELITE]
         best_z, best_g = all_z[:, order], all_g[order]
-        for j in range(best_z.shape[1]):
-            if best_g[j] > 0 and best_g[j] >= 0.05 * (1.0 + abs(best_g[0])):
-                break
-            key = best_z[:, j].tobytes()
-            if key in checked:
-                continue
-            checked.add(key)
-            x0j, uj = decode(best_z[:, j : j + 1])
-            inputs = [uj[i, :, 0] for i in range(k_seg)] if m else [np.zeros(0) for _ in range(k_seg)]
-            try:
-                w = reference.witness(p.spec, scorer.preds, scorer.f, p.state_names, p.input_names, x0j[:, 0], inputs,
-                                      p.dt, [0.0] * len(scorer.atoms))
-            except NumericalError:
-                continue
-            # an ``eventually`` atom's sampled max may miss a peak: only always/final specs are judged here
-            if w.genuine and not any(a.kind == "eventually" for a in scorer.atoms):
-                return w, float(best_g[0]), chains
+        witness = confirm(p, scorer, decode, best_z, best_g, checked)
+        if witness is not None:
+            return witness, float(best_g[0]), chains
         parents = best_z[:, rng.integers(0, best_z.shape[1], size=batch * 3 // 4)]
         child = np.clip(parents + sigma * rng.standard_normal(parents.shape), 0.0, 1.0)
         child = np.where(rng.random(child.shape) < 0.2, np.round(child), child)
