@@ -8,6 +8,7 @@ Order, each under what is left of one time limit:
 2. the robustness-guided falsification probe (``falsify.probe``): a genuine witness ends the run;
 3. set-based reachability (``reach``, zonotopes with validated remainders): linear in the
    number of disturbance segments, the method that proves the nonlinear 4–12 state models;
+   first with coarse steps for a few seconds, then with its default steps;
 4. the adaptive search (local bounds, refinement), which may also find a counterexample;
 5. the uniform search again at the full budget, if that budget admits it;
 6. a last, longer probe with whatever time remains.
@@ -37,8 +38,12 @@ CHEAP_UNIFORM = 2.0e6
 #: the uniform search goes first only up to this many states: its set-up (interval Lipschitz bounds,
 #: transformation search) alone takes seconds on 12 states, and its work grows like e^{L·T} anyway
 FIRST_UNIFORM_MAX_STATES = 4
-#: the first probe's share of the time limit, and its cap in seconds
-PROBE_SHARE, PROBE_CAP = 0.1, 5.0
+#: the first probe's share of the time limit, and its cap in seconds (a last probe gets what is left)
+PROBE_SHARE, PROBE_CAP = 0.1, 2.0
+#: reach is tried first with coarse steps (cheap: it proves e.g. Laub-Loomis W = 0.01 in 5 s, where its
+#: default step takes 37 s) for at most this long and this share of what is left, then with its default steps
+COARSE_REACH = {"max_step": 0.125}
+COARSE_REACH_CAP, COARSE_REACH_SHARE = 8.0, 0.15
 #: reach's share of what is left after the probe (the adaptive search gets the rest)
 REACH_SHARE = 0.6
 
@@ -107,24 +112,26 @@ def verify_auto(
         elif result.verdict is Verdict.INCONCLUSIVE and best.verdict is Verdict.OVER_BUDGET:
             best = result
 
-    def attempt(method: str, share_hi: float, **kwargs: Any) -> VerificationResult | None:
+    def attempt(method: str, share_hi: float, label: str | None = None, **kwargs: Any) -> VerificationResult | None:
+        """One method's run, recorded in ``attempts`` under ``label`` (default: the method's name)."""
         if cancel is not None and cancel():
             raise Cancelled()
+        name = label or method
         t0 = time.perf_counter()
         try:
             result = run(problem, eps, method=method, cancel=cancel, progress=_scaled(progress, share_hi - 0.25, share_hi), **kwargs)
         except Cancelled:
             raise
         except RCVerifierError as exc:
-            errors.append(f"{method}: {exc}")
-            attempts.append(_attempt(method, None, t0, f"{method}: {exc}"))
+            errors.append(f"{name}: {exc}")
+            attempts.append(_attempt(name, None, t0, f"{name}: {exc}"))
             return None
         except Exception as exc:  # one method's failure must not end auto: reported, not hidden
-            errors.append(f"{method}: internal error {type(exc).__name__}: {exc}")
-            attempts.append(_attempt(method, None, t0, f"{method}: internal error {type(exc).__name__}: {exc}"))
+            errors.append(f"{name}: internal error {type(exc).__name__}: {exc}")
+            attempts.append(_attempt(name, None, t0, f"{name}: internal error {type(exc).__name__}: {exc}"))
             return None
         result.method = result.method or method
-        attempts.append(_attempt(method, result, t0))
+        attempts.append(_attempt(name, result, t0))
         return result
 
     # 1. the uniform search, when it is predicted cheap
@@ -165,12 +172,20 @@ def verify_auto(
 
     # 3. set-based reachability, 4. the adaptive search
     if symbolic:
-        for method, share in (("reach", REACH_SHARE), ("adaptive", 1.0)):
+        plan: list[tuple[str, dict[str, Any]]] = [
+            ("reach", {"reach_options": COARSE_REACH, "label": "reach (coarse steps)"}), ("reach", {}), ("adaptive", {}),
+        ]
+        for method, extra in plan:
             if left() <= 0.2:
                 break
-            slice_s = left() * share if method == "reach" else left() * 0.8
+            if method == "adaptive":
+                slice_s = left() * 0.8
+            elif "reach_options" in extra:
+                slice_s = min(COARSE_REACH_CAP, COARSE_REACH_SHARE * left())
+            else:
+                slice_s = left() * REACH_SHARE
             result = attempt(method, 0.75 if method == "reach" else 0.9, budget=budget, time_limit=max(0.2, slice_s),
-                             stop_at_first=stop_at_first)
+                             stop_at_first=stop_at_first, **extra)
             if result is None:
                 continue
             if result.verdict in (Verdict.VERIFIED, Verdict.FALSIFIED):

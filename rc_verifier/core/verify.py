@@ -18,6 +18,7 @@ import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -435,6 +436,7 @@ def verify(
     time_limit: float | None = None,
     metric: str = "auto",
     notice: NoticeHook | None = None,
+    reach_options: dict[str, Any] | None = None,
 ) -> VerificationResult:
     """Decide the ε-relaxed problem; raise InputError/ProblemError on bad input, Cancelled if cancelled.
 
@@ -468,7 +470,10 @@ def verify(
     if method == "reach":
         from .reach import verify_reach
 
-        return verify_reach(problem, _check_eps(eps, problem), time_limit=time_limit, budget=None, cancel=cancel, progress=progress)
+        return verify_reach(
+            problem, _check_eps(eps, problem), time_limit=time_limit, budget=None, cancel=cancel, progress=progress,
+            **(reach_options or {}),
+        )
     if method == "adaptive":
         from .adaptive import verify_adaptive
 
