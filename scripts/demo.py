@@ -64,7 +64,7 @@ def line(t: float, step: str, msg: VerificationStatus) -> str:
     head = f"[{t:5.2f} s] run {msg.run_id:2d} {msg.verdict_label:<12} {step:<32} ({params}; {box})"
     if msg.verdict == VerificationStatus.ERROR:
         return f"{head}\n          -> {msg.detail.split('; input ignored')[0]}"
-    extra = witness_summary(msg) or f"robustness {msg.robustness:.3f} >= eps {msg.eps:g}, {msg.segments} segments"
+    extra = witness_summary(msg) or f"proven g >= {msg.robustness:.3f} for every trajectory (eps {msg.eps:g}), {msg.segments} segments"
     return f"{head} in {msg.compute_time:.2f} s\n          -> {extra}"
 
 
