@@ -55,7 +55,7 @@ def _floats(text: str, flag: str) -> list[float]:
     return values
 
 
-def _number(text: str | None, flag: str) -> float | None:
+def number_arg(text: str | None, flag: str) -> float | None:
     if text is None:
         return None
     try:
@@ -67,24 +67,29 @@ def _number(text: str | None, flag: str) -> float | None:
     return value
 
 
-def _load_problem(args: argparse.Namespace) -> Problem:
+def problem_from_args(args: argparse.Namespace) -> Problem:
+    """The problem named by ``args.problem`` or read from ``args.problem_file`` (exactly one of them)."""
     from .core.problem_file import load_problem_file
     from .core.registry import get_problem
 
     if args.problem_file:
         if args.problem not in (None, ""):
             raise CLIError("give either a problem name or --problem-file, not both")
-        problem = load_problem_file(args.problem_file)
-    elif args.problem:
-        problem = get_problem(args.problem)
-    else:
-        raise CLIError("a problem name (see `rc-verifier problems`) or --problem-file is required")
+        return load_problem_file(args.problem_file)
+    if args.problem:
+        return get_problem(args.problem)
+    raise CLIError("a problem name (see `rc-verifier problems`) or --problem-file is required")
+
+
+def _load_problem(args: argparse.Namespace) -> Problem:
+
+    problem = problem_from_args(args)
     params: dict[str, float] = {}
     for item in getattr(args, "param", None) or []:
         if "=" not in item:
             raise CLIError(f"--param: expected NAME=VALUE, got {item!r}")
         name, value = item.split("=", 1)
-        number = _number(value, f"--param {name}")
+        number = number_arg(value, f"--param {name}")
         assert number is not None
         params[name.strip()] = number
     if params:
@@ -110,7 +115,7 @@ def _transform(args: argparse.Namespace, problem: Problem) -> Transform | None:
         return None
     tx = _floats(args.tx, "--tx") if args.tx else [1.0] * problem.n
     tu = _floats(args.tu, "--tu") if args.tu else [1.0] * problem.m
-    tc = _number(args.tc, "--tc") if args.tc is not None else 1.0
+    tc = number_arg(args.tc, "--tc") if args.tc is not None else 1.0
     assert tc is not None
     return Transform.of(tx, tu, tc, problem.n, problem.m)
 
@@ -170,13 +175,13 @@ def bounds_report(
 
 def cmd_bounds(args: argparse.Namespace) -> int:
     problem = _load_problem(args)
-    budget = _number(args.budget, "--budget") or 2e7
+    budget = number_arg(args.budget, "--budget") or 2e7
     if budget <= 0:
         raise CLIError("--budget must be > 0")
     import numpy as np
 
     with np.errstate(all="ignore"):
-        report = bounds_report(problem, _number(args.eps, "--eps"), _transform(args, problem), args.mode, budget, args.bound or "paper")
+        report = bounds_report(problem, number_arg(args.eps, "--eps"), _transform(args, problem), args.mode, budget, args.bound or "paper")
     print(json.dumps(report, indent=2))
     return 0
 
@@ -346,7 +351,7 @@ def _verify_with(args: argparse.Namespace, progress: _Progress) -> int:
     problem = _load_problem(args)
     if problem.n + problem.m > LARGE_PROBLEM:
         progress.stage_first = 1.0
-    budget = _number(args.budget, "--budget")
+    budget = number_arg(args.budget, "--budget")
     if budget is not None and budget <= 0:
         raise CLIError("--budget must be > 0")
     transform = _transform(args, problem)
@@ -359,17 +364,17 @@ def _verify_with(args: argparse.Namespace, progress: _Progress) -> int:
     command_start, progress.start = progress.start, time.perf_counter()  # progress counts from the run, as before
     result = verify(
         problem,
-        _number(args.eps, "--eps"),
+        number_arg(args.eps, "--eps"),
         mode=args.mode,
-        alpha_x=_number(args.alpha_x, "--alpha-x"),
-        alpha_u=_number(args.alpha_u, "--alpha-u"),
+        alpha_x=number_arg(args.alpha_x, "--alpha-x"),
+        alpha_u=number_arg(args.alpha_u, "--alpha-u"),
         transform=transform if transform is not None else "auto",
         budget=budget or 2e7,
         stop_at_first=not args.go_on,
         bound=args.bound or "auto",
         progress=progress,
         method=args.method,
-        time_limit=_remaining(_number(args.time_limit, "--time-limit"), command_start),
+        time_limit=_remaining(number_arg(args.time_limit, "--time-limit"), command_start),
         metric=args.metric,
         notice=progress.notice,
     )
@@ -428,7 +433,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         args.bag,
         topics=topics,
         problem=args.problem,
-        eps=_number(args.eps, "--eps"),
+        eps=number_arg(args.eps, "--eps"),
         all_runs=args.all,
         out=args.out,
         require_statuses=args.check,

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import sys
 import time
@@ -17,6 +16,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
+from .cli import number_arg, problem_from_args
 from .core.errors import InputError, RCVerifierError
 
 DEFAULT_DEPTH = 6
@@ -56,18 +56,6 @@ def _arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-def _float(text: str | None, flag: str) -> float | None:
-    if text is None:
-        return None
-    try:
-        value = float(text)
-    except ValueError:
-        raise InputError(f"{flag}: expected a number, got {text!r}") from None
-    if not math.isfinite(value):
-        raise InputError(f"{flag}: {value} is not finite")
-    return value
-
-
 def _parse_params(items: Sequence[str]) -> tuple[dict[str, tuple[float, float]], dict[str, float]]:
     swept: dict[str, tuple[float, float]] = {}
     fixed: dict[str, float] = {}
@@ -79,13 +67,13 @@ def _parse_params(items: Sequence[str]) -> tuple[dict[str, tuple[float, float]],
             raise InputError(f"--param {name}: given twice")
         if ":" in value:
             lo_s, hi_s = value.split(":", 1)
-            lo, hi = _float(lo_s, f"--param {name}"), _float(hi_s, f"--param {name}")
+            lo, hi = number_arg(lo_s, f"--param {name}"), number_arg(hi_s, f"--param {name}")
             assert lo is not None and hi is not None
             if not lo < hi:
                 raise InputError(f"--param {name}: expected LO < HI, got {lo}:{hi}")
             swept[name] = (lo, hi)
         else:
-            v = _float(value, f"--param {name}")
+            v = number_arg(value, f"--param {name}")
             assert v is not None
             fixed[name] = v
     if not swept:
@@ -100,25 +88,12 @@ def _parse_inputs(items: Sequence[str]) -> dict[str, tuple[float, float]]:
             raise InputError(f"--input: expected NAME=LO,HI, got {item!r}")
         name, rng = (s.strip() for s in item.split("=", 1))
         lo_s, hi_s = rng.split(",", 1)
-        lo, hi = _float(lo_s, f"--input {name}"), _float(hi_s, f"--input {name}")
+        lo, hi = number_arg(lo_s, f"--input {name}"), number_arg(hi_s, f"--input {name}")
         assert lo is not None and hi is not None
         if lo > hi:
             raise InputError(f"--input {name}: lower {lo} > upper {hi}")
         out[name] = (lo, hi)
     return out
-
-
-def _load(args: argparse.Namespace) -> Any:
-    from .core.problem_file import load_problem_file
-    from .core.registry import get_problem
-
-    if args.problem_file:
-        if args.problem:
-            raise InputError("give either a problem name or --problem-file, not both")
-        return load_problem_file(args.problem_file)
-    if not args.problem:
-        raise InputError("a problem name (see `rc-verifier problems`) or --problem-file is required")
-    return get_problem(args.problem)
 
 
 class _Bar:
@@ -163,7 +138,7 @@ def run(args: argparse.Namespace) -> int:
 
     swept, fixed = _parse_params(args.param)
     inputs = _parse_inputs(args.input)
-    problem = _load(args)
+    problem = problem_from_args(args)
     if problem.config is None:
         raise InputError(f"problem {problem.name!r} has no problem file: a region needs one (--problem-file with YAML)")
     if fixed:
@@ -172,11 +147,11 @@ def run(args: argparse.Namespace) -> int:
         cfg["params"] = {**dict(cfg.get("params") or {}), **fixed}
         problem.config = cfg
     depth = DEFAULT_DEPTH if args.depth is None else _int(args.depth, "--depth")
-    time_limit = _float(args.time_limit, "--time-limit")
+    time_limit = number_arg(args.time_limit, "--time-limit")
     settings = RegionSettings(
-        eps=_float(args.eps, "--eps"),
+        eps=number_arg(args.eps, "--eps"),
         method=args.method,
-        budget=_float(args.budget, "--budget") or (400.0 if args.method == "reach" else 2.0e6),
+        budget=number_arg(args.budget, "--budget") or (400.0 if args.method == "reach" else 2.0e6),
     )
     request = RegionRequest.of(problem, swept, inputs, settings=settings, depth=depth, time_limit=time_limit)
     out_path = Path(args.out)
@@ -184,15 +159,16 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--out: the folder {str(out_path.parent)!r} does not exist")
 
     bar = _Bar(not args.quiet)
-    runner_cm = _runner(args)
-    interrupted = False
-    with runner_cm as runner:
+    with _runner(args) as runner:
         try:
             region = pave(request, runner, progress=bar)
         finally:
             bar.close()
     interrupted = region["partial"] and region["partial_reason"].startswith("interrupted")
-    out_path.write_text(json.dumps(region, indent=1) + "\n", encoding="utf-8")
+    try:
+        out_path.write_text(json.dumps(region, indent=1) + "\n", encoding="utf-8")
+    except OSError as exc:
+        raise InputError(f"--out {out_path}: cannot write: {exc.strerror}") from None
     c = region["counts"]
     print(
         f"region {region['problem']}: {len(region['boxes'])} boxes ({c['verified']} verified, {c['falsified']} falsified, "
@@ -204,7 +180,10 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         from .region_plot import plot_region
 
-        plot_region(region, args.plot)
+        try:
+            plot_region(region, args.plot)
+        except OSError as exc:
+            raise InputError(f"--plot {args.plot}: cannot write: {exc.strerror}") from None
         print(f"wrote {args.plot}")
     return 130 if interrupted else 0
 
@@ -247,7 +226,7 @@ def _runner(args: argparse.Namespace) -> Any:
     workers = None if args.workers is None else _int(args.workers, "--workers")
     if workers == 0:
         raise InputError("--workers: expected at least 1")
-    timeout = _float(args.connect_timeout, "--connect-timeout") or distributed.CONNECT_TIMEOUT
+    timeout = number_arg(args.connect_timeout, "--connect-timeout") or distributed.CONNECT_TIMEOUT
     return distributed.DaskRunner(scheduler=scheduler, workers=workers, connect_timeout=timeout)
 
 

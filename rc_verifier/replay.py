@@ -77,10 +77,10 @@ from rc_verifier.bagio import (
     string_msg,
     time_msg,
 )
+from rc_verifier.core.auto import ANYTIME_LIMIT_S, ANYTIME_MODES
 from rc_verifier.core.errors import Cancelled, RCVerifierError
 from rc_verifier.core.problem import Problem
 from rc_verifier.inputs import Inputs, bounds_from_msg, effective, params_from_msg, to_float
-from rc_verifier.ros.worker import ANYTIME_LIMIT_S, ANYTIME_MODES
 from rc_verifier.status_codes import RUNNING as RUNNING  # re-exported: older callers took it from here
 from rc_verifier.status_codes import VERDICT_CODES, VERDICT_LABELS, is_final, label_of
 

@@ -27,12 +27,17 @@ from typing import Any
 
 from .dynamics import SymbolicDynamics
 from .errors import Cancelled, InputError, RCVerifierError
-from .falsify import probe
+from .falsify import ProbeOutcome, probe
 from .problem import Problem
 from .result import Verdict, VerificationResult
 
 #: seconds a run of auto may take when the caller gives no time limit
 DEFAULT_TIME_LIMIT = 120.0
+#: methods whose runs are bounded by time rather than by the budget, and the limit the node's worker (and
+#: replay, to reproduce it) gives them: under the watchdog's default run_timeout of 60 s, so a long proof
+#: attempt ends inconclusive instead of being killed
+ANYTIME_MODES = ("auto", "reach")
+ANYTIME_LIMIT_S = 30.0
 #: predicted segments up to which the uniform search runs first (well under a second here)
 CHEAP_UNIFORM = 2.0e6
 #: the uniform search goes first only up to this many states: its set-up (interval Lipschitz bounds,
@@ -83,8 +88,8 @@ def verify_auto(
 ) -> VerificationResult:
     """Decide with the cheapest method that can; ``run`` is ``verify.verify`` (a method by name).
 
-    Raises InputError only when every method refused the problem for the same kind of reason
-    (bad input), Cancelled when cancelled.
+    Raises InputError when no method could run at all (each one's cause is in the message),
+    Cancelled when cancelled.
     """
     started = time.perf_counter()
     limit = DEFAULT_TIME_LIMIT if time_limit is None else float(time_limit)
@@ -145,7 +150,7 @@ def verify_auto(
             return finish(first, "uniform")
         keep(first)
 
-    def run_probe(seconds: float, seed: int) -> Any:
+    def run_probe(seconds: float, seed: int) -> ProbeOutcome | None:
         """The falsification probe as one attempt: its ProbeOutcome, or None after an error (recorded)."""
         t0 = time.perf_counter()
         try:
@@ -216,13 +221,14 @@ def verify_auto(
     tried = ", ".join(f"{a['method']} ({a['verdict']})" for a in attempts)
     reason = "time limit reached" if left() <= 0.5 else "no method decided"
     out.verdict = Verdict.INCONCLUSIVE
-    out.message = f"inconclusive: {reason} after {time.perf_counter() - started:.3g} s of {limit:g} s; tried {tried}. Last: {out.message}"
+    out.message = f"inconclusive: {reason} after {time.perf_counter() - started:.3g} s of {limit:g} s; tried {tried}. Most informative: {out.message}"
     return finish(out, out.method or "auto")
 
 
-def _falsified(problem: Problem, eps: float, found: Any) -> VerificationResult:
+def _falsified(problem: Problem, eps: float, found: ProbeOutcome) -> VerificationResult:
     """A result around the probe's genuine witness (robustness is the witness's g)."""
     w = found.witness
+    assert w is not None
     return VerificationResult(
         verdict=Verdict.FALSIFIED,
         message=(

@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import sympy
@@ -135,7 +135,7 @@ def confirm(
                 p.spec, scorer.preds, scorer.f, p.state_names, p.input_names, x0j[:, 0], inputs, p.dt, [0.0] * len(scorer.atoms)
             )
             if w.genuine and any(a.kind == "eventually" for a in scorer.atoms):
-                w = _judge_eventually(p, scorer, w, x0j[:, 0], inputs)
+                w = _judge_eventually(p, scorer, w)
         except NumericalError:
             continue
         if w.genuine:
@@ -145,7 +145,7 @@ def confirm(
     return None
 
 
-def _judge_eventually(problem: Problem, scorer: Scorer, w: Witness, x0: np.ndarray, inputs: list[np.ndarray]) -> Witness:
+def _judge_eventually(problem: Problem, scorer: Scorer, w: Witness) -> Witness:
     """Re-judge a witness with sound time rates: the sampled max of an ``eventually`` atom may miss a peak.
 
     The rates (sup |d/dt h(x(t), t)|) are taken by interval arithmetic over X, or over the box the
@@ -162,9 +162,9 @@ def _judge_eventually(problem: Problem, scorer: Scorer, w: Witness, x0: np.ndarr
         box = Box(reached.lower - pad, reached.upper + pad).union(box)
     rates = default_bound(problem).constants(problem, Transform.identity(problem.n, problem.m), box).rate
     atom_rates = _spec_constants(problem, box, rates).atom_rates
-    return reference.witness(
-        problem.spec, scorer.preds, scorer.f, problem.state_names, problem.input_names, x0, inputs, problem.dt, atom_rates
-    )
+    # the same dense trajectory, judged again with the rates (no second integration)
+    g, g_up = reference.evaluate(problem.spec, scorer.preds, w.times, w.states, atom_rates)
+    return replace(w, g=g, genuine=bool(g_up + reference.TOLERANCE < 0))
 
 
 def steps_for(problem: Problem) -> int:
@@ -179,7 +179,11 @@ def probe(
     seed: int = 0,
     cancel: Callable[[], bool] | None = None,
 ) -> ProbeOutcome:
-    """Search for a genuine counterexample for at most ``time_limit`` seconds (deterministic for a seed)."""
+    """Search for a genuine counterexample for at most ``time_limit`` seconds.
+
+    The candidates follow from ``seed``; how many rounds run (and how large they grow) depends on the
+    time the machine gives, so only a work-limited caller (``region``) is deterministic.
+    """
     started = time.perf_counter()
     deadline = started + max(0.0, time_limit)
     rng = np.random.default_rng(seed)

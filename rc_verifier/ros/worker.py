@@ -43,12 +43,6 @@ PARENT_CHECK_S = 0.5
 PUMP_TIMEOUT_S = 0.1
 
 
-#: modes whose runs are bounded by time rather than by the budget (auto: probe, reach, adaptive; reach), and their
-#: limit: under the watchdog's default run_timeout of 60 s, so a long proof attempt ends inconclusive, not killed
-ANYTIME_MODES = ("auto", "reach")
-ANYTIME_LIMIT_S = 30.0
-
-
 @dataclass(frozen=True)
 class Job:
     """One run to do: everything the worker needs to rebuild the problem (a Problem does not pickle)."""
@@ -110,6 +104,7 @@ def _problem_of(job: Job) -> Any:
 
 def run_job(job: Job, cancel: Callable[[], bool], progress: Callable[[float, int], None]) -> dict[str, Any]:
     """Build the problem of ``job`` and verify it; engine errors propagate (the caller words them)."""
+    from rc_verifier.core.auto import ANYTIME_LIMIT_S, ANYTIME_MODES
     from rc_verifier.core.verify import verify
 
     problem = _problem_of(job).with_params(job.params)
