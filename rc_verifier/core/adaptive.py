@@ -47,7 +47,7 @@ from .integrate import integrate_segments
 from .interval import IntervalDomainError, IntervalFunction, UnsupportedExpression
 from .problem import Box, Problem
 from .result import Margin, Verdict, VerificationResult, Witness
-from .verify import _round_down, _spec_constants  # the uniform search's predicate constants and rounding
+from .spec_bounds import round_down, spec_constants
 
 #: cells processed per round (one batched integration per segment)
 BATCH = 2048
@@ -526,7 +526,7 @@ class AdaptiveSearch:
         # sup ‖∂f/∂x‖∞ over X: only sets the step count; errors are propagated with each cell's local μ
         self.growth = float(np.max(mag.sum(axis=1), initial=0.0)) if np.all(np.isfinite(mag)) else 1.0 / self.dt
         self.rate_outer = np.maximum(np.abs(fl[0]), np.abs(fh[0]))
-        sc = _spec_constants(p, o, self.rate_outer)
+        sc = spec_constants(p, o, self.rate_outer)
         self.predicates = sc.predicates
         self.l_atom = np.array(sc.lipschitz)
         self.atom_rates = list(sc.atom_rates)  # over the outer box: for reference re-simulation
@@ -1285,7 +1285,7 @@ class AdaptiveSearch:
                 f"or only its numerical share is left) and no genuine falsifier was found. {certified}; a smaller ε refines further."
             )
             if lowest_relaxed is not None and lowest_relaxed[0] > 0:
-                result.suggested_eps = _round_down(0.5 * lowest_relaxed[0])
+                result.suggested_eps = round_down(0.5 * lowest_relaxed[0])
         return result
 
 
