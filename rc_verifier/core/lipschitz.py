@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 import sympy
@@ -251,14 +251,8 @@ class IntervalLipschitzBound:
         """Lower bounds of the entry sups: |J| at corners, centre and seeded random points."""
         if not entries:
             return np.zeros(0)
-        rng = np.random.default_rng(self.seed)
-        k = lo.size
-        pts = [lo + (hi - lo) * rng.random((4096, k)), ((lo + hi) / 2)[None, :]]
-        if k <= 10:
-            corners = np.array(np.meshgrid(*[[a, b] for a, b in zip(lo, hi)], indexing="ij")).reshape(k, -1).T
-            pts.append(corners)
-        points = np.concatenate(pts).T  # (k, P)
-        fn = sympy.lambdify(variables + params, entries, modules="numpy", dummify=True)
+        points = _sample_points(lo, hi, self.seed)
+        fn = _sampler(entries, variables + params)
         with np.errstate(all="ignore"):
             values = fn(*points, *pvals)
         out = np.empty(len(entries))
@@ -267,6 +261,62 @@ class IntervalLipschitzBound:
             arr = arr[np.isfinite(arr)]
             out[i] = float(arr.max()) if arr.size else 0.0
         return out
+
+
+#: lambdified |J| samplers by their expressions: a gain update reuses it (lambdify costs 2–10 ms a call)
+_SAMPLERS: dict[tuple, object] = {}
+#: sample points of a box by (lower, upper, seed): the same for every gain of one problem
+_POINTS: dict[tuple, np.ndarray] = {}
+
+
+def _sampler(entries: list[sympy.Expr], symbols: tuple[sympy.Symbol, ...]) -> Any:
+    """The numpy function of ``entries`` over ``symbols``, built once per process (the parameters are arguments)."""
+    key = (tuple(entries), symbols)
+    fn = _SAMPLERS.get(key)
+    if fn is None:
+        fn = sympy.lambdify(symbols, entries, modules="numpy", dummify=True)
+        if len(_SAMPLERS) >= 64:
+            _SAMPLERS.pop(next(iter(_SAMPLERS)))
+        _SAMPLERS[key] = fn
+    return fn
+
+
+def _sample_points(lo: np.ndarray, hi: np.ndarray, seed: int) -> np.ndarray:
+    """(k, P): seeded random points, the centre and (k ≤ 10) the corners of [lo, hi]; read-only, shared."""
+    key = (lo.tobytes(), hi.tobytes(), seed)
+    points = _POINTS.get(key)
+    if points is None:
+        rng = np.random.default_rng(seed)
+        k = lo.size
+        pts = [lo + (hi - lo) * rng.random((4096, k)), ((lo + hi) / 2)[None, :]]
+        if k <= 10:
+            corners = np.array(np.meshgrid(*[[a, b] for a, b in zip(lo, hi)], indexing="ij")).reshape(k, -1).T
+            pts.append(corners)
+        points = np.concatenate(pts).T
+        points.setflags(write=False)
+        if len(_POINTS) >= 64:
+            _POINTS.pop(next(iter(_POINTS)))
+        _POINTS[key] = points
+    return points
+
+
+def prepare_bounds(problem: Problem) -> None:
+    """Build what the interval bound needs for this problem's dynamics and boxes, whatever its parameters.
+
+    Called ahead of a run (core/warmup.py): the sampler and the sample points are then reused by every
+    gain update; the bounds themselves depend on the parameters and are computed per run (they are the proof).
+    """
+    dyn = problem.dynamics
+    if not isinstance(dyn, SymbolicDynamics):
+        return
+    entries = list(dyn.jacobian_x) + list(dyn.jacobian_u)
+    if entries:
+        _sampler(entries, dyn.states + dyn.inputs + dyn.params)
+    _sample_points(
+        np.concatenate([problem.state_box.lower, problem.input_box.lower]),
+        np.concatenate([problem.state_box.upper, problem.input_box.upper]),
+        0,
+    )
 
 
 class IntervalLogNormBound(IntervalLipschitzBound):
