@@ -11,17 +11,22 @@ from __future__ import annotations
 
 import itertools
 import math
+from fractions import Fraction
 from pathlib import Path
 
+import mpmath
 import numpy as np
 import pytest
+import sympy
 from scipy.linalg import expm
 from scipy.optimize import linprog
 
 from rc_verifier.core.dynamics import BlackBoxDynamics
 from rc_verifier.core.errors import Cancelled, InputError, ProblemError
+from rc_verifier.core.interval import IntervalDomainError, IntervalFunction
 from rc_verifier.core.problem_file import load_problem_file, problem_from_config
 from rc_verifier.core.reach import algorithm, enclosure, verify_reach
+from rc_verifier.core.reach.scalar import FastIntervalFunction
 from rc_verifier.core.reach.zonotope import Zonotope, reduce_girard
 from rc_verifier.core.result import Verdict
 
@@ -263,3 +268,77 @@ def test_bad_input_and_hooks() -> None:
     kink = dict(NONLINEAR["vdp"][0], dynamics={"x": "y", "y": "(1 - Abs(x))*y - x"})
     with pytest.raises(ProblemError, match="smooth"):
         verify_reach(problem_from_config(kink), 0.05)
+
+
+# ------------------------------------------------------------------------------ (e) generated float code
+
+
+_X, _Y, _W = sympy.symbols("x y w", real=True)
+#: IEEE ops only (add, mul, integer powers, sqrt): the float code must give interval.py's bits exactly
+_IEEE = [_X * _Y + 3 * _X**2 - _Y / 7, (_X - _Y) ** 3 * _W, 1 / (_X**2 + 1), sympy.sqrt(_X**2 + _Y**2 + 1) * _W,
+         _X**-3, sympy.Rational(1, 3) * _X * _Y * _W - _W**4]
+#: libm functions: the same ops, the libm result may differ in its last bits (interval.py's margin covers that)
+_LIBM = [sympy.tanh(3 * _X - _Y) * _W, sympy.sin(_X) * sympy.cos(_Y) + sympy.exp(-_X * _W), sympy.atan(_X * _Y),
+         sympy.log(_X**2 + 2) - sympy.cosh(_Y) + sympy.sinh(_W), sympy.tan(_X / 4), sympy.asin(_X / 5) + sympy.acos(_Y / 5),
+         sympy.Max(_X, _Y) - sympy.Min(_X, _W) + sympy.Abs(_Y)]
+
+
+def _boxes(rng: np.random.Generator, count: int, scale: float = 2.0) -> tuple[np.ndarray, np.ndarray]:
+    c = rng.uniform(-scale, scale, size=(3, count))
+    r = np.abs(rng.normal(size=(3, count))) * 10.0 ** rng.uniform(-8, 0, size=(1, count))
+    r[:, ::7] = 0.0  # point boxes too
+    c[0, ::5] = 0.0  # and exact zeros (the exact-zero rules of products and sums)
+    return c - r, c + r
+
+
+def test_generated_code_equals_interval_py() -> None:
+    rng = np.random.default_rng(11)
+    slow = IntervalFunction(_IEEE + _LIBM, [_X, _Y, _W])
+    fast = FastIntervalFunction(slow)
+    assert fast.generated
+    k = len(_IEEE)
+    for _ in range(300):
+        lo, hi = _boxes(rng, rng.integers(1, 4))
+        a_lo, a_hi = slow(lo, hi)
+        b_lo, b_hi = fast(lo, hi)
+        assert np.array_equal(a_lo[:k], b_lo[:k]) and np.array_equal(a_hi[:k], b_hi[:k])
+        # libm: within a few ulps of the numpy evaluator (its margin is ~45 ulps of each libm result)
+        assert np.allclose(a_lo[k:], b_lo[k:], rtol=1e-12, atol=1e-300)
+        assert np.allclose(a_hi[k:], b_hi[k:], rtol=1e-12, atol=1e-300)
+
+
+def test_generated_code_is_outward_rounded_and_contains_points() -> None:
+    rng = np.random.default_rng(12)
+    fast = FastIntervalFunction(IntervalFunction(_IEEE + _LIBM, [_X, _Y, _W]))
+    exact = [sympy.lambdify([_X, _Y, _W], e, modules="mpmath") for e in _IEEE + _LIBM]
+    mpmath.mp.prec = 200
+    for _ in range(60):
+        lo, hi = _boxes(rng, 1, scale=1.5)
+        elo, ehi = fast(lo, hi)
+        for _ in range(5):
+            p = [mpmath.mpf(float(v)) for v in rng.uniform(lo[:, 0], hi[:, 0])]
+            for j, f in enumerate(exact):
+                try:
+                    v = f(*p)
+                except ZeroDivisionError:  # x**-3 at x = 0: no value to enclose
+                    continue
+                assert mpmath.mpf(elo[j, 0]) <= v <= mpmath.mpf(ehi[j, 0]), (j, p, elo[j, 0], v, ehi[j, 0])
+    # an inexact product is widened on both sides (a missing nextafter would make lo == hi here)
+    one = FastIntervalFunction(IntervalFunction([_X * _Y], [_X, _Y]))
+    col = np.array([[0.1], [0.3]])
+    elo, ehi = one(col, col)
+    assert elo[0, 0] < ehi[0, 0] and Fraction(elo[0, 0]) < Fraction(0.1) * Fraction(0.3) < Fraction(ehi[0, 0])
+
+
+def test_generated_code_falls_back_for_errors_and_wide_batches() -> None:
+    slow = IntervalFunction([sympy.sqrt(_X) + sympy.log(_Y)], [_X, _Y])
+    fast = FastIntervalFunction(slow)
+    with pytest.raises(IntervalDomainError, match="negative"):  # interval.py phrases the domain error
+        fast(np.array([[-1.0], [1.0]]), np.array([[1.0], [2.0]]))
+    with pytest.raises(ValueError, match="finite"):
+        fast(np.array([[0.0], [np.inf]]), np.array([[1.0], [np.inf]]))
+    lo = np.vstack([np.linspace(0, 1, 50), np.linspace(1, 2, 50)])
+    a, b = slow(lo, lo + 0.01), fast(lo, lo + 0.01)  # 50 columns: the numpy path
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+    # a node kind without float code: the whole function stays on interval.py
+    assert not FastIntervalFunction(IntervalFunction([sympy.floor(_X)], [_X, _Y])).generated

@@ -645,6 +645,11 @@ class IntervalFunction:
             return self._op(expr, _sqrt, [base])
         return self._op(expr, _pow_real, [base, ex])
 
+    @property
+    def program(self) -> tuple[tuple[tuple, ...], tuple[int, ...]]:
+        """The compiled op list and the output node ids (read-only; for code generators such as reach's)."""
+        return tuple(self._nodes), tuple(self._out)
+
     # -- evaluation
 
     def _box_of(self, arg: sympy.Basic, lo: np.ndarray, hi: np.ndarray, k: int) -> dict[str, tuple[float, float]]:

@@ -16,6 +16,7 @@ from ..dynamics import SymbolicDynamics
 from ..errors import ProblemError
 from ..interval import IntervalFunction, UnsupportedExpression
 from ..problem import Problem
+from .scalar import FastIntervalFunction
 
 
 @dataclass
@@ -25,16 +26,16 @@ class Model:
     n: int
     m: int
     symbols: list[sympy.Symbol]
-    f: IntervalFunction
-    jac: IntervalFunction
+    f: FastIntervalFunction
+    jac: FastIntervalFunction
     #: non-zero Hessian entries (i, a, b) with a ≤ b, and their evaluator
     hess_index: np.ndarray
-    hess: IntervalFunction | None
-    f2: IntervalFunction
+    hess: FastIntervalFunction | None
+    f2: FastIntervalFunction
     #: f then the Jacobian (row-major), in one evaluator: one pass at the linearisation point
-    fj: IntervalFunction
+    fj: FastIntervalFunction
     #: the Hessian entries, then J·f, then the Jacobian, in one evaluator: one pass over the step's box
-    hf2: IntervalFunction
+    hf2: FastIntervalFunction
     #: float f (numpy) for choosing the linearisation point (not part of any bound)
     rhs: object = None
     exprs: list[sympy.Expr] = field(repr=False, default_factory=list)
@@ -55,6 +56,11 @@ _CACHE: dict[tuple, tuple[object, Model]] = {}
 def _exact(value: float) -> sympy.Rational:
     """A parameter value as the exact rational of its binary64 (no decimal re-reading)."""
     return sympy.Rational(float(value))
+
+
+def _fast(exprs: list[sympy.Expr], symbols: list[sympy.Symbol]) -> FastIntervalFunction:
+    """interval.py's evaluator, with its op list generated as float code (reach/scalar.py) for one box at a time."""
+    return FastIntervalFunction(IntervalFunction(exprs, symbols))
 
 
 def build_model(problem: Problem) -> Model:
@@ -92,13 +98,13 @@ def build_model(problem: Problem) -> Model:
         f2 = [sum((jac[i][j] * exprs[j] for j in range(n)), sympy.Integer(0)) for i in range(n)]
         model = Model(
             n=n, m=m, symbols=symbols,
-            f=IntervalFunction(exprs, symbols),
-            jac=IntervalFunction([d for row in jac for d in row], symbols),
+            f=_fast(exprs, symbols),
+            jac=_fast([d for row in jac for d in row], symbols),
             hess_index=np.array(hidx, dtype=np.int64).reshape(-1, 3),
-            hess=IntervalFunction(hexprs, symbols) if hexprs else None,
-            f2=IntervalFunction(f2, symbols),
-            fj=IntervalFunction(exprs + [d for row in jac for d in row], symbols),
-            hf2=IntervalFunction(hexprs + f2 + [d for row in jac for d in row], symbols),
+            hess=_fast(hexprs, symbols) if hexprs else None,
+            f2=_fast(f2, symbols),
+            fj=_fast(exprs + [d for row in jac for d in row], symbols),
+            hf2=_fast(hexprs + f2 + [d for row in jac for d in row], symbols),
             rhs=sympy.lambdify(symbols, exprs, modules="numpy"),
             exprs=exprs,
         )

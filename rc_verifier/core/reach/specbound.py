@@ -14,6 +14,7 @@ import sympy
 from ..errors import ProblemError
 from ..interval import IntervalDomainError, IntervalFunction, UnsupportedExpression
 from ..spec import TIME, Spec
+from .scalar import FastIntervalFunction
 from .zonotope import Zonotope, safe_up
 
 #: discontinuous functions: a predicate using one gets only the natural interval extension
@@ -26,8 +27,8 @@ class PredicateBound:
 
     label: str
     kind: str
-    value: IntervalFunction  # h over (x, time)
-    grad: IntervalFunction | None  # h then ∇_x h over (x, time), one evaluator; None when not available
+    value: FastIntervalFunction  # h over (x, time)
+    grad: FastIntervalFunction | None  # h then ∇_x h over (x, time), one evaluator; None when not available
     coords: np.ndarray  # state indices h depends on
 
 
@@ -38,7 +39,7 @@ def compile_spec(spec: Spec, states: list[sympy.Symbol]) -> list[PredicateBound]
     for atom in spec.atoms:
         expr = atom.predicate.expr
         try:
-            value = IntervalFunction([expr], symbols)
+            value = FastIntervalFunction(IntervalFunction([expr], symbols))
         except UnsupportedExpression as exc:
             raise ProblemError(f"spec {atom.describe()}: method reach cannot enclose it: {exc}") from None
         coords = np.array([i for i, s in enumerate(states) if s in expr.free_symbols], dtype=np.int64)
@@ -48,7 +49,7 @@ def compile_spec(spec: Spec, states: list[sympy.Symbol]) -> list[PredicateBound]
         # "gradients" that cover every a.e. gradient), not across a jump: no centred form then
         if not expr.atoms(*JUMPS):
             try:
-                grad = IntervalFunction([expr, *grads], symbols)
+                grad = FastIntervalFunction(IntervalFunction([expr, *grads], symbols))
             except UnsupportedExpression:
                 grad = None
         out.append(PredicateBound(atom.predicate.label, atom.kind, value, grad, coords))
