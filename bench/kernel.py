@@ -30,7 +30,10 @@ from sympy.printing.pycode import pycode
 
 from rc_verifier.core import compiled
 from rc_verifier.core.dynamics import SymbolicDynamics
-from rc_verifier.core.integrate import _A, _B, _E, SegmentResult
+from rc_verifier.core.integrate import SegmentResult
+from rc_verifier.core.tableau import A as _A
+from rc_verifier.core.tableau import B as _B
+from rc_verifier.core.tableau import E as _E
 
 LAYOUTS = ("lockstep", "serial")
 WIDTH = 256  # columns per block (lockstep) / per chunk handed to a thread (both)

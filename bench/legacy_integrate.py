@@ -10,7 +10,10 @@ import numpy as np
 
 from rc_verifier.core.dynamics import BatchRHS
 from rc_verifier.core.errors import NumericalError
-from rc_verifier.core.integrate import _A, _B, _E, SampleHook, SegmentResult
+from rc_verifier.core.integrate import SampleHook, SegmentResult
+from rc_verifier.core.tableau import A as _A
+from rc_verifier.core.tableau import B as _B
+from rc_verifier.core.tableau import E as _E
 
 
 def integrate_segments_before(

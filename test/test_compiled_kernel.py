@@ -192,7 +192,7 @@ def test_parallel_variant_matches(monkeypatch: pytest.MonkeyPatch) -> None:
     for _ in range(6):  # the chooser tries serial, then parallel, three calls each (the first untimed)
         par = integrate.integrate_segments(f, x0, u, p.dt, 5, 1.0, np.ones(p.n), kernel="numba")
         _assert_same(serial, par)
-    kern = compiled.load(p.dynamics.kernel_source(None))
+    kern = compiled.load(compiled.kernel_source(p.dynamics, None))
     assert kern is not None
     if compiled.numba_module().config.NUMBA_NUM_THREADS > 1:
         assert "advance_par" in kern.seconds
@@ -241,7 +241,7 @@ def test_auto_keeps_small_runs_on_numpy(monkeypatch: pytest.MonkeyPatch, tmp_pat
     assert compiled._LOADED == {}
     if compiled.available():
         monkeypatch.setattr(compiled, "_LOADED", {})
-        kern = compiled.load(p.dynamics.kernel_source(None))
+        kern = compiled.load(compiled.kernel_source(p.dynamics, None))
         assert kern is not None
         picked = integrate._pick_kernel(f, 50 * 8, None, 0.0, None)
         assert picked is not None and picked[0] is kern
@@ -304,7 +304,7 @@ def test_one_specialisation_whatever_the_inputs() -> None:
     p = get_problem("lane-keeping")
     f = p.dynamics.batch(p.params)
     x0, u = _frontier(p, 300)
-    kern = compiled.load(p.dynamics.kernel_source(None))
+    kern = compiled.load(compiled.kernel_source(p.dynamics, None))
     assert kern is not None
     frozen_u, frozen_tx = u.copy(), np.ones(p.n)
     frozen_u.flags.writeable = False

@@ -15,8 +15,9 @@ give the same bits (tests: test/test_compiled_kernel.py).
 
 The generated source is written to a real file in the cache directory (keyed by a hash of
 the expressions) so that numba's ``cache=True`` can keep the machine code: a second process
-loads it instead of compiling. Directory: ``$RC_VERIFIER_CACHE_DIR``, else
-``$XDG_CACHE_HOME/rc_verifier``, else ``~/.cache/rc_verifier``.
+loads it instead of compiling. Directory: core/cache.py (``$RC_VERIFIER_CACHE_DIR``, else
+``$XDG_CACHE_HOME/rc_verifier``, else ``~/.cache/rc_verifier``). The Butcher tableau comes from
+core/tableau.py, shared with the numpy integrator; this module imports neither integrate nor dynamics.
 
 Which integrator runs is chosen by ``RC_VERIFIER_KERNEL`` (``numpy``, ``numba`` or ``auto``,
 the default). ``auto`` uses the kernel only where it pays: once loaded in the process, always;
@@ -43,6 +44,11 @@ import numpy as np
 import sympy
 from sympy.printing.pycode import pycode
 
+from .cache import CACHE_ENV, cache_dir  # noqa: F401  (CACHE_ENV: re-exported, its old home)
+from .tableau import A as _A
+from .tableau import B as _B
+from .tableau import E as _E
+
 if TYPE_CHECKING:
     from .dynamics import SymbolicDynamics
     from .spec import Spec
@@ -50,7 +56,6 @@ if TYPE_CHECKING:
 #: bump when the generated code changes meaning (part of the cache key)
 CODE_VERSION = 5
 KERNEL_ENV = "RC_VERIFIER_KERNEL"
-CACHE_ENV = "RC_VERIFIER_CACHE_DIR"
 THREADS_ENV = "RC_VERIFIER_THREADS"
 KERNELS = ("numpy", "numba", "auto")
 #: columns per block: a block's per-column buffers stay in L1/L2 and one block is one task of prange
@@ -88,16 +93,6 @@ def kernel_choice(override: str | None = None) -> str:
     if value not in KERNELS:
         raise ValueError(f"{KERNEL_ENV} must be one of {KERNELS}, got {value!r}")
     return value
-
-
-def cache_dir() -> Path:
-    """Where generated kernels (and numba's cache of their machine code) live."""
-    env = os.environ.get(CACHE_ENV)
-    if env:
-        return Path(env)
-    xdg = os.environ.get("XDG_CACHE_HOME")
-    base = Path(xdg) if xdg else Path.home() / ".cache"
-    return base / "rc_verifier"
 
 
 _NUMBA: list[Any] = []  # [module] once imported, [None] if unavailable
@@ -176,8 +171,6 @@ def dp5_step_lines(n: int, m: int, n_p: int, ind: str) -> list[str]:
     propagated ``err`` / ``worst``; the caller stores them. Shared with the benchmark's limit kernel
     so both run the same scheme in the numpy integrator's order of operations.
     """
-    from .integrate import _A, _B, _E  # the one copy of the Butcher tableau (integrate imports this module)
-
     xs = [f"x_{q}" for q in range(n)]
     tail = [f"u_{r}" for r in range(m)] + [f"p_{i}" for i in range(n_p)]
 
@@ -200,8 +193,6 @@ def dp5_step_lines(n: int, m: int, n_p: int, ind: str) -> list[str]:
 
 def generate(dyn: SymbolicDynamics, spec: SpecCode | None) -> str:
     """The module source: ``_rhs``, one ``_h<k>`` per atom, and ``advance`` (see its docstring)."""
-    from .integrate import _A, _B, _E  # the one copy of the Butcher tableau (integrate imports this module)
-
     n, m, n_p = len(dyn.states), len(dyn.inputs), len(dyn.params)
     arg_syms, common, reduced = dyn.printable()
     args = [str(a) for a in arg_syms]
@@ -365,9 +356,23 @@ def source_key(source: str) -> str:
 
 
 _KEYS: dict[str, str] = {}
-#: generated sources by (expressions in stable names, SpecCode): see SymbolicDynamics.kernel_source
+#: generated sources by (expressions in stable names, SpecCode): see kernel_source
 SOURCES: dict[tuple, str] = {}
 _CACHED: dict[tuple[str, str], bool] = {}
+
+
+def kernel_source(dyn: SymbolicDynamics, spec: SpecCode | None = None, generate: bool = True) -> str | None:
+    """Source of the compiled DP5 kernel for these expressions (and spec atoms), generated once per process.
+
+    Memoised by the expressions themselves (in stable names), so equal dynamics built twice
+    (a problem file read again) share one kernel; ``generate=False`` only looks it up.
+    """
+    key = (dyn.expression_key(), spec)  # SpecCode is frozen (hashable)
+    source = SOURCES.get(key)
+    if source is None and generate:
+        source = module_source(dyn, spec)
+        SOURCES[key] = source
+    return source
 
 
 def spec_code(spec: Spec) -> SpecCode | None:
@@ -387,7 +392,7 @@ def preload(dyn: SymbolicDynamics, spec: Spec | None = None, parallel: bool = Tr
     """
     start = len(LOAD_LOG)
     for code in ([spec_code(spec)] if spec is not None else []) + [None]:
-        kern = load(dyn.kernel_source(code))
+        kern = load(kernel_source(dyn, code))
         if kern is not None and parallel and threads_for(PARALLEL_COLUMNS) > 1:
             kern.advance(True)
     return LOAD_LOG[start:]
@@ -461,8 +466,6 @@ def _args(
 
 def coefficients(h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The Butcher coefficients with h folded in, computed as the numpy path does (h * a)."""
-    from .integrate import _A, _B, _E
-
     ha = np.zeros((6, 6))
     for i, row in enumerate(_A):
         for j, a in enumerate(row):

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import minimize
 
+from .cache import cache_dir
 from .lipschitz import EntryBounds, transformed_lognorm, transformed_norms
 from .problem import Problem, Transform
 from .rc import RCCoefficients, rc_coefficients
@@ -316,8 +317,6 @@ def _disk_path(key: tuple) -> Path | None:
     """
     if os.environ.get(DISK_CACHE_ENV, "1") == "0":
         return None
-    from .compiled import cache_dir
-
     stamp = _code_stamp()
     if stamp is None:
         return None

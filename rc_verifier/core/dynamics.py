@@ -86,26 +86,14 @@ class SymbolicDynamics:
         """Compile f once; parameters are bound as scalars so a gain change needs no recompilation."""
         return SymbolicRHS(self, tuple(float(params[str(p)]) for p in self.params))
 
-    def kernel_source(self, spec: object | None = None, generate: bool = True) -> str | None:
-        """Source of the compiled DP5 kernel for these expressions (and spec atoms), generated once per process.
-
-        Memoised by the expressions themselves (in stable names), so equal dynamics built twice
-        (a problem file read again) share one kernel; ``generate=False`` only looks it up.
-        """
-        from .compiled import SOURCES, SpecCode, module_source
-
+    def expression_key(self) -> tuple:
+        """The expressions in stable names, hashable: equal dynamics built twice get the same key (kernel memo)."""
         if self._expr_key is None:
             args, _, _ = self.printable()
             names = dict(zip(self.all_symbols, args))
             self._expr_key = (len(self.states), len(self.inputs), len(self.params),
                               tuple(sympy.srepr(sympy.sympify(e).xreplace(names)) for e in self.rhs))
-        key = (self._expr_key, spec)  # SpecCode is frozen (hashable)
-        source = SOURCES.get(key)
-        if source is None and generate:
-            assert spec is None or isinstance(spec, SpecCode)
-            source = module_source(self, spec)
-            SOURCES[key] = source
-        return source
+        return self._expr_key
 
     @property
     def jacobian_x(self) -> sympy.Matrix:

@@ -21,18 +21,9 @@ from . import compiled
 from .compiled import SpecCode
 from .dynamics import BatchRHS, SymbolicRHS
 from .errors import NumericalError
-
-# Dormand–Prince coefficients
-_A = (
-    (),
-    (1 / 5,),
-    (3 / 40, 9 / 40),
-    (44 / 45, -56 / 15, 32 / 9),
-    (19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729),
-    (9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656),
-)
-_B = (35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84)
-_E = (71 / 57600, 0.0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525, -1 / 40)
+from .tableau import A as _A
+from .tableau import B as _B
+from .tableau import E as _E
 
 #: called after every step with (states (n, N), time offset within the segment)
 SampleHook = Callable[[np.ndarray, float], None]
@@ -213,10 +204,10 @@ def _pick_kernel(
     total = max(work, expected)
     if mode == "auto" and total < compiled.AUTO_WARM_IMPORTED_COLUMN_STEPS:
         # a small run: only a kernel already loaded in this process pays (not even generating its source)
-        known = f.dynamics.kernel_source(code, generate=False)
+        known = compiled.kernel_source(f.dynamics, code, generate=False)
         if known is None or compiled.source_key(known) not in compiled._LOADED:
             return None
-    source = f.dynamics.kernel_source(code)
+    source = compiled.kernel_source(f.dynamics, code)
     assert source is not None
     if mode == "auto" and compiled.source_key(source) not in compiled._LOADED:
         # decided before numba is imported: importing it alone costs ≈0.3 s

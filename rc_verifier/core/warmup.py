@@ -42,7 +42,7 @@ def _warm_up(problem: Problem, eps: float | None, mode: str | None, compile: boo
             prepare_bounds(problem)
             if compiled.kernel_choice() != "numpy" and compiled.available():
                 wanted = [compiled.spec_code(problem.spec), None]
-                if compile or all(compiled.is_cached(compiled.source_key(dyn.kernel_source(c) or "")) for c in wanted):
+                if compile or all(compiled.is_cached(compiled.source_key(compiled.kernel_source(dyn, c) or "")) for c in wanted):
                     compiled.preload(dyn, problem.spec)
         from .verify import prepare
 
