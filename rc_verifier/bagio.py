@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import json
 import shutil
-from collections.abc import Collection, Iterable, Mapping, Sequence
+from collections.abc import Collection, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 from importlib import resources
@@ -474,6 +474,10 @@ class BagReader:
     def records(self) -> list[Record]:
         """Every message read (of the wanted topics), in log-time order."""
         return self._records
+
+    def messages(self, topics: Collection[str] | None = None) -> Iterator[Record]:
+        """The messages of ``topics`` (default: all read), in log-time order."""
+        return (r for r in self._records if topics is None or r.topic in topics)
 
     @property
     def start_ns(self) -> int:
