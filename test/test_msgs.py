@@ -62,6 +62,7 @@ EXPECTED_FIELDS: dict[type, dict[str, str]] = {
         "params_stamp": "builtin_interfaces/Time",
         "bounds_seq": "uint64",
         "bounds_stamp": "builtin_interfaces/Time",
+        "method": "string",
         "mode": "string",
         "eps": "double",
         "margin": "double",
@@ -91,6 +92,8 @@ EXPECTED_FIELDS: dict[type, dict[str, str]] = {
     Verify.Goal: {
         "problem": "string",
         "eps": "double",
+        "method": "string",
+        "search": "string",
         "mode": "string",
         "param_names": "sequence<string>",
         "param_values": "sequence<double>",
@@ -134,6 +137,7 @@ def make_status() -> VerificationStatus:
         "params_stamp": Time(sec=12, nanosec=34),
         "bounds_seq": 2**40 + 3,
         "bounds_stamp": Time(sec=56, nanosec=78),
+        "method": "uniform",
         "mode": "falsify",
         "eps": 0.1,
         "margin": 1e-9,
@@ -277,6 +281,8 @@ def test_verify_action_types() -> None:
     goal = Verify.Goal(
         problem="",
         eps=-1.0,
+        method="adaptive",
+        search="grid",
         mode="verify",
         param_names=["k_p"],
         param_values=[3.0],
