@@ -18,7 +18,7 @@ SITE_PACKAGES := $(wildcard $(VENV)/lib/python3*/site-packages)
 MSG_SOURCES := $(wildcard msg_defs/msg/*.msg msg_defs/srv/*.srv msg_defs/action/*.action) \
 	msg_defs/CMakeLists.txt msg_defs/package.xml package.xml scripts/build_msgs.sh
 
-.PHONY: setup test demo lint bench stress clean
+.PHONY: setup test demo lint typecheck bench stress clean
 
 setup: $(STAMP_MSGS) $(STAMP_TARGETS)
 
@@ -42,9 +42,15 @@ $(STAMP_MSGS): $(STAMP_PY) $(MSG_SOURCES) | $(STAMP_TARGETS)
 lint: setup
 	$(VENV)/bin/ruff check rc_verifier test bench scripts launch_scripts
 
-# --durations: the slowest tests are named in every run, so a creeping suite is seen
-test: setup lint
-	$(PY) -m pytest -q --durations=15 test
+# mypy on the modules listed in setup.cfg [mypy] files (the list grows as modules become clean)
+typecheck: setup
+	$(VENV)/bin/mypy
+
+# --durations: the slowest tests are named in every run, so a creeping suite is seen; every test has a
+# time limit (setup.cfg [tool:pytest] timeout); HYPOTHESIS_PROFILE=ci: derandomised property tests
+# (test/conftest.py), so a run repeats the last one's examples
+test: setup lint typecheck
+	HYPOTHESIS_PROFILE=$${HYPOTHESIS_PROFILE:-ci} $(PY) -m pytest -q --durations=15 test
 
 demo: setup
 	$(VENV)/bin/rc-verifier demo

@@ -73,8 +73,13 @@ ROS_REQUIRES = [
 
 DEV_REQUIRES = [
     "pytest>=7.4,<10",
+    # pytest-timeout: every test has a limit (setup.cfg [tool:pytest] timeout), so a hang fails one test, not CI
+    "pytest-timeout>=2.2,<3",
     "hypothesis>=6.80,<7",
     "ruff>=0.4,<1",
+    # mypy: `make typecheck` (run by `make test`) on the modules listed in setup.cfg [mypy] files
+    "mypy>=1.10,<3",
+    "types-PyYAML>=6,<7",
 ]
 
 #: rc_verifier/distributed.py (region box tasks on a Dask cluster): optional, its ``available()`` says whether
@@ -89,8 +94,9 @@ setup(
     name=PACKAGE,
     version=package_version(),
     packages=find_packages(exclude=["test", "test.*", "bench", "bench.*"]),
-    # the built-in problem files, and a copy of the message definitions for replay without ROS
-    package_data={"rc_verifier": ["msg/*.msg"], "rc_verifier.core.problems": ["*.yaml"]},
+    # the built-in problem files, a copy of the message definitions for replay without ROS, and the
+    # PEP 561 marker py.typed (the package's annotations are for users' type checkers too)
+    package_data={"rc_verifier": ["msg/*.msg", "py.typed"], "rc_verifier.core.problems": ["*.yaml"]},
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
@@ -100,7 +106,7 @@ setup(
     python_requires=">=3.10",
     install_requires=ENGINE_REQUIRES,
     extras_require={"ros": ROS_REQUIRES, "dev": DEV_REQUIRES, "bench": BENCH_REQUIRES, "distributed": DISTRIBUTED_REQUIRES},
-    zip_safe=True,
+    zip_safe=False,  # PEP 561: a type checker cannot read py.typed from inside a zipped egg
     maintainer="rc_verifier developers",
     maintainer_email="dev@rc-verifier.example.com",
     description="Sampling-based falsification and resolution-complete verification of controllers.",

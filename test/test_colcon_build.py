@@ -48,6 +48,8 @@ SOURCED = (
 #: the file's ε for the process test: not the node's default (0.2), so only the file can have set it
 FILE_EPS = 0.25
 NAMESPACE = "/ns"
+#: the first test that needs the clone also waits for its build (up to TIMEOUT_S): more than the suite's 300 s
+pytestmark = pytest.mark.timeout(TIMEOUT_S + 300)
 
 
 def fresh_shell_env(domain_id: int | None = None) -> dict[str, str]:

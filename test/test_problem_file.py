@@ -23,7 +23,7 @@ import pytest
 from rc_verifier.core import reference
 from rc_verifier.core.errors import InputError, ProblemError
 from rc_verifier.core.problem_file import load_problem_file, problem_from_config
-from rc_verifier.core.result import Verdict
+from rc_verifier.core.result import SCHEMA_VERSION, Verdict
 from rc_verifier.core.verify import verify
 
 VENV_BIN = Path(sys.executable).parent
@@ -153,7 +153,7 @@ def test_cli_verifies_a_problem_file(tmp_path: Path) -> None:
     )
     assert proc.returncode == 0, proc.stderr
     data = json.loads(proc.stdout)
-    assert data["schema_version"] == 1
+    assert data["schema_version"] == SCHEMA_VERSION
     assert data["problem"] == "full-example" and data["verdict"] == "verified"
     assert data["problem_summary"]["states"] == ["p", "v"]
     assert isinstance(data["robustness"], float) and data["robustness"] >= data["eps"]

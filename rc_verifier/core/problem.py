@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from functools import lru_cache
+from functools import lru_cache, partial
 from typing import Any
 
 import numpy as np
@@ -238,7 +238,7 @@ class Problem:
         hi = np.concatenate([self.state_box.upper, self.input_box.upper, p_values])
         checks = [(f"dynamics.{name}", rhs) for name, rhs in zip(self.state_names, dyn.rhs)]
         for name, rhs in checks:
-            self._enclose_once(where, lambda name=name: name, rhs, dyn.all_symbols, lo, hi, kinds)
+            self._enclose_once(where, partial(str, name), rhs, dyn.all_symbols, lo, hi, kinds)
         s_lo = np.append(self.state_box.lower, 0.0)
         s_hi = np.append(self.state_box.upper, self.duration)
         for atom in self.spec.atoms:

@@ -22,7 +22,7 @@ def test_soundness_sweep_against_exact_reachability() -> None:
     env = dict(os.environ, RC_SOUNDNESS_EXAMPLES=os.environ.get("RC_SOUNDNESS_EXAMPLES", "2000"), RC_SOUNDNESS_SEED_RANDOM="1")
     proc = subprocess.run(
         [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", str(ROOT / "test" / "test_reliability_soundness.py"),
-         "-k", "never_wrongly_verified"],
+         "-k", "never_wrongly_verified", "--timeout", "0"],  # the 2,000 examples run past 300 s; this test's own limit guards
         env=env, cwd=ROOT, capture_output=True, text=True, timeout=3600,
     )
     print(proc.stdout[-2000:])
