@@ -14,13 +14,15 @@ import numpy as np
 from ..interval import IntervalDomainError
 from .linear import linear_flow
 from .model import Model
-from .zonotope import U, Zonotope, abs_rowsum, safe_up
+from .zonotope import U, Zonotope, abs_rowsum, reduce_girard, safe_up
 
 #: test hook: the Lagrange remainder is multiplied by this (1.0; a test halves it to show it is caught)
 REMAINDER_SCALE = 1.0
 #: the box of the remainder's Hessians/Jacobian is cut in SUBDIV_PIECES along its SUBDIV_DIMS widest coordinates
 SUBDIV_DIMS = 3
 SUBDIV_PIECES = 1
+#: generators per dimension of the (reduced) zonotope the second-order remainder is taken over
+QUAD_ORDER = 4
 #: refinements of the step's box by the time-interval enclosure (each costs one pass of the Hessians)
 REFINE = 1
 
@@ -124,6 +126,8 @@ def _quadratic(model: Model, hlo: np.ndarray, hhi: np.ndarray, zq: Zonotope, zs:
     """
     n, big = model.n, model.dim
     i, ia, ib = model.hess_index.T
+    # any zonotope ⊇ zq serves (the bound holds for every z in it): a reduced one costs p² per row, not (30 N)²
+    zq = reduce_girard(zq, QUAD_ORDER)
     g = zq.g
     if g.shape[1] * g.shape[1] * n > 4_000_000:
         return np.zeros(n), np.full(n, np.inf)
@@ -139,7 +143,11 @@ def _quadratic(model: Model, hlo: np.ndarray, hhi: np.ndarray, zq: Zonotope, zs:
     hd0 = mats @ d0  # (n, N)
     qc = 0.5 * (hd0 @ d0)
     lin = np.abs(hd0 @ g).sum(axis=1)  # Σ_j |(Hm d0)·g_j|
-    m = (g.T[None, :, :] @ mats) @ g  # (n, p, p): G^T Hm_i G
+    # (n, p, p): G^T Hm_i G, as one 2-D product Gᵀ [Hm_1 G, ..., Hm_n G] (the rounding bound below holds for any
+    # summation order of each entry's dot products)
+    p = g.shape[1]
+    hg = (mats @ g).transpose(1, 0, 2).reshape(big, n * p)
+    m = (g.T @ hg).reshape(p, n, p).transpose(1, 0, 2)
     diag = np.einsum("ijj->ij", m)
     off = np.abs(m).sum(axis=(1, 2)) - np.abs(diag).sum(axis=1)
     centre = qc + 0.25 * diag.sum(axis=1)
