@@ -137,14 +137,15 @@ def cmd_problems(args: argparse.Namespace) -> int:
 
 
 def bounds_report(
-    problem: Problem, eps: float | None, transform: Transform | None, mode: str | None, budget: float, bound: str = "paper"
+    problem: Problem, eps: float | None, transform: Transform | None, search: str | None, budget: float, bound: str = "norm"
 ) -> dict[str, Any]:
-    """L_x, L_u, λ, γ, σ (Theorems 2–3) and the dispersions and counts they imply."""
+    """L_x, L_u, λ, γ, σ (Theorems 2–3) and the dispersions and counts they imply (λ, γ: ``rc_lambda``, ``rc_gamma``)."""
     from .core.dispersion import min_eps_for_budget
-    from .core.result import _num
-    from .core.verify import DEFAULT_RESERVE, plan_for, prepare
+    from .core.methods import DEFAULT_RESERVE
+    from .core.result import num as _num
+    from .core.verify import plan_for, prepare
 
-    prep = prepare(problem, eps, mode, transform if transform is not None else "identity", bound)
+    prep = prepare(problem, eps, search, transform if transform is not None else "identity", bound)
     plan = plan_for(prep, None, None, DEFAULT_RESERVE)
     c = prep.constants
     smallest = min_eps_for_budget(problem, prep.transform, c.l_x, c.l_u, prep.l_b, budget, prep.mode, DEFAULT_RESERVE, c.kind)
@@ -153,15 +154,18 @@ def bounds_report(
         "eps": prep.eps,
         "L_x": _num(c.l_x),
         "L_u": _num(c.l_u),
-        "lambda": _num(prep.rc.lam),
-        "gamma": _num(prep.rc.gamma),
+        "rc_lambda": _num(prep.rc.lam),
+        "rc_gamma": _num(prep.rc.gamma),
+        "lambda": _num(prep.rc.lam),  # deprecated spelling of rc_lambda (one release)
+        "gamma": _num(prep.rc.gamma),  # deprecated spelling of rc_gamma (one release)
         "sigma": _num(prep.rc.sigma),
         "L_b": prep.l_b,
         "bound": c.kind,
         "transform": prep.transform.to_dict(),
         "transform_source": prep.transform_source,
         "lipschitz_source": c.source,
-        "mode": prep.mode,
+        "search": prep.mode,
+        "mode": prep.mode,  # deprecated spelling of search (one release)
         "alpha_x": _num(plan.alpha_x),
         "alpha_u": _num(plan.alpha_u),
         "predicted_segments": _num(plan.predicted_segments),
@@ -174,14 +178,17 @@ def bounds_report(
 
 
 def cmd_bounds(args: argparse.Namespace) -> int:
+    from .core.methods import DEFAULT_BUDGET
+
+    _old_spellings(args)
     problem = _load_problem(args)
-    budget = number_arg(args.budget, "--budget") or 2e7
+    budget = number_arg(args.budget, "--budget") or DEFAULT_BUDGET
     if budget <= 0:
         raise CLIError("--budget must be > 0")
     import numpy as np
 
     with np.errstate(all="ignore"):
-        report = bounds_report(problem, number_arg(args.eps, "--eps"), _transform(args, problem), args.mode, budget, args.bound or "paper")
+        report = bounds_report(problem, number_arg(args.eps, "--eps"), _transform(args, problem), args.search, budget, args.bound or "norm")
     print(json.dumps(report, indent=2))
     return 0
 
@@ -264,7 +271,7 @@ class _Progress:
 
 
 def format_result(r: VerificationResult) -> str:
-    text = _format_adaptive(r) if r.mode == "adaptive" else _format_set(r) if r.mode in ("reach", "probe", "auto") else _format_uniform(r)
+    text = _format_adaptive(r) if r.method == "adaptive" else _format_uniform(r) if r.method == "uniform" else _format_set(r)
     if r.attempts:
         tried = "; ".join(f"{a.get('method')} {a.get('verdict')} ({float(a.get('wall_time') or 0.0):.3g} s)" for a in r.attempts)
         text += f"\n  auto: decided by {r.method or '-'}; tried {tried}"
@@ -277,9 +284,9 @@ def _format_set(r: VerificationResult) -> str:
     lines = [
         f"{r.problem}: {r.verdict.value.upper()}",
         f"  {r.message}",
-        f"  ε = {r.eps:g}, method = {r.method or r.mode}",
+        f"  ε = {r.eps:g}, method = {r.method}",
         f"  proven g ≥ {cov.get('g_lower_bound', r.robustness)}" + (f", tightest at {cov['tightest']}" if cov.get("tightest") else "")
-        if r.mode == "reach" else "",
+        if r.method == "reach" else "",
         *(f"  {c}" for c in r.checks[:12]),
         f"  counts: {r.counts}" if r.counts else "",
         f"  robustness = {r.robustness:.6g}, wall time = {r.wall_time:.3f} s",
@@ -294,8 +301,8 @@ def _format_uniform(r: VerificationResult) -> str:
         f"{r.problem}: {r.verdict.value.upper()}",
         f"  {r.message}",
         f"  ε = {r.eps:g}, margin = {r.margin.total:.3g}" if r.margin else f"  ε = {r.eps:g}",
-        f"  mode = {r.mode}, α_x = {r.alpha_x:.4g}, α_u = {r.alpha_u:.4g}, transform = {r.transform} ({r.transform_source})",
-        f"  {'μ_x' if r.bound == 'lognorm' else 'L_x'} = {r.l_x:.6g}, L_u = {r.l_u:.6g}, λ = {r.lam:.6g}, γ = {r.gamma:.6g}, "
+        f"  search = {r.search}, α_x = {r.alpha_x:.4g}, α_u = {r.alpha_u:.4g}, transform = {r.transform} ({r.transform_source})",
+        f"  {'μ_x' if r.bound == 'lognorm' else 'L_x'} = {r.l_x:.6g}, L_u = {r.l_u:.6g}, λ = {r.rc_lambda:.6g}, γ = {r.rc_gamma:.6g}, "
         f"σ = {r.sigma:.6g} ({'one-sided bound, docs/one_sided_bound.md' if r.bound == 'lognorm' else 'Theorems 2-3'})",
         f"  RC: λα_x + γα_u + margin/L_b = {r.rc_lhs:.6g} {'<' if r.rc_holds else '>='} σ" if math.isfinite(r.rc_lhs) else "",
         f"  Lipschitz: {r.lipschitz_source}",
@@ -326,7 +333,32 @@ def _format_adaptive(r: VerificationResult) -> str:
 
 
 #: options of the uniform search: given without --method, they choose it (they mean nothing to the others)
-UNIFORM_OPTIONS = ("mode", "alpha_x", "alpha_u", "tx", "tu", "tc", "bound")
+UNIFORM_OPTIONS = ("search", "alpha_x", "alpha_u", "tx", "tu", "tc", "bound")
+
+
+def _notice(text: str) -> None:
+    print(f"rc-verifier: {text}", file=sys.stderr, flush=True)
+
+
+def _old_spellings(args: argparse.Namespace) -> None:
+    """--mode (search or method) and --bound paper: still accepted for this release, with a one-line notice."""
+    mode = getattr(args, "mode", None)
+    if mode is not None:
+        if mode in ("tree", "grid"):
+            if args.search not in (None, mode):
+                raise CLIError(f"--mode {mode} conflicts with --search {args.search}")
+            args.search = mode
+            _notice(f"--mode is deprecated: use --search {mode}")
+        else:
+            if getattr(args, "method", None) not in (None, mode):
+                raise CLIError(f"--mode {mode} conflicts with --method {args.method}")
+            if not hasattr(args, "method"):
+                raise CLIError(f"--mode {mode}: bounds are the uniform method's; use --search tree|grid")
+            args.method = mode
+            _notice(f"--mode is deprecated: use --method {mode}")
+    if getattr(args, "bound", None) == "paper":
+        args.bound = "norm"
+        _notice("--bound paper is deprecated: use --bound norm")
 
 
 def _method(args: argparse.Namespace) -> str:
@@ -337,12 +369,33 @@ def _method(args: argparse.Namespace) -> str:
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
+    _old_spellings(args)
     args.method = _method(args)
     # a uniform run predicted short shows progress only if it runs 5 s anyway (its errors stay one line)
     progress = _Progress("certified", first=1.0) if args.method in ("adaptive", "reach", "auto") else _Progress(first=5.0)
     progress.stage = "reading the problem"
     with progress:
         return _verify_with(args, progress)
+
+
+def _method_object(args: argparse.Namespace, problem: Problem, budget: float | None) -> Any:
+    """The method and its options, from the command line (--budget: segments, not reach's steps)."""
+    from .core.methods import DEFAULT_BUDGET, Adaptive, Auto, Reach, Uniform
+
+    budget = DEFAULT_BUDGET if budget is None else budget
+    stop = not args.go_on
+    if args.method == "uniform":
+        transform = _transform(args, problem)
+        return Uniform(
+            search=args.search, bound=args.bound or "auto", alpha_x=number_arg(args.alpha_x, "--alpha-x"),
+            alpha_u=number_arg(args.alpha_u, "--alpha-u"), transform=transform if transform is not None else "auto",
+            budget=budget, stop_at_first=stop,
+        )
+    if args.method == "adaptive":
+        return Adaptive(metric=args.metric, budget=budget, stop_at_first=stop)
+    if args.method == "reach":
+        return Reach()
+    return Auto(budget=budget, stop_at_first=stop)
 
 
 def _verify_with(args: argparse.Namespace, progress: _Progress) -> int:
@@ -354,7 +407,7 @@ def _verify_with(args: argparse.Namespace, progress: _Progress) -> int:
     budget = number_arg(args.budget, "--budget")
     if budget is not None and budget <= 0:
         raise CLIError("--budget must be > 0")
-    transform = _transform(args, problem)
+    method = _method_object(args, problem, budget)
     if args.out:  # fail before the run, not after it
         try:
             with open(args.out, "a", encoding="utf-8"):
@@ -365,17 +418,9 @@ def _verify_with(args: argparse.Namespace, progress: _Progress) -> int:
     result = verify(
         problem,
         number_arg(args.eps, "--eps"),
-        mode=args.mode,
-        alpha_x=number_arg(args.alpha_x, "--alpha-x"),
-        alpha_u=number_arg(args.alpha_u, "--alpha-u"),
-        transform=transform if transform is not None else "auto",
-        budget=budget or 2e7,
-        stop_at_first=not args.go_on,
-        bound=args.bound or "auto",
+        method,
         progress=progress,
-        method=args.method,
         time_limit=_remaining(number_arg(args.time_limit, "--time-limit"), command_start),
-        metric=args.metric,
         notice=progress.notice,
     )
     progress.close()
@@ -408,7 +453,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         r = verify(get_problem(name))
         print(
             f"{name:<14} {r.verdict.value:<13} {r.eps:>6g} {r.robustness:>9.4g} {r.alpha_x:>10.3g} {r.alpha_u:>10.3g} "
-            f"{r.lam:>10.4g} {r.gamma:>10.4g} {r.counts.get('segments', 0) + r.counts.get('probe_segments', 0):>9} {r.wall_time:>7.3f}"
+            f"{r.rc_lambda:>10.4g} {r.rc_gamma:>10.4g} {r.counts.get('segments', 0) + r.counts.get('probe_segments', 0):>9} {r.wall_time:>7.3f}"
         )
     print()
     print("the same problems with --method adaptive (sensitivities, local bounds, refinement; docs/adaptive.md):")
@@ -475,15 +520,16 @@ def _common(p: argparse.ArgumentParser, with_eps: bool = True) -> None:
     p.add_argument("--tx", help="diagonal of T_x, comma-separated")
     p.add_argument("--tu", help="diagonal of T_u, comma-separated")
     p.add_argument("--tc", help="time scaling T_c")
-    p.add_argument("--mode", choices=["tree", "grid"], help="search: tree (§3.1) or state-space grid (§3.2)")
+    p.add_argument("--search", choices=["tree", "grid"], help="uniform method: tree (§3.1) or state-space grid (§3.2) search")
+    p.add_argument("--mode", choices=["tree", "grid", "adaptive", "reach", "auto"], help=argparse.SUPPRESS)  # deprecated
     p.add_argument("--budget", help="work budget in integrated segments (default 2e7)")
     p.add_argument("--param", action="append", metavar="NAME=VALUE", help="set a controller parameter")
     p.add_argument("--input", action="append", metavar="NAME=LO,HI", help="set a disturbance bound")
     p.add_argument(
         "--bound",
-        choices=["paper", "lognorm", "auto"],
-        help="growth bound: the paper's Lipschitz constant, the one-sided logarithmic norm, or the cheaper "
-        "(default: paper for bounds, auto for verify)",
+        choices=["norm", "lognorm", "auto", "paper"],
+        help="uniform method's growth bound: norm (the paper's Lipschitz constant), lognorm (the one-sided logarithmic "
+        "norm), or auto: the cheaper (default: norm for bounds, auto for verify; paper: the old name of norm)",
     )
 
 
@@ -511,7 +557,7 @@ def build_parser() -> argparse.ArgumentParser:
         choices=["auto", "uniform", "adaptive", "reach"],
         default=None,
         help="auto (default): a cheap uniform search, a falsification probe, then reach and adaptive until one decides; "
-        "uniform: the paper's search at the RC dispersions (the default when --mode, --alpha-x, --alpha-u, --tx/--tu/--tc "
+        "uniform: the paper's search at the RC dispersions (the default when --search, --alpha-x, --alpha-u, --tx/--tu/--tc "
         "or --bound is given: those are its options); adaptive: local bounds, refine only where needed; "
         "reach: set-based reachability with zonotopes (docs/reach.md)",
     )

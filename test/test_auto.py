@@ -44,9 +44,21 @@ def test_the_cli_default_is_auto_and_lists_its_attempts(capsys: pytest.CaptureFi
 
 
 def test_a_uniform_option_selects_the_uniform_search(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["verify", "lane-keeping", "--search", "tree", "--json"]) == 0
+    out = capsys.readouterr()
+    data = json.loads(out.out)
+    assert data["attempts"] == [] and data["method"] == "uniform" and data["certificate"]["search"] == "tree"
+    assert "deprecated" not in out.err
+
+
+def test_the_old_mode_option_still_selects_the_uniform_search(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["verify", "lane-keeping", "--mode", "tree", "--json"]) == 0
-    data = json.loads(capsys.readouterr().out)
-    assert data["attempts"] == [] and data["method"] == "uniform"
+    out = capsys.readouterr()
+    data = json.loads(out.out)
+    assert data["attempts"] == [] and data["method"] == "uniform" and data["certificate"]["search"] == "tree"
+    assert [line for line in out.err.splitlines() if "deprecated" in line] == [
+        "rc-verifier: --mode is deprecated: use --search tree"
+    ]
 
 
 def test_probe_finds_a_genuine_witness_where_the_uniform_search_is_hopeless() -> None:

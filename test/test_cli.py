@@ -70,13 +70,38 @@ def test_problems_json(capsys: pytest.CaptureFixture[str]) -> None:
 def test_bounds_paper3_json(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["bounds", "paper-3"]) == 0
     data = json.loads(capsys.readouterr().out)
-    for key in ("L_x", "L_u", "lambda", "gamma", "sigma"):
+    for key in ("L_x", "L_u", "rc_lambda", "rc_gamma", "sigma"):
         assert isinstance(data[key], float) and math.isfinite(data[key]), key
     assert data["problem"] == "paper-3" and data["eps"] == 0.5 and data["sigma"] == pytest.approx(0.5)
     # Theorem 2 by hand with L_x = 1.01, L_u = 1, δt = 2, K = 5
     c = data["L_x"] * 2.0
-    assert data["lambda"] == pytest.approx(math.expm1(6 * c) / math.expm1(c), rel=1e-9)
-    assert data["gamma"] == pytest.approx(data["L_u"] * 2.0 * math.exp(c) * math.expm1(5 * c) / math.expm1(c), rel=1e-9)
+    assert data["rc_lambda"] == pytest.approx(math.expm1(6 * c) / math.expm1(c), rel=1e-9)
+    assert data["rc_gamma"] == pytest.approx(data["L_u"] * 2.0 * math.exp(c) * math.expm1(5 * c) / math.expm1(c), rel=1e-9)
+
+
+def test_bounds_speaks_the_result_vocabulary(capsys: pytest.CaptureFixture[str]) -> None:
+    """bounds: rc_lambda/rc_gamma, search and bound norm (λ's old keys kept for one release); paper is norm's old name."""
+    assert main(["bounds", "paper-3", "--search", "grid"]) == 0
+    out = capsys.readouterr()
+    data = json.loads(out.out)
+    assert data["search"] == "grid" and data["bound"] == "norm" and out.err == ""
+    assert data["lambda"] == data["rc_lambda"] and data["gamma"] == data["rc_gamma"]
+    assert main(["bounds", "paper-3", "--search", "grid", "--bound", "paper"]) == 0
+    old = capsys.readouterr()
+    assert json.loads(old.out) == data
+    assert old.err.strip() == "rc-verifier: --bound paper is deprecated: use --bound norm"
+    assert main(["bounds", "paper-3", "--search", "grid", "--bound", "lognorm"]) == 0
+    one_sided = json.loads(capsys.readouterr().out)
+    assert one_sided["bound"] == "lognorm" and one_sided["rc_lambda"] <= data["rc_lambda"] * (1 + 1e-12)
+
+
+def test_verify_bound_norm_and_paper_agree(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["verify", "lane-keeping", "--bound", "norm", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["method"] == "uniform" and data["certificate"]["bound"] == "norm"
+    assert main(["verify", "lane-keeping", "--bound", "paper", "--json"]) == 0
+    old = json.loads(capsys.readouterr().out)
+    assert old["certificate"] == data["certificate"] and old["verdict"] == data["verdict"]
 
 
 # --------------------------------------------------------------------------- the paper's problems
@@ -104,9 +129,13 @@ def test_paper_problems_verify_at_their_default_eps(
     proc, seconds = paper_runs[name]
     assert proc.returncode == 0, proc.stderr
     data = json.loads(proc.stdout)
-    assert data["schema_version"] == 1 and data["problem"] == name and data["eps"] == eps
+    assert data["schema_version"] == 2 and data["problem"] == name and data["eps"] == eps
     assert data["verdict"] == "verified", data["message"]
-    assert data["rc_holds"] is True and data["rc_lhs"] < data["sigma"]
+    cert = data["certificate"]
+    assert cert["kind"] == "uniform" and cert["search"] in ("tree", "grid") and cert["bound"] in ("norm", "lognorm")
+    assert cert["rc_holds"] is True and cert["rc_lhs"] < cert["sigma"]
+    # schema 1's flat keys are still written, for one release, with the same numbers
+    assert data["rc_holds"] is True and data["lambda"] == cert["rc_lambda"] and data["mode"] == cert["search"]
     # robustness is the proven lower bound of g: > 0, below the least explored chain's g (which is ≥ ε)
     assert 0 < data["robustness"] <= data["counts"]["least_chain_g"] and data["counts"]["least_chain_g"] >= eps
     assert data["witness"] is None and data["method"] == "uniform"
@@ -153,7 +182,7 @@ def test_out_writes_the_json_result(tmp_path: Path) -> None:
     proc = cli("verify", "paper-1", "--json", "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     saved = json.loads(out.read_text(encoding="utf-8"))
-    assert saved["schema_version"] == 1
+    assert saved["schema_version"] == 2
     assert saved == json.loads(proc.stdout)
     assert saved["verdict"] == "verified" and saved["problem"] == "paper-1"
 
@@ -232,6 +261,10 @@ ERRORS: dict[str, tuple[list[str], list[str]]] = {
     "alpha-u negative": (["verify", "paper-1", "--alpha-u", "-1"], ["--alpha-u"]),
     "budget zero": (["verify", "paper-1", "--budget", "0"], ["--budget"]),
     "bad mode": (["verify", "paper-1", "--mode", "bfs"], ["--mode", "'bfs'"]),
+    "bad search": (["verify", "paper-1", "--search", "bfs"], ["--search", "'bfs'"]),
+    "bad bound": (["verify", "paper-1", "--bound", "tight"], ["--bound", "'tight'"]),
+    "mode against search": (["verify", "paper-1", "--mode", "tree", "--search", "grid"], ["--mode tree", "--search grid"]),
+    "mode against method": (["verify", "paper-1", "--mode", "reach", "--method", "adaptive"], ["--mode reach", "--method adaptive"]),
     "no problem": (["verify"], ["problem"]),
     "name and file": (["verify", "paper-1", "--problem-file", "{bad}"], ["--problem-file"]),
 }

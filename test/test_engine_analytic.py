@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -25,18 +26,19 @@ from typing import Any
 import numpy as np
 import pytest
 
+from rc_verifier.core.errors import InputError
 from rc_verifier.core.problem import Problem
 from rc_verifier.core.problem_file import problem_from_config
-from rc_verifier.core.result import Verdict, VerificationResult, Witness
+from rc_verifier.core.result import AdaptiveCertificate, ReachCertificate, UniformCertificate, Verdict, VerificationResult, Witness
 from rc_verifier.core.verify import verify as engine_verify
 
 #: the growth bounds checked against the closed forms (verify's "auto" picks one of them)
-BOUNDS = ["paper", "lognorm"]
+BOUNDS = ["norm", "lognorm"]
 
 
 def verify(problem: Problem, eps: float, **options: Any) -> VerificationResult:
     """The engine with the paper's bound unless a test asks for another."""
-    options.setdefault("bound", "paper")
+    options.setdefault("bound", "norm")
     return engine_verify(problem, eps, **options)
 
 StepFn = Callable[[np.ndarray, float, float], np.ndarray]
@@ -199,22 +201,22 @@ def check_fields(result: VerificationResult, system: System) -> None:
     """Every number a verdict rests on is there, finite where it must be, and self-consistent."""
     assert result.margin is not None
     assert math.isfinite(result.margin.total) and result.margin.total >= 0
-    for name in ("alpha_x", "alpha_u", "l_x", "l_u", "lam", "gamma", "sigma", "rc_lhs"):
+    for name in ("alpha_x", "alpha_u", "l_x", "l_u", "rc_lambda", "rc_gamma", "sigma", "rc_lhs"):
         value = getattr(result, name)
         assert math.isfinite(value), f"{name} = {value}"
         assert value >= 0 or (name == "l_x" and result.bound == "lognorm"), f"{name} = {value}"  # μ may be < 0
-    assert result.lam >= 1 and result.gamma > 0 and result.alpha_u > 0
+    assert result.rc_lambda >= 1 and result.rc_gamma > 0 and result.alpha_u > 0
     assert result.l_b == pytest.approx(1.0)  # inside_box is 1-Lipschitz in the infinity norm
     assert result.sigma == pytest.approx(system.eps / result.l_b, rel=1e-12)
     # λ, γ from the reported constants and transformation (Theorem 3), evaluated here
     formula = one_sided if result.bound == "lognorm" else theorem3
     lam, gamma = formula(result.l_x, result.l_u, system.dt, system.horizon, result.transform)
-    assert result.lam == pytest.approx(lam, rel=1e-9)
-    assert result.gamma == pytest.approx(gamma, rel=1e-9)
-    lhs = result.lam * result.alpha_x + result.gamma * result.alpha_u + result.margin.total / result.l_b
+    assert result.rc_lambda == pytest.approx(lam, rel=1e-9)
+    assert result.rc_gamma == pytest.approx(gamma, rel=1e-9)
+    lhs = result.rc_lambda * result.alpha_x + result.rc_gamma * result.alpha_u + result.margin.total / result.l_b
     assert result.rc_lhs == pytest.approx(lhs, rel=1e-9, abs=1e-15)
     # the dispersions were chosen on λα_x + γα_u = (1 - reserve)σ, achieved ones can only be smaller
-    assert result.lam * result.alpha_x + result.gamma * result.alpha_u <= 0.9 * result.sigma * (1 + 1e-9)
+    assert result.rc_lambda * result.alpha_x + result.rc_gamma * result.alpha_u <= 0.9 * result.sigma * (1 + 1e-9)
     counts = result.counts
     assert 0 < counts["segments"] <= counts["predicted_segments"] * (1 + 1e-9)
     if result.mode == "tree":
@@ -251,7 +253,7 @@ def check_witness(w: Witness, system: System, kind: str, half_width: float) -> f
     return w.g
 
 
-def run(system: System, kind: str, mode: str, d: float, bound: str = "paper") -> tuple[VerificationResult, float, float]:
+def run(system: System, kind: str, mode: str, d: float, bound: str = "norm") -> tuple[VerificationResult, float, float]:
     """verify with r = worst + d·ε; returns (result, r, true robustness g*)."""
     half_width = system.worst(kind) + d * system.eps
     result = verify(system.problem(half_width, kind, mode), system.eps, bound=bound)
@@ -363,8 +365,8 @@ def test_integrator_constants_and_rc_coefficients_in_closed_form() -> None:
     result = verify(s.problem(s.worst("final") + 1.5 * s.eps, "final", "tree"), s.eps, transform="identity")
     assert result.verdict is Verdict.VERIFIED
     assert result.l_x == pytest.approx(0.0, abs=1e-12) and result.l_u == pytest.approx(1.0)
-    assert result.lam == pytest.approx(s.horizon + 1, rel=1e-12)
-    assert result.gamma == pytest.approx(s.dt * s.horizon, rel=1e-12)
+    assert result.rc_lambda == pytest.approx(s.horizon + 1, rel=1e-12)
+    assert result.rc_gamma == pytest.approx(s.dt * s.horizon, rel=1e-12)
     # cell-centred samples: N = ⌊w / 2α⌋ + 1 points give the dispersion w / 2N
     n_u, n_x = result.counts["input_samples"], result.counts["initial_samples"]
     assert result.alpha_u == pytest.approx(2 * s.a / (2 * n_u), rel=1e-12)
@@ -381,8 +383,8 @@ def test_identity_constants_match_the_jacobian(system: System, kind: str) -> Non
     assert result.l_x == pytest.approx(system.l_x, rel=1e-9)
     assert result.l_u == pytest.approx(system.l_u, rel=1e-9)
     c = system.l_x * system.dt
-    assert result.lam == pytest.approx(geometric(c, system.horizon + 1), rel=1e-9)
-    assert result.gamma == pytest.approx(system.l_u * system.dt * math.exp(c) * geometric(c, system.horizon), rel=1e-9)
+    assert result.rc_lambda == pytest.approx(geometric(c, system.horizon + 1), rel=1e-9)
+    assert result.rc_gamma == pytest.approx(system.l_u * system.dt * math.exp(c) * geometric(c, system.horizon), rel=1e-9)
 
 
 def test_point_initial_set_has_no_state_dispersion() -> None:
@@ -394,7 +396,7 @@ def test_point_initial_set_has_no_state_dispersion() -> None:
     assert result.verdict is Verdict.VERIFIED
     assert result.alpha_x == 0 and result.counts["initial_samples"] == 1
     assert result.margin is not None
-    assert result.rc_lhs == pytest.approx(result.gamma * result.alpha_u + result.margin.total, rel=1e-9)
+    assert result.rc_lhs == pytest.approx(result.rc_gamma * result.alpha_u + result.margin.total, rel=1e-9)
     assert true_g <= result.counts["least_chain_g"] + 1e-9 and 0 < result.robustness <= true_g + 1e-12
 
 
@@ -428,3 +430,98 @@ def test_expr_spec_lipschitz_is_rederived_when_trajectories_leave_x(mode: str) -
     assert result.l_b >= 6.0
     if result.verdict is Verdict.FALSIFIED:
         assert result.witness is not None and result.witness.g < 0
+
+
+# --------------------------------------------------------------------------- the API's vocabulary
+
+
+def _lane() -> Problem:
+    from rc_verifier.core.registry import get_problem
+
+    return get_problem("lane-keeping")
+
+
+def test_a_method_object_carries_its_options() -> None:
+    """Uniform(search=..., bound=...) decides exactly as the old flat keywords did (which now warn)."""
+    from rc_verifier import Uniform
+
+    new = engine_verify(_lane(), 0.2, Uniform(search="grid", bound="norm", budget=1e6))
+    with pytest.warns(DeprecationWarning) as caught:
+        old = engine_verify(_lane(), 0.2, mode="grid", bound="paper", budget=1e6)
+    texts = [str(w.message) for w in caught]
+    assert any("mode='grid' is deprecated" in t for t in texts) and any("bound='paper' is deprecated" in t for t in texts)
+    assert new.method == old.method == "uniform" and new.search == old.search == "grid" and new.mode == "grid"
+    assert new.bound == old.bound == "norm" and new.budget == old.budget == 1e6
+    assert new.verdict is old.verdict and new.rc_lambda == old.rc_lambda and new.alpha_u == old.alpha_u
+    assert new.rc_lambda == new.lam == new.certificate.rc_lambda  # the old spelling reads the certificate
+
+
+def test_old_mode_names_a_method_with_a_warning() -> None:
+    with pytest.warns(DeprecationWarning, match="mode='adaptive' is deprecated: use method='adaptive'"):
+        result = engine_verify(_lane(), 0.2, mode="adaptive")
+    assert result.method == "adaptive" and isinstance(result.certificate, AdaptiveCertificate)
+    assert result.coverage is not None and result.coverage["cells_certified"] == result.certificate.cells_certified
+
+
+def test_a_keyword_of_another_method_or_against_the_object_warns() -> None:
+    from rc_verifier import Uniform
+
+    with pytest.warns(DeprecationWarning, match="metric= belongs to method adaptive"):
+        engine_verify(_lane(), 0.2, "uniform", metric="lyapunov", budget=1e6)
+    with pytest.warns(DeprecationWarning, match="budget=1000000.0 conflicts with"):
+        result = engine_verify(_lane(), 0.2, Uniform(budget=5e5), budget=1e6)
+    assert result.budget == 5e5  # the object's own value stands
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        engine_verify(_lane(), 0.2, "uniform", search="tree", budget=1e6)  # the named method's options: no warning
+
+
+def test_bad_method_words_are_one_line_input_errors() -> None:
+    from rc_verifier import Uniform
+
+    for call in (
+        lambda: engine_verify(_lane(), 0.2, "bfs"),
+        lambda: engine_verify(_lane(), 0.2, Uniform(search="bfs")),
+        lambda: engine_verify(_lane(), 0.2, Uniform(bound="tight")),
+        lambda: engine_verify(_lane(), 0.2, 42),  # type: ignore[arg-type]
+    ):
+        with pytest.raises(InputError) as err:
+            call()
+        assert "\n" not in str(err.value)
+
+
+def test_result_json_round_trips_and_schema_1_is_read() -> None:
+    """to_dict/from_dict round-trip (schema 2); a schema-1 record (flat keys, lambda/lam) reads into the same result."""
+    from rc_verifier.core.result import SCHEMA_VERSION
+
+    result = engine_verify(_lane(), 0.2, search="tree", budget=1e6)
+    data = json.loads(json.dumps(result.to_dict(), allow_nan=False))
+    assert data["schema_version"] == SCHEMA_VERSION == 2 and data["certificate"]["kind"] == "uniform"
+    back = VerificationResult.from_dict(data)
+    assert isinstance(back.certificate, UniformCertificate) and back.to_dict() == data
+    old = {k: v for k, v in data.items() if k != "certificate"}
+    old["schema_version"] = 1
+    old["lam"] = old.pop("lambda")  # the oldest spelling
+    read = VerificationResult.from_dict(old)
+    assert read.certificate == back.certificate and read.to_dict() == data
+
+
+def test_adaptive_and_reach_certificates_are_typed() -> None:
+    adaptive = engine_verify(_lane(), 0.2, "adaptive")
+    cert = adaptive.certificate
+    assert isinstance(cert, AdaptiveCertificate) and adaptive.verdict is Verdict.VERIFIED
+    assert cert.certified_fraction == 1.0 and cert.cells_certified >= 1 and cert.mu_max == adaptive.l_x
+    data = adaptive.to_dict()
+    assert data["certificate"]["kind"] == "adaptive" and data["coverage"]["certified_fraction"] == 1.0
+    assert VerificationResult.from_dict(json.loads(json.dumps(data))).to_dict() == data
+    adaptive.coverage["g_lower_bound"] = None  # schema 1's in-place write reaches the certificate
+    assert cert.g_lower_bound is None
+    reach = engine_verify(_lane(), 0.2, "reach", time_limit=30)
+    assert isinstance(reach.certificate, ReachCertificate) and reach.method == "reach"
+    if reach.verdict is Verdict.VERIFIED:
+        assert reach.certificate.g_lower_bound == reach.robustness > 0
+    assert VerificationResult.from_dict(json.loads(json.dumps(reach.to_dict()))).certificate == reach.certificate
+
+
+def test_the_engine_verdicts_have_no_error() -> None:
+    assert [v.value for v in Verdict] == ["verified", "falsified", "inconclusive", "over_budget"]

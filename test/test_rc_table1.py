@@ -83,26 +83,26 @@ def test_table1_through_the_cli(capsys: pytest.CaptureFixture[str], row: tuple[f
     *tx, tu, tc = row
     argv = ["bounds", "paper-1", "--eps", str(EPS), "--tx", ",".join(str(v) for v in tx), "--tu", str(tu), "--tc", str(tc)]
     data = cli_json(capsys, *argv)
-    for key in ("L_x", "L_u", "lambda", "gamma", "sigma"):
+    for key in ("L_x", "L_u", "rc_lambda", "rc_gamma", "sigma"):
         assert isinstance(data[key], float), f"{key}: {data[key]!r}"
-    for key, text in zip(("L_x", "L_u", "gamma", "sigma"), printed):
+    for key, text in zip(("L_x", "L_u", "rc_gamma", "sigma"), printed):
         assert_printed(data[key], text, key)
     assert data["transform"] == {"tx": [float(v) for v in tx], "tu": [float(tu)], "tc": float(tc)}
     # the CLI reports exactly what the API computes
     prep = prepared_row(row)
-    assert data["lambda"] == pytest.approx(prep.rc.lam, rel=1e-12)
-    assert data["gamma"] == pytest.approx(prep.rc.gamma, rel=1e-12)
+    assert data["rc_lambda"] == pytest.approx(prep.rc.lam, rel=1e-12)
+    assert data["rc_gamma"] == pytest.approx(prep.rc.gamma, rel=1e-12)
 
 
 def test_bounds_without_a_transformation_is_theorem_2(capsys: pytest.CaptureFixture[str]) -> None:
     """No --tx/--tu/--tc: the identity (row 1), whatever the verifier's own search would pick."""
     data = cli_json(capsys, "bounds", "paper-1", "--eps", str(EPS))
     assert data["transform"] == {"tx": [1.0] * 4, "tu": [1.0], "tc": 1.0}
-    for key, text in zip(("L_x", "L_u", "gamma", "sigma"), TABLE_1[0][1]):
+    for key, text in zip(("L_x", "L_u", "rc_gamma", "sigma"), TABLE_1[0][1]):
         assert_printed(data[key], text, key)
     # Theorem 2 by hand: L_x = L_u = 1, δt = 0.7, K = 1: γ = δt e^{δt}, λ = 1 + e^{δt}
-    assert data["gamma"] == pytest.approx(0.7 * math.exp(0.7), rel=1e-12)
-    assert data["lambda"] == pytest.approx(1 + math.exp(0.7), rel=1e-12)
+    assert data["rc_gamma"] == pytest.approx(0.7 * math.exp(0.7), rel=1e-12)
+    assert data["rc_lambda"] == pytest.approx(1 + math.exp(0.7), rel=1e-12)
 
 
 def test_transformations_1_and_2_agree_and_3_4_are_worse() -> None:

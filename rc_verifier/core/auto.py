@@ -28,6 +28,7 @@ from typing import Any
 from .dynamics import SymbolicDynamics
 from .errors import Cancelled, InputError, RCVerifierError
 from .falsify import ProbeOutcome, probe
+from .methods import Adaptive, Method, Reach, Uniform
 from .problem import Problem
 from .result import Verdict, VerificationResult
 
@@ -36,7 +37,8 @@ DEFAULT_TIME_LIMIT = 120.0
 #: methods whose runs are bounded by time rather than by the budget, and the limit the node's worker (and
 #: replay, to reproduce it) gives them: under the watchdog's default run_timeout of 60 s, so a long proof
 #: attempt ends inconclusive instead of being killed
-ANYTIME_MODES = ("auto", "reach")
+ANYTIME_METHODS = ("auto", "reach")
+ANYTIME_MODES = ANYTIME_METHODS  # the old name (the node's and replay's ``mode`` parameter named methods)
 ANYTIME_LIMIT_S = 30.0
 #: predicted segments up to which the uniform search runs first (well under a second here)
 CHEAP_UNIFORM = 2.0e6
@@ -47,7 +49,7 @@ FIRST_UNIFORM_MAX_STATES = 4
 PROBE_SHARE, PROBE_CAP = 0.1, 2.0
 #: reach is tried first with coarse steps (cheap: it proves e.g. Laub-Loomis W = 0.01 in 5 s, where its
 #: default step takes 37 s) for at most this long and this share of what is left, then with its default steps
-COARSE_REACH = {"max_step": 0.125}
+COARSE_REACH = Reach(max_step=0.125)
 COARSE_REACH_CAP, COARSE_REACH_SHARE = 8.0, 0.15
 #: reach's share of what is left after the probe (the adaptive search gets the rest)
 REACH_SHARE = 0.6
@@ -117,14 +119,15 @@ def verify_auto(
         elif result.verdict is Verdict.INCONCLUSIVE and best.verdict is Verdict.OVER_BUDGET:
             best = result
 
-    def attempt(method: str, share_hi: float, label: str | None = None, **kwargs: Any) -> VerificationResult | None:
+    def attempt(method: Method, share_hi: float, time_limit: float, label: str | None = None) -> VerificationResult | None:
         """One method's run, recorded in ``attempts`` under ``label`` (default: the method's name)."""
         if cancel is not None and cancel():
             raise Cancelled()
-        name = label or method
+        name = label or method.name
         t0 = time.perf_counter()
         try:
-            result = run(problem, eps, method=method, cancel=cancel, progress=_scaled(progress, share_hi - 0.25, share_hi), **kwargs)
+            result = run(problem, eps, method, time_limit=time_limit, cancel=cancel,
+                         progress=_scaled(progress, share_hi - 0.25, share_hi))
         except Cancelled:
             raise
         except RCVerifierError as exc:
@@ -135,7 +138,7 @@ def verify_auto(
             errors.append(f"{name}: internal error {type(exc).__name__}: {exc}")
             attempts.append(_attempt(name, None, t0, f"{name}: internal error {type(exc).__name__}: {exc}"))
             return None
-        result.method = result.method or method
+        result.method = result.method or method.name
         attempts.append(_attempt(name, result, t0))
         return result
 
@@ -143,7 +146,7 @@ def verify_auto(
     uniform_predicted = math.inf
     first = None
     if problem.n <= FIRST_UNIFORM_MAX_STATES:
-        first = attempt("uniform", 0.25, budget=min(budget, CHEAP_UNIFORM), time_limit=max(0.5, left()), stop_at_first=stop_at_first)
+        first = attempt(Uniform(budget=min(budget, CHEAP_UNIFORM), stop_at_first=stop_at_first), 0.25, max(0.5, left()))
     if first is not None:
         uniform_predicted = float(first.counts.get("predicted_segments", math.inf) or math.inf)
         if first.verdict in (Verdict.VERIFIED, Verdict.FALSIFIED):
@@ -177,29 +180,28 @@ def verify_auto(
 
     # 3. set-based reachability, 4. the adaptive search
     if symbolic:
-        plan: list[tuple[str, dict[str, Any]]] = [
-            ("reach", {"reach_options": COARSE_REACH, "label": "reach (coarse steps)"}), ("reach", {}), ("adaptive", {}),
+        plan: list[tuple[Method, str | None]] = [
+            (COARSE_REACH, "reach (coarse steps)"), (Reach(), None), (Adaptive(budget=budget, stop_at_first=stop_at_first), None),
         ]
-        for method, extra in plan:
+        for method, label in plan:
             if left() <= 0.2:
                 break
-            if method == "adaptive":
+            if isinstance(method, Adaptive):
                 slice_s = left() * 0.8
-            elif "reach_options" in extra:
+            elif method is COARSE_REACH:
                 slice_s = min(COARSE_REACH_CAP, COARSE_REACH_SHARE * left())
             else:
                 slice_s = left() * REACH_SHARE
-            result = attempt(method, 0.75 if method == "reach" else 0.9, budget=budget, time_limit=max(0.2, slice_s),
-                             stop_at_first=stop_at_first, **extra)
+            result = attempt(method, 0.75 if isinstance(method, Reach) else 0.9, max(0.2, slice_s), label)
             if result is None:
                 continue
             if result.verdict in (Verdict.VERIFIED, Verdict.FALSIFIED):
-                return finish(result, method)
+                return finish(result, method.name)
             keep(result)
 
     # 5. the uniform search at the full budget, if that admits it
     if (first is None or min(budget, CHEAP_UNIFORM) < uniform_predicted <= budget) and left() > 0.2:
-        result = attempt("uniform", 0.95, budget=budget, time_limit=max(0.2, left()), stop_at_first=stop_at_first)
+        result = attempt(Uniform(budget=budget, stop_at_first=stop_at_first), 0.95, max(0.2, left()))
         if result is not None:
             if result.verdict in (Verdict.VERIFIED, Verdict.FALSIFIED):
                 return finish(result, "uniform")
@@ -214,7 +216,7 @@ def verify_auto(
     if best is None:
         if errors:
             raise InputError("no method could run: " + "; ".join(errors))
-        best = VerificationResult(verdict=Verdict.INCONCLUSIVE, message="", problem=problem.name, mode="auto", eps=eps,
+        best = VerificationResult(verdict=Verdict.INCONCLUSIVE, message="", problem=problem.name, method="auto", eps=eps,
                                   params=dict(problem.params), input_box=problem.input_box.to_list(),
                                   problem_summary=problem.summary())
     out = best
@@ -235,7 +237,6 @@ def _falsified(problem: Problem, eps: float, found: ProbeOutcome) -> Verificatio
             f"falsified: {found.message}; re-simulated with the reference integrator (DOP853, rtol 1e-11): g = {w.g:.6g} < 0"
         ),
         problem=problem.name,
-        mode="probe",
         eps=eps,
         robustness=float(w.g),
         witness=w,

@@ -26,6 +26,7 @@ from .integrate import integrate_segments
 from .problem import Problem
 from .result import Witness
 from .spec import PredicateFn
+from .spec_bounds import spec_constants
 
 #: candidates integrated in the first batch (columns); later batches grow while a round stays short
 FIRST_BATCH = 256
@@ -153,7 +154,6 @@ def _judge_eventually(problem: Problem, scorer: Scorer, w: Witness) -> Witness:
     """
     from .lipschitz import default_bound
     from .problem import Box, Transform
-    from .verify import _spec_constants
 
     box = problem.state_box
     reached = Box(np.min(w.states, axis=0), np.max(w.states, axis=0))
@@ -161,7 +161,7 @@ def _judge_eventually(problem: Problem, scorer: Scorer, w: Witness) -> Witness:
         pad = 0.5 * reached.widths + 1e-6 * (1.0 + np.abs(reached.lower) + np.abs(reached.upper))
         box = Box(reached.lower - pad, reached.upper + pad).union(box)
     rates = default_bound(problem).constants(problem, Transform.identity(problem.n, problem.m), box).rate
-    atom_rates = _spec_constants(problem, box, rates).atom_rates
+    atom_rates = spec_constants(problem, box, rates).atom_rates
     # the same dense trajectory, judged again with the rates (no second integration)
     g, g_up = reference.evaluate(problem.spec, scorer.preds, w.times, w.states, atom_rates)
     return replace(w, g=g, genuine=bool(g_up + reference.TOLERANCE < 0))

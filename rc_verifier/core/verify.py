@@ -17,37 +17,33 @@ import math
 import os
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from . import reference
+from . import methods, reference
 from .dispersion import SamplingPlan, choose_plan, make_plan, min_eps_for_budget, round_up, search_transform
 from .dynamics import BatchRHS, SymbolicDynamics
 from .errors import InputError
 from .integrate import integrate_segments
-from .interval import IntervalFunction
 from .lipschitz import GrowthBound, IntervalLipschitzBound, IntervalLogNormBound, LipschitzConstants, UserLipschitzBound
+from .methods import BOUNDS, DEFAULT_BUDGET, DEFAULT_RESERVE, MAX_STEPS, METHODS, Adaptive, Auto, Method, Reach, Uniform
 from .problem import MODES, Box, Problem, Transform
 from .rc import RCCoefficients, rc_coefficients
-from .result import Margin, Verdict, VerificationResult, Witness
+from .result import Margin, UniformCertificate, Verdict, VerificationResult, Witness
 from .sampling import grid
 from .search import Chain, GenuineCheck, Search, SearchOutcome, SearchSetup, predicted_memory
-from .spec import TIME, PredicateFn
+from .spec import PredicateFn
+from .spec_bounds import SpecConstants, round_down, spec_constants
 
-DEFAULT_BUDGET = 2.0e7
-DEFAULT_RESERVE = 0.1
-MAX_STEPS = 8192
+__all__ = ["BOUNDS", "DEFAULT_BUDGET", "DEFAULT_RESERVE", "MAX_STEPS", "METHODS", "SpecConstants", "prepare", "verify"]
 
 _SHARED_BOUND = IntervalLipschitzBound()
 _SHARED_LOGNORM = IntervalLogNormBound(_SHARED_BOUND)
 
-#: names a caller may give for ``bound``; "auto" (verify's default) takes the cheaper of the two
-BOUNDS = ("paper", "lognorm", "auto")
-#: "uniform": the paper's search at the RC dispersions; "adaptive": local bounds and refinement; "reach": set-based
-#: reachability (zonotopes, docs/reach.md); "auto": probe, then the method that decides (core/auto.py)
-METHODS = ("uniform", "adaptive", "reach", "auto")
+#: the old private name, still read by test/test_robust_numerics.py (core code imports spec_bounds)
+_spec_constants = spec_constants
 
 #: what a run may use before it starts: bytes (else this fraction of the memory available now)
 MEMORY_ENV, MEMORY_FRACTION = "RC_VERIFIER_MAX_MEMORY", 0.5
@@ -250,69 +246,6 @@ def _check_eps(eps: float | None, problem: Problem) -> float:
     return eps
 
 
-@dataclass
-class SpecConstants:
-    """Predicate constants valid over one box: L_b, and each atom's sup |d/dt h(x(t), t)|."""
-
-    predicates: list[PredicateFn]
-    lipschitz: list[float]
-    atom_rates: list[float]  # 0 for final atoms
-    sources: list[str]
-    time_rates: list[float] = field(default_factory=list)  # sup |∂h/∂time| per atom (0 for final atoms)
-
-    @property
-    def l_b(self) -> float:
-        return max(self.lipschitz)
-
-
-def _spec_constants(problem: Problem, box: Box, rates: np.ndarray) -> SpecConstants:
-    """Predicate Lipschitz constants over ``box`` × [0, D_T] (interval arithmetic where not analytic).
-
-    Nothing is cached on the predicates: when trajectories leave X the constants are taken
-    again over the box they reached.
-    """
-    states = problem.dynamics.states if isinstance(problem.dynamics, SymbolicDynamics) else None
-    if states is None:
-        import sympy
-
-        states = tuple(sympy.Symbol(n, real=True) for n in problem.state_names)
-    lo = np.concatenate([box.lower, [0.0]])
-    hi = np.concatenate([box.upper, [problem.duration]])
-    out = SpecConstants([], [], [], [], [])
-    for atom in problem.spec.atoms:
-        pred = atom.predicate
-        lipschitz, time_rate = pred.lipschitz, pred.time_rate
-        if lipschitz is None or time_rate is None:
-            grads = [pred.expr.diff(s) for s in states]
-            fn = IntervalFunction([*grads, pred.expr.diff(TIME)], (*states, TIME))
-            glo, ghi = fn(lo[:, None], hi[:, None])
-            mags = np.maximum(np.abs(glo[:, 0]), np.abs(ghi[:, 0]))
-            if lipschitz is None:
-                lipschitz = float(np.sum(mags[:-1]))  # ℓ1 norm of the gradient: dual of ‖·‖∞
-            if time_rate is None:
-                if pred.center_rates:
-                    cfn = IntervalFunction(list(pred.center_rates), (TIME,))
-                    clo, chi = cfn(np.array([[0.0]]), np.array([[problem.duration]]))
-                    time_rate = pred.rate_scale * float(np.max(np.maximum(np.abs(clo), np.abs(chi))))
-                else:
-                    time_rate = float(mags[-1])
-            if not (math.isfinite(lipschitz) and math.isfinite(time_rate)):
-                raise InputError(f"spec {pred.label}: its Lipschitz constant is unbounded over the state box")
-        source = pred.lipschitz_source if pred.lipschitz is not None else f"interval arithmetic over {box.to_list()}"
-        out.predicates.append(pred.compile(states))
-        out.lipschitz.append(max(float(lipschitz), 1e-300))
-        out.sources.append(source)
-        coords = pred.coords(states)
-        if atom.kind == "final":
-            out.atom_rates.append(0.0)
-            out.time_rates.append(0.0)
-        else:
-            state_rate = float(np.max(rates[coords])) if coords else 0.0
-            out.atom_rates.append(float(lipschitz) * state_rate + float(time_rate))
-            out.time_rates.append(float(time_rate))
-    return out
-
-
 def prepare(
     problem: Problem,
     eps: float | None = None,
@@ -328,19 +261,19 @@ def prepare(
     if mode not in MODES:
         raise InputError(f"mode must be one of {MODES}, got {mode!r}")
     symbolic = isinstance(problem.dynamics, SymbolicDynamics)
-    if bound is None or bound == "paper":
+    if bound in (None, "norm", "paper"):  # "paper": the old name of "norm"
         bound = _SHARED_BOUND if symbolic else UserLipschitzBound()
     elif bound == "lognorm":
         if not symbolic:
             raise InputError("the logarithmic-norm bound needs symbolic dynamics (black-box problems bring their own constants)")
         bound = _SHARED_LOGNORM
     elif isinstance(bound, str):
-        raise InputError(f"bound must be one of {BOUNDS}, got {bound!r}")
+        raise InputError(f"bound must be one of {BOUNDS[:2]}, got {bound!r}")
     kind = "lognorm" if getattr(bound, "name", "") == "lognorm" else "norm"
     identity = Transform.identity(problem.n, problem.m)
     base = bound.constants(problem, identity, problem.state_box)
-    spec_constants = _spec_constants(problem, problem.state_box, base.rate)
-    predicates, atom_rates, l_b = spec_constants.predicates, spec_constants.atom_rates, spec_constants.l_b
+    over_x = spec_constants(problem, problem.state_box, base.rate)
+    predicates, atom_rates, l_b = over_x.predicates, over_x.atom_rates, over_x.l_b
     if isinstance(transform, Transform):
         transform.check(problem.n, problem.m)
         chosen, source = transform, "given"
@@ -418,74 +351,92 @@ def _margin(prep: Prepared, out: SearchOutcome, steps: int, rc: RCCoefficients, 
     )
 
 
+#: verify()'s old flat keywords: given, they are mapped onto the method object (methods.resolve)
+_UNSET: Any = object()
+
+
 def verify(
     problem: Problem,
     eps: float | None = None,
+    method: str | Method | None = None,
     *,
-    mode: str | None = None,
-    alpha_x: float | None = None,
-    alpha_u: float | None = None,
-    transform: Transform | str | None = "auto",
-    budget: float = DEFAULT_BUDGET,
-    reserve: float = DEFAULT_RESERVE,
-    stop_at_first: bool = True,
-    bound: GrowthBound | str | None = "auto",
+    time_limit: float | None = None,
     cancel: Callable[[], bool] | None = None,
     progress: Callable[[float, int], None] | None = None,
-    method: str = "uniform",
-    time_limit: float | None = None,
-    metric: str = "auto",
     notice: NoticeHook | None = None,
-    reach_options: dict[str, Any] | None = None,
+    mode: str | None = None,
+    search: str | None = _UNSET,
+    alpha_x: float | None = _UNSET,
+    alpha_u: float | None = _UNSET,
+    transform: Transform | str | None = _UNSET,
+    budget: float = _UNSET,
+    reserve: float = _UNSET,
+    stop_at_first: bool = _UNSET,
+    bound: GrowthBound | str | None = _UNSET,
+    metric: str = _UNSET,
+    reach_options: dict[str, Any] | None = _UNSET,
 ) -> VerificationResult:
     """Decide the ε-relaxed problem; raise InputError/ProblemError on bad input, Cancelled if cancelled.
 
-    ``method="uniform"`` is the paper's search (§3, mode tree or grid) at the dispersions the RC
-    inequality demands; ``method="adaptive"`` refines cells where their own bound (sensitivities, local constants) is too
-    coarse (rc_verifier/core/adaptive.py, docs/adaptive.md), with an optional ``time_limit`` in seconds
-    after which it reports what is certified so far. ``metric`` picks the adaptive search's norm.
-    Either method honours ``time_limit``: the uniform search then stops inside its loops and says
-    how far it got (an ``inconclusive`` verdict, never a proof). Before it starts, the uniform
-    search predicts its memory and time and refuses (InputError, one line) what cannot fit:
-    memory above :func:`memory_cap`, or, without a time limit, more than :func:`seconds_cap`.
-    ``notice(kind, text)`` gets what the run is doing and its predicted cost (see NoticeHook).
+    ``method`` is a name (``"uniform"``, the default for this release, ``"adaptive"``, ``"reach"``,
+    ``"auto"``) or an object carrying its options (core/methods.py): ``Uniform(search=, bound=,
+    alpha_x=, alpha_u=, transform=, budget=, reserve=, stop_at_first=)`` is the paper's search (§3)
+    at the dispersions the RC inequality demands; ``Adaptive(metric=, budget=)`` refines cells where
+    their own bound is too coarse (docs/adaptive.md); ``Reach(max_step=, …)`` is set-based
+    reachability (docs/reach.md); ``Auto(budget=)`` probes, then runs the method that decides.
+
+    Run controls: every method honours ``time_limit`` (seconds; the run then says how far it got,
+    an ``inconclusive`` verdict, never a proof), ``cancel()``, ``progress(fraction, count)`` and
+    ``notice(kind, text)`` (what the run is doing and its predicted cost, see NoticeHook). Before it
+    starts, the uniform search predicts its memory and time and refuses (InputError, one line) what
+    cannot fit: memory above :func:`memory_cap`, or, without a time limit, more than :func:`seconds_cap`.
+
+    The flat keywords (``search``, ``alpha_x``, ``bound``, ``budget``, ``metric``, ``reach_options``, …) still
+    set the named method's options for this release: see :func:`methods.resolve` (a DeprecationWarning
+    where they conflict with the method object or belong to another method). ``mode`` is deprecated:
+    tree/grid is ``search``, adaptive/reach/auto is ``method``.
 
     Floating-point warnings are silenced: every place where an overflow matters checks for
     non-finite values itself and raises an error that names the problem.
     """
-    if mode in ("adaptive", "reach", "auto"):  # the node's and the replay's ``mode`` parameter may name a method
-        method, mode = mode, None
-    if method not in METHODS:
-        raise InputError(f"method must be one of {METHODS}, got {method!r}")
+    given = {
+        k: v
+        for k, v in (
+            ("search", search), ("alpha_x", alpha_x), ("alpha_u", alpha_u), ("transform", transform), ("budget", budget), ("reserve", reserve),
+            ("stop_at_first", stop_at_first), ("bound", bound), ("metric", metric), ("reach_options", reach_options),
+        )
+        if v is not _UNSET
+    }
+    spec = methods.resolve(method, mode, **given)
     if time_limit is not None and not (isinstance(time_limit, (int, float)) and time_limit > 0 and math.isfinite(time_limit)):
         raise InputError(f"time limit must be a finite number of seconds > 0, got {time_limit}")
     check_horizon(problem)
-    if method == "auto":
+    if isinstance(spec, Auto):
         from .auto import verify_auto
 
         return verify_auto(
-            problem, _check_eps(eps, problem), budget=budget, time_limit=time_limit, stop_at_first=stop_at_first,
+            problem, _check_eps(eps, problem), budget=spec.budget, time_limit=time_limit, stop_at_first=spec.stop_at_first,
             cancel=cancel, progress=progress, run=verify,
         )
-    if method == "reach":
+    if isinstance(spec, Reach):
         from .reach import verify_reach
 
         return verify_reach(
-            problem, _check_eps(eps, problem), time_limit=time_limit, budget=None, cancel=cancel, progress=progress,
-            **(reach_options or {}),
+            problem, _check_eps(eps, problem), time_limit=time_limit, budget=spec.budget, cancel=cancel, progress=progress,
+            **spec.options(),
         )
-    if method == "adaptive":
+    if isinstance(spec, Adaptive):
         from .adaptive import verify_adaptive
 
-        if not (isinstance(budget, (int, float)) and budget > 0 and not math.isnan(budget)):
-            raise InputError(f"budget must be a positive number of segments, got {budget}")
         return verify_adaptive(
-            problem, _check_eps(eps, problem), time_limit=time_limit, budget=budget, metric=metric,
-            stop_at_first=stop_at_first, cancel=cancel, progress=progress,
+            problem, _check_eps(eps, problem), time_limit=time_limit, budget=spec.budget, metric=spec.metric,
+            stop_at_first=spec.stop_at_first, cancel=cancel, progress=progress,
         )
+    assert isinstance(spec, Uniform)
     with np.errstate(all="ignore"):
         return _verify(
-            problem, eps, mode, alpha_x, alpha_u, transform, budget, reserve, stop_at_first, bound, cancel, progress, time_limit, notice
+            problem, eps, spec.search or None, spec.alpha_x, spec.alpha_u, spec.transform, spec.budget, spec.reserve,
+            spec.stop_at_first, spec.bound, cancel, progress, time_limit, notice,
         )
 
 
@@ -578,7 +529,7 @@ def _check_cost(cost: Cost, prep: Prepared, plan: SamplingPlan, time_limit: floa
             f"ε = {prep.eps:g} needs a search holding about {_bytes(cost.memory)} at its peak ({plan.predicted_segments:.3g} "
             f"segments, {plan.n_init} initial × {plan.n_inputs} input samples, K = {p.horizon}), more than the "
             f"{_bytes(cost.memory_cap)} a run may use (${MEMORY_ENV}): use a larger ε, a smaller horizon"
-            + (" or --mode tree" if prep.mode == "grid" else "")
+            + (" or search tree (--search tree)" if prep.mode == "grid" else "")
         )
     limit = seconds_cap()
     if time_limit is None and cost.seconds_fastest > limit:
@@ -624,7 +575,7 @@ def _cheapest(
 ) -> tuple[Prepared, SamplingPlan]:
     """The paper's bound and the one-sided bound: keep the one predicting fewer segments (ties: the paper's)."""
     best: tuple[Prepared, SamplingPlan] | None = None
-    kinds = ["paper", "lognorm"] if isinstance(problem.dynamics, SymbolicDynamics) else ["paper"]
+    kinds = ["norm", "lognorm"] if isinstance(problem.dynamics, SymbolicDynamics) else ["norm"]
     for kind in kinds:
         prep = prepare(problem, eps, mode, transform, kind, reserve, deadline)
         plan = plan_for(prep, alpha_x, alpha_u, reserve)
@@ -636,12 +587,9 @@ def _cheapest(
 
 def _base_result(prep: Prepared, plan: SamplingPlan, budget: float) -> VerificationResult:
     p = prep.problem
-    return VerificationResult(
-        verdict=Verdict.INCONCLUSIVE,
-        message="",
-        problem=p.name,
-        mode=prep.mode,
-        eps=prep.eps,
+    certificate = UniformCertificate(
+        search=prep.mode,
+        bound=prep.constants.kind,
         alpha_x=plan.alpha_x,
         alpha_u=plan.alpha_u,
         transform=prep.transform.to_dict(),
@@ -651,10 +599,17 @@ def _base_result(prep: Prepared, plan: SamplingPlan, budget: float) -> Verificat
         l_b=prep.l_b,
         lipschitz_source=prep.constants.source,
         lipschitz_sound=prep.constants.sound,
-        bound=prep.constants.kind,
-        lam=prep.rc.lam,
-        gamma=prep.rc.gamma,
+        rc_lambda=prep.rc.lam,
+        rc_gamma=prep.rc.gamma,
         sigma=prep.rc.sigma,
+    )
+    return VerificationResult(
+        verdict=Verdict.INCONCLUSIVE,
+        message="",
+        problem=p.name,
+        eps=prep.eps,
+        method="uniform",
+        certificate=certificate,
         budget=budget,
         counts={
             "predicted_segments": plan.predicted_segments,
@@ -744,7 +699,7 @@ def _search_and_check(
                     True,
                     constants.kind,
                 )
-                reached_spec = _spec_constants(p, box, constants.rate)
+                reached_spec = spec_constants(p, box, constants.rate)
                 rates, l_b = reached_spec.atom_rates, reached_spec.l_b
                 if l_b > prep.l_b:
                     checks.append(f"spec Lipschitz constant re-derived over the reached box: L_b = {l_b:.6g} (was {prep.l_b:.6g})")
@@ -833,7 +788,7 @@ def _decide(
     result.margin = margin
     result.l_x, result.l_u = constants.l_x, constants.l_u
     result.lipschitz_source = constants.source
-    result.lam, result.gamma = rc.lam, rc.gamma
+    result.rc_lambda, result.rc_gamma = rc.lam, rc.gamma
     l_b = prep.eps / rc.sigma
     result.l_b = l_b
     lhs = rc.lhs(plan.alpha_x, plan.alpha_u) + margin.total / l_b
@@ -889,7 +844,7 @@ def _decide(
         # a rerun at ε' decides if ε' < g* − (its own margin); grid chains jump, so leave room for their radius too
         factor = 0.9 if prep.mode == "tree" else 0.45
         if g_star_lower > 0:
-            suggestion = _round_down(factor * g_star_lower)
+            suggestion = round_down(factor * g_star_lower)
             result.suggested_eps = suggestion
             hint = (
                 f" Every trajectory has g ≥ {g_star_lower:.4g} (least robust chain {low:.4g} minus the RC radius and margin):"
@@ -926,12 +881,3 @@ def _decide(
         )
         result.suggested_eps = round_up(l_b * lhs * 1.01)
 
-
-def _round_down(value: float, digits: int = 2) -> float:
-    """Round down to ``digits`` significant digits (a suggested ε must stay below the chain's g)."""
-    if value <= 0 or not math.isfinite(value):
-        return value
-    exponent = math.floor(math.log10(value)) - digits + 1
-    scale = 10.0**exponent
-    rounded = math.floor(value / scale) * scale
-    return rounded if rounded <= value else rounded - scale
