@@ -1,4 +1,4 @@
-"""The adaptive search (rc_verifier/core/adaptive.py): soundness against exact reachable sets, the family, anytime results.
+"""The adaptive search (rc_verifier/core/adaptive/): soundness against exact reachable sets, the family, anytime results.
 
 Linear systems have exact reachable sets (test_reliability_soundness's oracle: the state is affine in x0
 and the inputs); the logistic equation has a closed form that is monotone in x0. A ``verified`` must
@@ -19,7 +19,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from test_reliability_soundness import TOL, exact_final_worst, exact_state, lane_keeping_worst_g, linear_problems
 
-from rc_verifier.core import adaptive
+from rc_verifier.core import adaptive, reference
 from rc_verifier.core import metric as metrics
 from rc_verifier.core.errors import InputError
 from rc_verifier.core.problem_file import problem_from_config
@@ -140,19 +140,18 @@ def test_a_broken_linear_part_is_caught_by_the_oracle(monkeypatch: pytest.Monkey
     problem = get_problem("lane-keeping").with_params({"kp": 1.0, "kd": 1.2}).with_input_box([-1.0], [1.0])
     worst = lane_keeping_worst_g(1.0, 1.2, -1.0, 1.0)
     assert worst < 0
-    original = adaptive._SegmentAccumulator._mag
-    monkeypatch.setattr(adaptive._SegmentAccumulator, "_mag", lambda self, sens: 0.2 * original(self, sens))
+    original = adaptive.SegmentAccumulator.deviation
+    monkeypatch.setattr(adaptive.SegmentAccumulator, "deviation", lambda self, sens: 0.2 * original(self, sens))
     monkeypatch.setattr(adaptive.AdaptiveSearch, "_probe", lambda self, cells, bnd, rest: None)
-    monkeypatch.setattr(adaptive.AdaptiveSearch, "_witness", lambda self, x0, uc: _never_genuine(self, x0, uc))
+    monkeypatch.setattr(adaptive.Simulator, "witness", lambda self, x0, uc: _never_genuine(self, x0, uc))
     result = verify(problem, method="adaptive", time_limit=5.0)
     assert result.verdict is Verdict.VERIFIED  # the injected fault bites ...
     assert worst < -TOL  # ... and the exact reachable set contradicts it
 
 
-def _never_genuine(search, x0, uc):
-    w = adaptive.reference.witness(
-        search.p.spec, search.predicates, search.f, search.p.state_names, search.p.input_names, x0, list(uc), search.dt, search.atom_rates
-    )
+def _never_genuine(sim: adaptive.Simulator, x0: np.ndarray, uc: np.ndarray):
+    p = sim.p
+    w = reference.witness(p.spec, sim.atoms.predicates, sim.f, p.state_names, p.input_names, x0, list(uc), sim.dt, sim.atoms.rates)
     w.genuine = False
     return w
 
