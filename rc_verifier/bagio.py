@@ -10,8 +10,11 @@ interface package is installed; a test keeps the copy identical to ``msg_defs/ms
 
 Torn files: rosbags refuses an MCAP file without a footer (a killed recorder or node). Then the
 file is read record by record up to the cut (``mcap.stream_reader.StreamReader``, chunk CRCs
-checked): every message before it is kept, and :attr:`BagReader.truncation` says where it stopped.
+checked): every message before it is read, and :attr:`BagReader.truncation` says where it stopped.
 A chunk whose CRC fails counts as the cut: what follows a corrupted chunk is not trusted either.
+
+Memory: messages are streamed (:meth:`BagReader.messages`), never held all at once; MCAP metadata
+comes from each file's summary (its metadata index), not from a second pass over the file.
 
 Confinement: every file a bag directory's metadata.yaml names (``relative_file_paths``,
 ``files[].path``), and metadata.yaml itself, must resolve (symlinks followed) to a file inside the
@@ -26,14 +29,14 @@ was not read, and every stored topic it omits, so that a caller never works on p
 
 from __future__ import annotations
 
-import json
+import heapq
 import shutil
 from collections.abc import Collection, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 from importlib import resources
 from pathlib import Path, PurePath
-from typing import Any
+from typing import IO, Any
 
 import yaml
 
@@ -163,20 +166,33 @@ class Truncation:
 
 @dataclass
 class _Scan:
+    """What a record-by-record pass over an MCAP file found up to its footer or its cut (messages counted, not kept)."""
+
     schemas: dict[int, tuple[str, str, str]] = field(default_factory=dict)  # id -> (name, encoding, text)
     channels: dict[int, tuple[str, int]] = field(default_factory=dict)  # id -> (topic, schema id)
-    messages: list[tuple[int, int, bytes]] = field(default_factory=list)  # (channel, log time, data)
+    counts: dict[int, int] = field(default_factory=dict)  # channel id -> messages
+    times: dict[int, tuple[int, int]] = field(default_factory=dict)  # channel id -> first and last log time
+    messages: int = 0
+    first_time_ns: int | None = None
+    last_time_ns: int | None = None
     metadata: list[tuple[str, dict[str, str]]] = field(default_factory=list)
     complete: bool = False
     offset: int = 0
     reason: str = ""
 
 
-def _scan_mcap(path: Path, keep_messages: bool) -> _Scan:
-    """Read an MCAP file record by record until its footer or the first incomplete record."""
+def _mcap_records(f: IO[bytes]) -> Iterator[Any]:
+    """The records of an MCAP stream, CRCs checked: a chunk that fails its CRC is where the readable part ends."""
+    from mcap.stream_reader import StreamReader
+
+    return StreamReader(f, skip_magic=False, validate_crcs=True).records
+
+
+def _scan_mcap(path: Path) -> _Scan:
+    """Read an MCAP file record by record until its footer or the first incomplete record; count its messages."""
     from mcap.exceptions import EndOfFile, McapError
     from mcap.records import Channel, Footer, Message, Metadata, Schema
-    from mcap.stream_reader import CRCValidationError, StreamReader
+    from mcap.stream_reader import CRCValidationError
 
     scan = _Scan()
     with path.open("rb") as f:
@@ -184,15 +200,19 @@ def _scan_mcap(path: Path, keep_messages: bool) -> _Scan:
             raise BagError(f"{path}: not an MCAP file (bad magic bytes)")
         f.seek(0)
         try:
-            # CRCs checked: a chunk that fails its CRC is where the readable part ends (its records are not kept)
-            for record in StreamReader(f, skip_magic=False, validate_crcs=True).records:
+            for record in _mcap_records(f):
                 if isinstance(record, Schema):
                     scan.schemas[record.id] = (record.name, record.encoding, record.data.decode("utf-8", "replace"))
                 elif isinstance(record, Channel):
                     scan.channels[record.id] = (record.topic, record.schema_id)
                 elif isinstance(record, Message):
-                    if keep_messages:
-                        scan.messages.append((record.channel_id, record.log_time, bytes(record.data)))
+                    scan.counts[record.channel_id] = scan.counts.get(record.channel_id, 0) + 1
+                    scan.messages += 1
+                    t = int(record.log_time)
+                    lo, hi = scan.times.get(record.channel_id, (t, t))
+                    scan.times[record.channel_id] = (min(lo, t), max(hi, t))
+                    scan.first_time_ns = t if scan.first_time_ns is None else min(scan.first_time_ns, t)
+                    scan.last_time_ns = t if scan.last_time_ns is None else max(scan.last_time_ns, t)
                 elif isinstance(record, Metadata):
                     scan.metadata.append((record.name, dict(record.metadata)))
                 elif isinstance(record, Footer):
@@ -212,6 +232,37 @@ def _scan_mcap(path: Path, keep_messages: bool) -> _Scan:
     if not scan.complete and not scan.reason:
         scan.reason = "the file ends without a footer"
     return scan
+
+
+def _torn_messages(path: Path, limit: int) -> Iterator[tuple[int, int, bytes]]:
+    """(channel, log time, data) of the first ``limit`` messages of an MCAP file (those :func:`_scan_mcap` counted)."""
+    from mcap.records import Message
+
+    if limit <= 0:
+        return
+    n = 0
+    with path.open("rb") as f:
+        try:
+            for record in _mcap_records(f):
+                if isinstance(record, Message):
+                    yield record.channel_id, int(record.log_time), bytes(record.data)
+                    n += 1
+                    if n >= limit:
+                        return
+        except Exception as exc:  # the cut: the first pass stopped there too, after ``limit`` messages
+            if n < limit:
+                raise BagError(f"{path}: changed while being read: {n} of its {limit} complete messages, then {type(exc).__name__}") from None
+
+
+def _summary_metadata(path: Path) -> list[tuple[str, dict[str, str]]]:
+    """The metadata records of a complete MCAP file, from its summary's metadata index (none read: [])."""
+    from mcap.reader import make_reader
+
+    try:
+        with path.open("rb") as f:
+            return [(m.name, dict(m.metadata)) for m in make_reader(f).iter_metadata()]
+    except Exception:  # the storage plugin read the file; a summary it does not need may still be damaged
+        return []
 
 
 def _inside(root: Path, candidate: Path) -> bool:
@@ -308,13 +359,17 @@ def _qos_of(conn: Any) -> tuple[Any, ...]:
 
 
 class BagReader:
-    """A rosbag2 bag (directory with metadata.yaml, mcap or sqlite3) or a bare .mcap file, read fully on open.
+    """A rosbag2 bag (directory with metadata.yaml, mcap or sqlite3) or a bare .mcap file; messages are streamed.
 
     ``topics``: name -> :class:`Topic`; ``metadata``: MCAP metadata records (name, mapping) in file
-    order; ``truncation``: set when an MCAP file was torn (its complete part is read); ``damage``:
-    topic -> one sentence, for every topic of which fewer messages were read than the bag lists, or
-    that a storage file holds but metadata.yaml omits (see the module docstring). Callers decide
-    what damage matters to them; the replay refuses it on every topic it uses.
+    order, from each file's summary; ``truncation``: set when an MCAP file was torn (its complete part
+    is read); ``damage``: topic -> one sentence, for every topic of which fewer messages were read
+    than the bag lists, or that a storage file holds but metadata.yaml omits (see the module
+    docstring). Callers decide what damage matters to them; the replay refuses it on every topic it uses.
+
+    Opening counts the messages of the wanted topics (``topics``, default all) in one pass that keeps
+    none of them: rosbags reveals a skipped message only by reading, and :attr:`damage` must be known
+    before a caller uses any message. :meth:`messages` then streams them, in log-time order.
     """
 
     def __init__(self, path: str | Path, topics: Collection[str] | None = None) -> None:
@@ -325,14 +380,17 @@ class BagReader:
         self.damage: dict[str, str] = {}
         self.stored_types: dict[str, set[str]] = {}  # topic -> the types its storage files give it (directory bags)
         self.storage = ""
-        self._records: list[Record] = []
+        self._wanted = None if topics is None else frozenset(topics)
+        self._torn: list[tuple[Path, _Scan]] = []  # the torn path: each MCAP file with what its first pass found
+        self._times: tuple[int, int] | None = None  # first and last log time of the wanted topics
+        self._records: list[Record] | None = None
         self._embedded: dict[str, Any] = {}
         self._store: Any = None
-        self._open(topics)
+        self._open()
 
     # ------------------------------------------------------------------ opening
 
-    def _open(self, wanted: Collection[str] | None) -> None:
+    def _open(self) -> None:
         path = self.path
         if not path.exists():
             raise BagError(f"{path}: no such file or directory")
@@ -343,7 +401,7 @@ class BagReader:
         check_confined(path)  # before any storage file is opened
         self.storage = _storage_of(path)
         try:
-            self._open_rosbags(wanted)
+            self._open_rosbags()
         except BagError:
             raise
         except Exception as exc:
@@ -351,21 +409,24 @@ class BagReader:
             files = _mcap_files(path)
             if not files:
                 raise BagError(f"{path}: cannot read the bag: {first}") from None
-            self.topics, self._records, self._embedded, self.damage, self.stored_types = {}, [], {}, {}, {}  # nothing half-read
-            self._open_torn(files, wanted, first)
-        files = _mcap_files(path) if self.truncation is None else []
-        for file in files:  # MCAP metadata records (rosbags does not expose them)
-            if file.is_file():
-                try:
-                    self.metadata += _scan_mcap(file, keep_messages=False).metadata
-                except BagError:
-                    pass
+            self.topics, self._embedded, self.damage, self.stored_types, self._times = {}, {}, {}, {}, None  # nothing half-read
+            self._open_torn(files, first)
+        if self.truncation is None:
+            for file in _mcap_files(path):  # MCAP metadata records (rosbags does not expose them)
+                if file.is_file():
+                    self.metadata += _summary_metadata(file)
         try:
             self._store = make_typestore(self._embedded)
         except Exception as exc:
             raise BagError(f"{path}: the message definitions embedded in the bag do not parse: {exc}") from None
 
-    def _open_rosbags(self, wanted: Collection[str] | None) -> None:
+    def _wants(self, topic: str, topics: Collection[str] | None = None) -> bool:
+        return (self._wanted is None or topic in self._wanted) and (topics is None or topic in topics)
+
+    def _note_time(self, t: int) -> None:
+        self._times = (t, t) if self._times is None else (min(self._times[0], t), max(self._times[1], t))
+
+    def _open_rosbags(self) -> None:
         from rosbags.highlevel import AnyReader
 
         with AnyReader([self.path], default_typestore=typestore()) as reader:
@@ -376,12 +437,12 @@ class BagReader:
                 text = conn.msgdef.data if fmt else ""
                 self.topics[conn.topic] = Topic(conn.topic, conn.msgtype, count, text, fmt, conn.digest or "", _qos_of(conn))
             self._embedded = dict(reader.typestore.fielddefs)  # from the bag's definitions (else our fallback)
-            conns = [c for c in reader.connections if wanted is None or c.topic in wanted]
+            conns = [c for c in reader.connections if self._wants(c.topic)]
             read: dict[str, int] = {}
             if conns:
-                for i, (conn, t, raw) in enumerate(reader.messages(connections=conns)):
-                    self._records.append(Record(conn.topic, conn.msgtype, int(t), bytes(raw), i))
+                for conn, t, _ in reader.messages(connections=conns):  # counted, not kept
                     read[conn.topic] = read.get(conn.topic, 0) + 1
+                    self._note_time(int(t))
             self._check_consistency(reader, {c.topic for c in conns}, read)
 
     def _check_consistency(self, reader: Any, checked: set[str], read: Mapping[str, int]) -> None:
@@ -431,15 +492,14 @@ class BagReader:
                 where = ", ".join(f"{n} messages of {typ} in {file}" for file, typ, n in held)
                 self.damage[topic] = f"topic {topic} is stored ({where}) but not listed in {listed_by}: its messages are not read"
 
-    def _open_torn(self, files: Sequence[Path], wanted: Collection[str] | None, first_error: str) -> None:
-        scans = []
+    def _open_torn(self, files: Sequence[Path], first_error: str) -> None:
+        scans: list[tuple[Path, _Scan]] = []
         for file in files:
             if not file.is_file():
                 raise BagError(f"{self.path}: cannot read the bag: {first_error} (missing {file.name})")
-            scans.append((file, _scan_mcap(file, keep_messages=True)))
+            scans.append((file, _scan_mcap(file)))
         if all(scan.complete for _, scan in scans):
             raise BagError(f"{self.path}: cannot read the bag: {first_error}")
-        records: list[tuple[int, str, str, bytes]] = []
         for file, scan in scans:
             for sid, (name, encoding, text) in scan.schemas.items():
                 if text:
@@ -448,40 +508,78 @@ class BagReader:
                     except Exception as exc:
                         raise BagError(f"{file}: the definition of {name} (schema {sid}) does not parse: {exc}") from None
             counts: dict[str, int] = {}
-            for channel, t, data in scan.messages:
-                topic, sid = scan.channels.get(channel, ("", 0))
-                name = scan.schemas.get(sid, ("", "", ""))[0]
-                if not topic:
-                    continue
-                counts[topic] = counts.get(topic, 0) + 1
-                if wanted is None or topic in wanted:
-                    records.append((t, topic, name, data))
+            for channel, n in scan.counts.items():
+                topic = scan.channels.get(channel, ("", 0))[0]
+                if topic:
+                    counts[topic] = counts.get(topic, 0) + n
+                    if self._wants(topic):
+                        for t in scan.times[channel]:
+                            self._note_time(t)
             for topic, sid in scan.channels.values():
                 name, encoding, text = scan.schemas.get(sid, ("", "", ""))
                 old = self.topics.get(topic)
                 self.topics[topic] = Topic(topic, name, counts.get(topic, 0) + (old.count if old else 0), text, encoding if text else "")
+            self.metadata += scan.metadata  # every metadata record before the cut
             if not scan.complete and self.truncation is None:
-                last = max((t for _, t, _ in scan.messages), default=None)
-                self.truncation = Truncation(str(file), scan.offset, file.stat().st_size, len(scan.messages), last, scan.reason)
+                size = file.stat().st_size
+                self.truncation = Truncation(str(file), scan.offset, size, scan.messages, scan.last_time_ns, scan.reason)
         if not any(scan.messages for _, scan in scans) and self.truncation is not None:
             raise BagError(f"{self.truncation.describe()}: not one complete message before the cut")
-        records.sort(key=lambda r: r[0])
-        self._records = [Record(topic, name, t, data, i) for i, (t, topic, name, data) in enumerate(records)]
+        self._torn = scans
 
     # ------------------------------------------------------------------ access
 
+    def messages(self, topics: Collection[str] | None = None) -> Iterator[Record]:
+        """The messages of ``topics`` (default: every wanted topic), streamed in log-time order.
+
+        :attr:`Record.index` is the position in this stream. A bag that fails while streamed (it changed
+        since it was opened) ends the stream with a :class:`BagError`.
+        """
+        source = self._torn_stream(topics) if self._torn else self._rosbags_stream(topics)
+        for i, (t, topic, msgtype, raw) in enumerate(source):
+            yield Record(topic, msgtype, t, raw, i)
+
+    def _rosbags_stream(self, topics: Collection[str] | None) -> Iterator[tuple[int, str, str, bytes]]:
+        from rosbags.highlevel import AnyReader
+
+        try:
+            with AnyReader([self.path], default_typestore=typestore()) as reader:
+                conns = [c for c in reader.connections if self._wants(c.topic, topics)]
+                if conns:  # rosbags reads every connection when given none
+                    for conn, t, raw in reader.messages(connections=conns):
+                        yield int(t), conn.topic, conn.msgtype, bytes(raw)
+        except BagError:
+            raise
+        except Exception as exc:
+            raise BagError(f"{self.path}: cannot read the bag: {type(exc).__name__}: {exc}") from None
+
+    def _torn_stream(self, topics: Collection[str] | None) -> Iterator[tuple[int, str, str, bytes]]:
+        """The complete messages of each torn file (file order), merged by log time across files."""
+
+        def one(file: Path, scan: _Scan) -> Iterator[tuple[int, str, str, bytes]]:
+            for channel, t, data in _torn_messages(file, scan.messages):
+                topic, sid = scan.channels.get(channel, ("", 0))
+                if topic and self._wants(topic, topics):
+                    yield t, topic, scan.schemas.get(sid, ("", "", ""))[0], data
+
+        yield from heapq.merge(*(one(file, scan) for file, scan in self._torn), key=lambda m: m[0])
+
     @property
     def records(self) -> list[Record]:
-        """Every message read (of the wanted topics), in log-time order."""
+        """Every message of the wanted topics, in log-time order, held in memory (prefer :meth:`messages`)."""
+        if self._records is None:
+            self._records = list(self.messages())
         return self._records
-
-    def messages(self, topics: Collection[str] | None = None) -> Iterator[Record]:
-        """The messages of ``topics`` (default: all read), in log-time order."""
-        return (r for r in self._records if topics is None or r.topic in topics)
 
     @property
     def start_ns(self) -> int:
-        return min((r.time_ns for r in self._records), default=0)
+        """Log time of the first message of the wanted topics (0 without one)."""
+        return self._times[0] if self._times else 0
+
+    @property
+    def end_ns(self) -> int:
+        """Log time of the last message of the wanted topics (0 without one)."""
+        return self._times[1] if self._times else 0
 
     def has_type(self, msgtype: str) -> bool:
         return msgtype in self._store.fielddefs
@@ -623,10 +721,6 @@ def string_msg(text: str) -> Any:
     return msg_class(CONFIG_TYPE)(data=text)
 
 
-def config_record_text(data: dict[str, Any]) -> str:
-    return json.dumps(data, sort_keys=True, default=str)
-
-
-def iter_topics(reader: BagReader, names: Iterable[str]) -> list[Record]:
-    wanted = set(names)
-    return [r for r in reader.records if r.topic in wanted]
+def iter_topics(reader: BagReader, names: Iterable[str]) -> Iterator[Record]:
+    """The messages of the ``names`` topics, streamed in log-time order."""
+    return reader.messages(set(names))

@@ -26,18 +26,21 @@ import numpy as np
 
 from rc_verifier.core.errors import RCVerifierError
 from rc_verifier.core.problem import Problem
+from rc_verifier.status_codes import VERDICT_CODES, VERDICT_LABELS
 
 MAX_CHAINS = 400
 STEPS_MIN, STEPS_MAX = 40, 2000
+#: verdict label (status_codes.VERDICT_LABELS) -> colour
 COLORS = {
-    "VERIFIED": "#2ca02c",
-    "FALSIFIED": "#d62728",
-    "INCONCLUSIVE": "#ff7f0e",
-    "OVER_BUDGET": "#9467bd",
-    "ERROR": "#555555",
-    "RUNNING": "#bbbbbb",
-    "UNKNOWN": "#dddddd",  # no verdict (a lifecycle pause cancelled the run): drawn, never as a proof
+    VERDICT_LABELS[VERDICT_CODES["verified"]]: "#2ca02c",
+    VERDICT_LABELS[VERDICT_CODES["falsified"]]: "#d62728",
+    VERDICT_LABELS[VERDICT_CODES["inconclusive"]]: "#ff7f0e",
+    VERDICT_LABELS[VERDICT_CODES["over_budget"]]: "#9467bd",
+    VERDICT_LABELS[VERDICT_CODES["error"]]: "#555555",
+    VERDICT_LABELS[VERDICT_CODES["running"]]: "#bbbbbb",
+    VERDICT_LABELS[VERDICT_CODES["unknown"]]: "#dddddd",  # no verdict (a lifecycle pause cancelled the run): drawn, never as a proof
 }
+ERROR = VERDICT_LABELS[VERDICT_CODES["error"]]
 
 
 class PlotError(RCVerifierError):
@@ -193,10 +196,12 @@ def plot_result(data: dict[str, Any], out: Path, *, x: str | None, y: str | None
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
+    from rc_verifier.core.result import SCHEMA_VERSION
     from rc_verifier.core.spec import TIME
 
-    if not isinstance(data, dict) or data.get("schema_version") != 1 or "verdict" not in data or "problem" not in data:
-        raise PlotError(f"{where}: not a result JSON of schema_version 1 (rc-verifier verify --out)")
+    version = data.get("schema_version") if isinstance(data, dict) else None
+    if not isinstance(version, int) or not 1 <= version <= SCHEMA_VERSION or "verdict" not in data or "problem" not in data:
+        raise PlotError(f"{where}: not a result JSON of schema_version 1 to {SCHEMA_VERSION} (rc-verifier verify --out)")
     problem = _problem_of(data, problem_file, where)
     cx, cy = _axes_of(problem, x, y)
     names = list(problem.state_names)
@@ -383,20 +388,23 @@ def plot_bag(bag: Path, out: Path) -> str:
 
     from rc_verifier.bagio import BagReader
     from rc_verifier.replay import resolve_topics
-    from rc_verifier.status_codes import is_running
+    from rc_verifier.status_codes import is_running, label_of
+
+    def lab(s: Any) -> str:  # old logs' numbering too (status_codes.label_of)
+        return label_of(int(s.verdict), s.verdict_label)
 
     reader = BagReader(bag)
     topics, _ = resolve_topics(reader, {})
     if topics["status"] is None:
         raise PlotError(f"{bag}: no VerificationStatus topic to draw; `rc-verifier replay {bag}` writes a bag with statuses")
     start = reader.start_ns
-    statuses = [((r.time_ns - start) / 1e9, reader.decode(r)) for r in reader.records if r.topic == topics["status"]]
-    final = [(t, s) for t, s in statuses if not is_running(int(s.verdict), s.verdict_label)]  # label: old logs too
+    statuses = [((r.time_ns - start) / 1e9, reader.decode(r)) for r in reader.messages({topics["status"]})]
+    final = [(t, s) for t, s in statuses if not is_running(int(s.verdict), lab(s))]  # label: old logs too
     if not final:
         raise PlotError(f"{bag}: no final status on {topics['status']} to draw")
-    end = max((r.time_ns - start) / 1e9 for r in reader.records)
-    verdicts = [(t, s) for t, s in final if s.verdict_label != "ERROR" or int(s.run_id) != 0]
-    errors = [(t, s) for t, s in final if s.verdict_label == "ERROR" and int(s.run_id) == 0]
+    end = (reader.end_ns - start) / 1e9
+    verdicts = [(t, s) for t, s in final if lab(s) != ERROR or int(s.run_id) != 0]
+    errors = [(t, s) for t, s in final if lab(s) == ERROR and int(s.run_id) == 0]
 
     plt = _pyplot()
     fig, (strip, rob, inp) = plt.subplots(3, 1, figsize=(11, 8.5), dpi=120, sharex=True, gridspec_kw={"height_ratios": [1.0, 2.6, 2.0]})
@@ -405,22 +413,22 @@ def plot_bag(bag: Path, out: Path) -> str:
     total = max(span_end - min(first, span_end), 1e-9)
     for i, (t, s) in enumerate(verdicts):
         t_next = verdicts[i + 1][0] if i + 1 < len(verdicts) else span_end
-        color = COLORS.get(s.verdict_label, "#999999")
+        color = COLORS.get(lab(s), "#999999")
         strip.axvspan(t, t_next, color=color, alpha=0.85, lw=0)
         share = (t_next - t) / total
-        text = f"run {int(s.run_id)}\n{s.verdict_label}" if share >= 0.1 else f"run\n{int(s.run_id)}" if share >= 0.03 else ""
+        text = f"run {int(s.run_id)}\n{lab(s)}" if share >= 0.1 else f"run\n{int(s.run_id)}" if share >= 0.03 else ""
         strip.text((t + t_next) / 2, 0.5, text, ha="center", va="center", fontsize=8, color="white", fontweight="bold", clip_on=True)
     for t, _s in errors:
         strip.plot([t], [0.5], marker="X", color="black", ms=11, mec="white")
     strip.set_yticks([])
     strip.set_ylim(0, 1)
     strip.set_ylabel("verdict", fontsize=11)
-    seen = sorted({s.verdict_label for _, s in final}, key=lambda label: list(COLORS).index(label) if label in COLORS else len(COLORS))
-    handles: list[Any] = [Patch(color=COLORS[v], label=v) for v in seen if v in COLORS and v != "ERROR"]
+    seen = sorted({lab(s) for _, s in final}, key=lambda label: list(COLORS).index(label) if label in COLORS else len(COLORS))
+    handles: list[Any] = [Patch(color=COLORS[v], label=v) for v in seen if v in COLORS and v != ERROR]
     if errors:
         handles.append(Line2D([], [], marker="X", color="black", ls="", ms=9, label="ERROR (bad input)"))
-    if any(s.verdict_label == "ERROR" for _, s in verdicts):
-        handles.append(Patch(color=COLORS["ERROR"], label="ERROR (failed run)"))
+    if any(lab(s) == ERROR for _, s in verdicts):
+        handles.append(Patch(color=COLORS[ERROR], label="ERROR (failed run)"))
     fig.legend(handles=handles, loc="upper center", bbox_to_anchor=(0.5, 0.955), ncol=len(handles), fontsize=10, frameon=False)
 
     ts = np.array([t for t, _ in verdicts])
@@ -432,7 +440,7 @@ def plot_bag(bag: Path, out: Path) -> str:
         rob.plot(ts, r, color="#888888", lw=0.8)
         for t, s in verdicts:
             if math.isfinite(float(s.robustness)):
-                rob.plot(t, float(s.robustness), "o", color=COLORS.get(s.verdict_label, "#999999"), ms=8, mec="black", zorder=3)
+                rob.plot(t, float(s.robustness), "o", color=COLORS.get(lab(s), "#999999"), ms=8, mec="black", zorder=3)
                 rob.annotate(f"{float(s.robustness):+.3f}", (t, float(s.robustness)), textcoords="offset points", xytext=(5, 6), fontsize=8)
     rob.margins(y=0.15)
     bottom, top = rob.get_ylim()
