@@ -12,6 +12,7 @@ import json
 import math
 import os
 import shutil
+import time
 from pathlib import Path
 
 import pytest
@@ -213,7 +214,92 @@ def test_node_with_broken_log_runs_and_reports(tmp_path: Path) -> None:
         session.close()
 
 
-@pytest.mark.parametrize("msgtype", ["nav_msgs/msg/Path", "rc_verifier_msgs/msg/DisturbanceBounds"])
+LOGGED_TYPES = [
+    "rc_verifier_msgs/msg/VerificationStatus",
+    "rc_verifier_msgs/msg/ControllerParams",
+    "rc_verifier_msgs/msg/DisturbanceBounds",
+    "nav_msgs/msg/Path",
+    "std_msgs/msg/String",
+    "diagnostic_msgs/msg/DiagnosticArray",
+]
+
+
+@pytest.mark.parametrize("msgtype", LOGGED_TYPES)
 def test_definitions_of_logged_types(msgtype: str) -> None:
+    """The embedded schema reads back, in rosbags and in mcap_ros2's decoder (Foxglove's format), as the type itself."""
+    from mcap_ros2._dynamic import generate_dynamic
+    from rosbags.typesys import get_types_from_msg
+
+    from rc_verifier.bagio import typestore
+
     text = full_definition(msgtype)
-    assert text.count("MSG: std_msgs/msg/Header") == 1  # each dependency once
+    blocks = text.split(SEPARATOR + "\n")
+    deps = [b.splitlines()[0].removeprefix("MSG: ") for b in blocks[1:]]
+    assert all(d.count("/msg/") == 1 and len(d.split("/")) == 3 for d in deps), deps  # MSG: pkg/msg/Name
+    assert len(deps) == len(set(deps)) and msgtype not in deps  # each dependency once
+    if msgtype != "std_msgs/msg/String":
+        assert "std_msgs/msg/Header" in deps and "builtin_interfaces/msg/Time" in deps
+    store = typestore()
+    parsed = get_types_from_msg(text, msgtype)
+    assert set(parsed) == {msgtype, *deps}
+    for name, fields in parsed.items():
+        assert fields == store.fielddefs[name], name
+    decoders = generate_dynamic(msgtype, text)
+    assert msgtype in decoders or msgtype.replace("/msg/", "/") in decoders
+
+
+def test_log_decodes_with_the_embedded_definition_only(tmp_path: Path) -> None:
+    """mcap_ros2 (the format Foxglove reads) decodes the run log from its schemas, a witness included."""
+    from mcap_ros2.decoder import DecoderFactory
+
+    log = RunLog(str(tmp_path))
+    status = VerificationStatus(verdict=VerificationStatus.FALSIFIED, verdict_label="FALSIFIED", problem="p", has_witness=True)
+    status.witness.times, status.witness.states, status.witness.g = [0.0, 0.5], [1.0, 2.0, 3.0, 4.0], -0.25
+    status.param_names, status.param_values = ["kp"], [1.5]
+    assert log.write("/rc_verifier/status", status)
+    log.close()
+    with Path(log.path).open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        decoded = [m for _, _, _, m in reader.iter_decoded_messages()]
+        schema = next(iter(reader.get_summary().schemas.values()))
+    assert schema.encoding == "ros2msg" and schema.name == "rc_verifier_msgs/msg/VerificationStatus"
+    (msg,) = decoded
+    assert (msg.verdict, msg.verdict_label, msg.has_witness, msg.witness.g) == (2, "FALSIFIED", True, -0.25)
+    assert list(msg.witness.states) == [1.0, 2.0, 3.0, 4.0] and list(msg.param_values) == [1.5]
+
+
+def test_recorder_writes_the_received_bytes(tmp_path: Path) -> None:
+    """The recorder subscribes raw, as rosbag2 does: the bag holds the bytes on the wire, which rosbags decodes."""
+    from rclpy.node import Node
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+
+    from rc_verifier.bagio import BagReader
+    from rc_verifier.ros.recorder import BagRecorder, RecordedTopic
+
+    session = Session(next_domain_id())
+    sent: list[VerificationStatus] = []
+    try:
+        recorder = session.add(BagRecorder(tmp_path / "bag", [RecordedTopic("/s", VerificationStatus, latched=True)],
+                                           context=session.context))
+        publisher_node = session.add(Node("h2_publisher", context=session.context))
+        qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+        pub = publisher_node.create_publisher(VerificationStatus, "/s", qos)
+        for i in range(3):
+            msg = VerificationStatus(verdict=VerificationStatus.FALSIFIED, run_id=i + 1, problem="p", has_witness=True)
+            msg.witness.times, msg.witness.states, msg.witness.genuine = [0.0, float(i)], [1.0, -1.0], True
+            msg.input_names, msg.input_lower, msg.input_upper = ["w"], [-float(i)], [float(i)]
+            sent.append(msg)
+            pub.publish(msg)
+        deadline = time.monotonic() + 10.0  # a guard against a hang; the test waits for the messages, not a time
+        while recorder.counts["/s"] < len(sent) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        recorder.close()
+        assert recorder.error == "" and recorder.counts["/s"] == len(sent)
+    finally:
+        session.close()
+    bag = BagReader(tmp_path / "bag")
+    got = [bag.decode(r) for r in bag.messages()]
+    assert [int(m.run_id) for m in got] == [1, 2, 3]
+    for mine, theirs in zip(got, sent):
+        assert list(mine.witness.times) == list(theirs.witness.times) and mine.witness.genuine
+        assert list(mine.input_upper) == list(theirs.input_upper) and list(mine.input_names) == ["w"]

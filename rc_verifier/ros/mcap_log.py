@@ -3,8 +3,9 @@
 Written with ``mcap_ros2.writer.Writer``, which encodes CDR from the definition: the bytes of
 ``rclpy.serialization.serialize_message`` carry trailing padding beyond what the CDR length allows
 for some of our types (e.g. 8 extra bytes after WitnessTrajectory's final bool), and rosbags refuses
-those ("CDR message size mismatch"). The full message definitions are embedded (dependencies after
-80 '=' and ``MSG:`` lines), so rosbags/Foxglove decode our custom types without our package. The
+those ("CDR message size mismatch"). The full message definitions are embedded (rosbags'
+``generate_msgdef``; dependencies after 80 '=' and ``MSG:`` lines), so rosbags/Foxglove decode our
+custom types without our package. The
 chunk size is 1 byte, so every message closes its own chunk and the file is flushed after each one:
 a node that is killed leaves every message logged so far in complete chunks. Every channel carries
 ``offered_qos_profiles`` the way rosbag2 (Jazzy, metadata version 9) writes it, so that ``ros2 bag
@@ -19,11 +20,9 @@ import contextlib
 import json
 import os
 import re
-import sys
 import threading
 import time
 from collections.abc import Callable, Mapping
-from pathlib import Path
 from typing import IO, Any
 
 import yaml
@@ -33,77 +32,26 @@ from mcap_ros2.writer import Schema, Writer
 #: a chunk is closed as soon as it holds more than this many bytes: 1 = one chunk per message
 CHUNK_SIZE = 1
 SEPARATOR = "=" * 80
-PRIMITIVES = frozenset("bool byte char float32 float64 int8 uint8 int16 uint16 int32 uint32 int64 uint64 string wstring".split())
+#: a dependency's header line as rosbags writes it (``MSG: pkg/Name``); rosbag2 writes ``MSG: pkg/msg/Name``
+_MSG_LINE = re.compile(r"^MSG: ([^/\s]+)/([^/\s]+)$", re.MULTILINE)
 
 
 # ----------------------------------------------------------------------------- message definitions
 
 
-def share_dirs() -> list[Path]:
-    """Where installed packages keep ``share/<pkg>/msg``: the ament prefixes, then this interpreter's prefix."""
-    prefixes = [p for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
-    prefixes.append(sys.prefix)
-    out: list[Path] = []
-    for prefix in prefixes:
-        share = Path(prefix) / "share"
-        if share.is_dir() and share not in out:
-            out.append(share)
-    return out
+def full_definition(msgtype: str, shares: object = None) -> str:
+    """The complete ``ros2msg`` definition of ``pkg/msg/Type``: its fields, then every dependency once.
 
+    Built by rosbags (``Typestore.generate_msgdef``) from the typestore the replay decodes with
+    (Jazzy's types and our shipped definitions, kept identical to ``msg_defs`` by a test), so the log
+    says exactly what the offline tools read. Dependencies follow 80 '=' and ``MSG: pkg/msg/Name``, as
+    rosbag2 writes them; comments and default values are not carried (decoding needs neither).
+    ``shares`` is ignored (the definitions once came from installed ``share/`` directories).
+    """
+    from rc_verifier.bagio import typestore
 
-def _msg_text(msgtype: str, shares: list[Path]) -> str:
-    pkg, kind, name = msgtype.split("/")
-    for share in shares:
-        path = share / pkg / kind / f"{name}.msg"
-        if path.is_file():
-            return path.read_text(encoding="utf-8")
-    raise FileNotFoundError(f"no definition of {msgtype} under {[str(s) for s in shares]}")
-
-
-def _dependencies(pkg: str, text: str) -> list[str]:
-    """The non-primitive field types of a .msg text, as ``pkg/msg/Type``, in order of appearance."""
-    out: list[str] = []
-    for raw in text.splitlines():
-        line = raw.split("#", 1)[0].strip()
-        if not line:
-            continue
-        parts = line.split()
-        if len(parts) < 2 or "=" in parts[1] or "=" in parts[0]:  # constants: 'uint8 FOO=1'
-            continue
-        base = re.sub(r"\[.*\]$", "", parts[0])  # arrays: T[], T[3], T[<=3]
-        base = re.sub(r"<=\d+$", "", base)  # bounded strings
-        if base in PRIMITIVES:
-            continue
-        if base == "Header":
-            dep = "std_msgs/msg/Header"
-        elif "/" in base:
-            dpkg, dname = base.split("/")[0], base.split("/")[-1]
-            dep = f"{dpkg}/msg/{dname}"
-        else:
-            dep = f"{pkg}/msg/{base}"
-        if dep not in out:
-            out.append(dep)
-    return out
-
-
-def full_definition(msgtype: str, shares: list[Path] | None = None) -> str:
-    """The complete ``ros2msg`` definition of ``pkg/msg/Type``: its text, then every dependency once."""
-    shares = share_dirs() if shares is None else shares
-    top = _msg_text(msgtype, shares)
-    seen: list[str] = []
-    blocks: list[str] = []
-
-    def visit(t: str, text: str) -> None:
-        for dep in _dependencies(t.split("/")[0], text):
-            if dep in seen or dep == msgtype:
-                continue
-            seen.append(dep)
-            dep_text = _msg_text(dep, shares)
-            blocks.append(f"{SEPARATOR}\nMSG: {dep}\n{dep_text.rstrip()}\n")
-            visit(dep, dep_text)
-
-    visit(msgtype, top)
-    return top.rstrip() + "\n" + "".join(blocks)
+    text, _ = typestore().generate_msgdef(msgtype, ros_version=2)
+    return _MSG_LINE.sub(lambda m: f"MSG: {m[1]}/msg/{m[2]}", text)
 
 
 def msgtype_of(msg: Any) -> str:

@@ -1,21 +1,21 @@
-"""A small rosbag2 recorder (rosbag2 itself is not on PyPI): rclpy subscriptions -> rosbags ``Writer``.
+"""A small rosbag2 recorder (rosbag2 itself is not on PyPI): raw rclpy subscriptions -> rosbags ``Writer``.
 
-Each received message is re-encoded with the rosbags typestore of ``rc_verifier.bagio`` (Jazzy's
-types and our shipped definitions, which are also embedded in the bag), not recorded as the bytes
-of ``rclpy.serialization.serialize_message``: those carry trailing padding beyond what the CDR
-length allows for some of our types (see ``mcap_log.py``), which rosbags refuses. The log time is
-the receive time, as rosbag2's recorder does. Latched topics are subscribed TRANSIENT_LOCAL, so a
-recorder started after the node still gets the current status and configuration; inputs VOLATILE,
-so that volatile publishers match. One thread owns the writer (sqlite3 connections must stay in the
-thread that opened them); the executor's callbacks only queue what they received. rosbags' MCAP
-writer keeps up to 1 MiB per chunk in memory, so a recorder killed before :meth:`close` loses that
-part (the node's own run log, one chunk per message, does not).
+As rosbag2 does, each topic is subscribed with ``raw=True``: the callback gets the serialized CDR
+bytes as they arrived, and those are written unchanged (no decoding, no re-encoding). Those bytes
+decode with rosbags (the padding that ``rclpy.serialization.serialize_message`` adds, and rosbags
+refuses, is not on the wire; see ``mcap_log.py``). The bag embeds the definitions of the typestore
+of ``rc_verifier.bagio`` (Jazzy's types and our shipped definitions). The log time is the receive
+time, as rosbag2's recorder does. Latched topics are subscribed TRANSIENT_LOCAL, so a recorder
+started after the node still gets the current status and configuration; inputs VOLATILE, so that
+volatile publishers match. One thread owns the writer (sqlite3 connections must stay in the thread
+that opened them); the executor's callbacks only queue what they received. rosbags' MCAP writer
+keeps up to 1 MiB per chunk in memory, so a recorder killed before :meth:`close` loses that part
+(the node's own run log, one chunk per message, does not).
 """
 
 from __future__ import annotations
 
 import queue
-import re
 import threading
 import time
 from collections.abc import Sequence
@@ -23,50 +23,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from rc_verifier.bagio import BagWriter, OutTopic, latched_qos, msg_class, volatile_qos
+from rc_verifier.bagio import BagWriter, OutTopic, latched_qos, volatile_qos
 
 from .mcap_log import msgtype_of
-
-_DTYPES = {
-    "double": np.float64,
-    "float": np.float32,
-    "int8": np.int8,
-    "uint8": np.uint8,
-    "int16": np.int16,
-    "uint16": np.uint16,
-    "int32": np.int32,
-    "uint32": np.uint32,
-    "int64": np.int64,
-    "uint64": np.uint64,
-    "boolean": np.bool_,
-    "octet": np.uint8,
-    "char": np.uint8,
-}
-
-
-def to_rosbags(msg: Any) -> Any:
-    """An rclpy message as an object of the rosbags typestore (same field names), recursively."""
-    cls = msg_class(msgtype_of(msg))
-    values: dict[str, Any] = {}
-    for name, kind in msg.get_fields_and_field_types().items():
-        value = getattr(msg, name)
-        base = re.sub(r"^sequence<(.*?)(, \d+)?>$", r"\1", kind)
-        base = re.sub(r"\[\d*\]$", "", base)
-        is_array = base != kind
-        if hasattr(value, "get_fields_and_field_types"):
-            values[name] = to_rosbags(value)
-        elif is_array and base in _DTYPES:
-            values[name] = np.asarray(value, dtype=_DTYPES[base])
-        elif is_array:
-            values[name] = [to_rosbags(v) if hasattr(v, "get_fields_and_field_types") else v for v in value]
-        else:
-            values[name] = value
-    return cls(**values)
 
 
 @dataclass(frozen=True)
@@ -94,7 +57,7 @@ class BagRecorder(Node):
         self.path = Path(path)
         self.counts: dict[str, int] = {t.name: 0 for t in topics}
         self.error = ""
-        self._queue: queue.SimpleQueue[tuple[str, int, Any] | None] = queue.SimpleQueue()
+        self._queue: queue.SimpleQueue[tuple[str, int, bytes] | None] = queue.SimpleQueue()
         self._opened = threading.Event()
         self._closed = False
         self._thread = threading.Thread(target=self._write_loop, args=(storage, list(topics)), name="bag-writer", daemon=True)
@@ -109,7 +72,7 @@ class BagRecorder(Node):
                 reliability=ReliabilityPolicy.RELIABLE,
                 durability=DurabilityPolicy.TRANSIENT_LOCAL if topic.latched else DurabilityPolicy.VOLATILE,
             )
-            self.create_subscription(topic.msg_type, topic.name, self._callback(topic.name), qos)
+            self.create_subscription(topic.msg_type, topic.name, self._callback(topic.name), qos, raw=True)
 
     def _write_loop(self, storage: str, topics: list[RecordedTopic]) -> None:
         """The writer's thread: open the bag, write what the callbacks queue, close on ``None``."""
@@ -124,19 +87,19 @@ class BagRecorder(Node):
             return
         self._opened.set()
         while (item := self._queue.get()) is not None:
-            name, stamp, msg = item
+            name, stamp, raw = item
             try:
-                writer.write(name, stamp, msg)
+                writer.write_raw(name, stamp, raw)
                 self.counts[name] += 1
             except Exception as exc:
                 self.error = self.error or f"writing {name}: {type(exc).__name__}: {exc}"
         writer.close()
 
     def _callback(self, topic: str) -> Any:
-        def record(msg: Any) -> None:
+        def record(raw: bytes) -> None:  # raw=True: the serialized message as received
             now = time.time_ns()
             if not self._closed:
-                self._queue.put((topic, now, to_rosbags(msg)))
+                self._queue.put((topic, now, bytes(raw)))
 
         return record
 
