@@ -29,10 +29,19 @@ from .rc import RCCoefficients, rc_coefficients
 #: grow with it in the transformed coordinates, and are then multiplied by λ.
 MAX_CONDITION = 1.0e4
 
-#: up to this many diagonal entries (n + m) the transformation search runs Nelder–Mead from five
-#: starts with 150·(n+m) iterations each (every shipped problem); beyond, its cost grew as
-#: (n+m)³ (40 states, 8 inputs: 40–80 s before the first integration), so it is capped
+#: up to this many diagonal entries (n + m) the transformation search runs one Nelder–Mead from the
+#: best of its deterministic starts, with at most SEARCH_EVALS_PER_DIM·(n+m) evaluations (every
+#: shipped problem); beyond, its cost grew as (n+m)³ (40 states, 8 inputs: 40–80 s before the first
+#: integration), so it is capped by a work model
 FULL_SEARCH_DIMS = 16
+#: evaluations per diagonal entry of that one run. Measured on every shipped problem and the bench's
+#: ε rows: the same predicted work as the earlier five starts × 150·(n+m) iterations (≈3,000
+#: evaluations on paper-3, 0.45 s of a 0.49 s cold first run) at ≤ 50·(n+m) + 3 evaluations
+SEARCH_EVALS_PER_DIM = 50
+#: side of the Nelder–Mead run's first simplex in log T (a factor e per entry). scipy's default (5 %,
+#: 0.00025 at zero) starts so small on these floor-shaped objectives that it spent most of its
+#: evaluations growing the simplex (paper-3 in tree mode: 7× the segments after 300 evaluations)
+SIMPLEX_STEP = 1.0
 #: elementary operations a capped search may spend (≈ 1–2 s on a 2-core machine)
 TRANSFORM_SEARCH_WORK = 4.0e7
 
@@ -396,31 +405,29 @@ def _search_transform(
         value, _, _ = best_log_work(problem, t, rc, target, mode, smooth=smooth)
         return value if math.isfinite(value) else 1e6 + float(rc.log_lam)
 
-    rng = np.random.default_rng(seed)
     starts = [np.zeros(n + m)]
     starts.append(np.concatenate([np.zeros(n), np.full(m, 2.0)]))
     # heuristic start: scale each state by the spread of its row, a Jacobi-like balancing
     row = bounds.jx.sum(axis=1) + 1e-9
     starts.append(np.concatenate([-0.5 * np.log(row / row.max()), np.zeros(m)]))
-    starts += [rng.normal(0.0, 2.0, n + m) for _ in range(2)]
     best_z, best_val = starts[0], objective(starts[0], smooth=False)
     dims = n + m
+    # the deterministic starts, then one Nelder–Mead run from the best of them, its evaluations
+    # bounded: per entry for a small problem, by a work model for a large one (each evaluation
+    # costs ≈ dims² + |θ|·dims operations)
+    for z0 in starts[1:3]:
+        val = objective(z0, smooth=False)
+        if val < best_val - 1e-9:
+            best_z, best_val = z0, val
     if dims <= FULL_SEARCH_DIMS:
-        runs = [(z0, 150 * dims, None) for z0 in starts]
+        evals = SEARCH_EVALS_PER_DIM * dims
     else:
-        # a large problem: the deterministic starts, then one Nelder–Mead run from the best of them,
-        # its evaluations capped by a work model (each one costs ≈ dims² + |θ|·dims operations)
-        for z0 in starts[1:3]:
-            val = objective(z0, smooth=False)
-            if val < best_val - 1e-9:
-                best_z, best_val = z0, val
         evals = int(TRANSFORM_SEARCH_WORK / (dims * dims + _THETAS_COARSE.size * dims))
-        runs = [(best_z, evals, evals)] if evals > 2 * (dims + 1) else []
+    runs = [(best_z, evals, evals)] if evals > 2 * (dims + 1) else []
     complete = True
     for z0, maxiter, maxfev in runs:
-        options = {"maxiter": maxiter, "xatol": 1e-2, "fatol": 1e-3}
-        if maxfev is not None:
-            options["maxfev"] = maxfev
+        simplex = np.vstack([z0, z0 + SIMPLEX_STEP * np.eye(dims)])
+        options = {"maxiter": maxiter, "maxfev": maxfev, "xatol": 1e-2, "fatol": 1e-3, "initial_simplex": simplex}
         try:
             res = minimize(objective, z0, method="Nelder-Mead", options=options)
         except _OutOfTime:
