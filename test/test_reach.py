@@ -342,3 +342,22 @@ def test_generated_code_falls_back_for_errors_and_wide_batches() -> None:
     assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
     # a node kind without float code: the whole function stays on interval.py
     assert not FastIntervalFunction(IntervalFunction([sympy.floor(_X)], [_X, _Y])).generated
+
+
+def test_zonotope_split_covers_and_parts_cover_x_init() -> None:
+    rng = np.random.default_rng(5)
+    z = Zonotope(rng.normal(size=3), rng.normal(size=(3, 6)))
+    a, b = algorithm.split_zonotope(z, 2)
+    for _ in range(200):
+        p = z.c + z.g @ rng.uniform(-1, 1, size=6)
+        assert in_zonotope(a, p) or in_zonotope(b, p)
+    # the halves are no larger than needed: a point of Z far on the other side of β_2 = 0 is not in the first half
+    far = z.c + z.g[:, 2]
+    assert in_zonotope(b, far)
+    # a van der Pol whose wider initial set needs one split: both halves proven, with g's exact bound as a ceiling
+    cfg = dict(NONLINEAR["vdp"][0], initial={"x": [1.25, 1.55], "y": [2.35, 2.45]})
+    res = verify_reach(problem_from_config(cfg), 0.05, max_step=0.0625, max_parts=8)
+    cov = res.coverage or {}
+    assert res.verdict is Verdict.VERIFIED and cov["splits"] >= 1, res.message
+    assert cov["parts_proven"] == cov["parts_total"] and abs(cov["proven_fraction"] - 1.0) < 1e-12
+    assert 0 < res.robustness <= 3 - 2.45  # y = 2.45 at t = 0

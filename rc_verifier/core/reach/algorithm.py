@@ -21,7 +21,7 @@ from ..result import Verdict, VerificationResult
 from . import enclosure
 from .model import Model, build_model
 from .specbound import PredicateBound, compile_spec, lower_bound
-from .zonotope import Zonotope, reduce_girard, safe_up
+from .zonotope import U, Zonotope, reduce_girard, safe_up
 
 DEFAULTS: dict[str, Any] = {
     "max_step": 0.02,  # largest time step (s); the segment is cut into 2^p equal steps
@@ -32,6 +32,12 @@ DEFAULTS: dict[str, Any] = {
 }
 
 
+#: a failed part is split at the latest segment start where its x-zonotope was at most this share of the size
+#: (Σ radii) it had when it failed (else at its own start): the flow up to there is not recomputed. 0: always at
+#: the part's start (t = 0). Measured: splitting later did not pay (van der Pol μ = 1: 0.5 gives 64 parts and no
+#: proof, 0 proves it with 6), as the wrapping accumulated before the split stays in both halves
+SPLIT_SIZE = 0.0
+
 #: relative tolerance of the "stays in X" check (docs/reach.md: X is an assumption, not a proof obligation)
 X_SLACK = 1e-8
 
@@ -41,11 +47,26 @@ class _Stop(Exception):
 
 
 @dataclass
-class PartResult:
-    """What one initial sub-box proves."""
+class Start:
+    """Where a part starts: an x-zonotope at t = k0·dt (before segment k0's inputs) and the spec bounds so far.
 
-    lo: np.ndarray
-    hi: np.ndarray
+    The parts' start sets cover what their parents' enclosures held at those times, so every trajectory
+    from X_init passes through some part's start set; the bounds over [0, k0·dt] are the parent's, valid
+    for every trajectory through the part's start set (a subset of the parent's).
+    """
+
+    z: Zonotope
+    k0: int
+    running: np.ndarray
+    where_t: np.ndarray
+    weight: float
+
+
+@dataclass
+class PartResult:
+    """What one part proves."""
+
+    start: Start
     bound: float = -math.inf  # proven lower bound of g over the part (−inf: none)
     atoms: list[float] = field(default_factory=list)
     tightest_time: float = math.nan
@@ -56,6 +77,12 @@ class PartResult:
     max_generators: int = 0
     max_remainder: float = 0.0
     sensitivity: np.ndarray | None = None
+    #: (segment k, x-zonotope at k·dt, running bounds, where) for every segment start this part reached
+    checkpoints: list[tuple[int, Zonotope, np.ndarray, np.ndarray]] = field(default_factory=list)
+    #: product of the steps' e^{Ah} over each segment reached (the last one up to where it stopped)
+    seg_linear: list[np.ndarray] = field(default_factory=list)
+    #: Σ radii of the x-zonotope where the part stopped
+    last_size: float = 0.0
 
 
 @dataclass
@@ -102,18 +129,26 @@ def _substeps(dt: float, max_step: float) -> int:
     return p
 
 
-def run_part(run: _Run, lo: np.ndarray, hi: np.ndarray, weight: float) -> PartResult:
-    """Propagate the part X_0 = [lo, hi]; a failure is a reason, never an exception."""
-    prob, model = run.problem, run.model
-    n, m = model.n, model.m
-    res = PartResult(lo, hi)
-    q = len(run.preds)
-    running = np.array([math.inf if p.kind == "always" else -math.inf for p in run.preds])
-    where_t = np.full(q, math.nan)
-    is_always = np.array([p.kind == "always" for p in run.preds], dtype=bool)
+def root_start(run: _Run, lo: np.ndarray, hi: np.ndarray) -> Start:
+    """The whole initial box as a zonotope at t = 0, no spec bound yet."""
     c0 = 0.5 * (lo + hi)
     r0 = safe_up(np.maximum(hi - c0, c0 - lo))
-    z = Zonotope(c0, np.diag(r0)).drop_zero()
+    q = len(run.preds)
+    running = np.array([math.inf if p.kind == "always" else -math.inf for p in run.preds])
+    return Start(Zonotope(c0, np.diag(r0)).drop_zero(), 0, running, np.full(q, math.nan), 1.0)
+
+
+def run_part(run: _Run, start: Start) -> PartResult:
+    """Propagate one part from its start set; a failure is a reason, never an exception."""
+    prob, model = run.problem, run.model
+    n, m = model.n, model.m
+    weight = start.weight
+    res = PartResult(start)
+    q = len(run.preds)
+    running = start.running.copy()
+    where_t = start.where_t.copy()
+    is_always = np.array([p.kind == "always" for p in run.preds], dtype=bool)
+    z = start.z
     # X enlarged by 1e-8 of its width: outward rounding alone must not fail a state on X's boundary
     slack = X_SLACK * prob.state_box.widths
     xlo, xhi = prob.state_box.lower - slack, prob.state_box.upper + slack
@@ -126,7 +161,10 @@ def run_part(run: _Run, lo: np.ndarray, hi: np.ndarray, weight: float) -> PartRe
     phi = np.eye(n)  # product of the linear parts: sensitivity of x to x0 (for splitting)
     max_order = float(run.opts["max_order"])
     total = dt * horizon
-    for k in range(horizon):
+    for k in range(start.k0, horizon):
+        res.checkpoints.append((k, z, running.copy(), where_t.copy()))
+        res.seg_linear.append(np.eye(n))
+        res.last_size = float(z.radius().sum())
         if m:
             g = np.zeros((n + m, z.g.shape[1] + m))
             g[:n, : z.g.shape[1]] = z.g
@@ -187,6 +225,8 @@ def run_part(run: _Run, lo: np.ndarray, hi: np.ndarray, weight: float) -> PartRe
                 return res
             # sensitivity (for choosing a split direction only; not part of the proof)
             phi = st.linear[:n, :n] @ phi
+            res.seg_linear[-1] = st.linear[:n, :n] @ res.seg_linear[-1]
+            res.last_size = float(st.end.project(slice(0, n)).radius().sum())
             z = reduce_girard(st.end, max_order)
             res.max_generators = max(res.max_generators, z.g.shape[1])
             res.time_reached = t0 + hh
@@ -217,26 +257,47 @@ def trace(problem: Problem, **options: Any) -> tuple[PartResult, list]:
     preds = compile_spec(problem.spec, list(problem.dynamics.states))  # type: ignore[attr-defined]
     run = _Run(problem, model, preds, {**DEFAULTS, **options}, math.inf, None, None, None, record=[])
     with np.errstate(all="ignore"):
-        part = run_part(run, problem.initial_box.lower.copy(), problem.initial_box.upper.copy(), 1.0)
+        part = run_part(run, root_start(run, problem.initial_box.lower.copy(), problem.initial_box.upper.copy()))
     assert run.record is not None
     return part, run.record
 
 
-def _split(part: PartResult) -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]] | None:
-    """Bisect along the initial coordinate whose width, carried by the linear part, is largest."""
-    w = part.hi - part.lo
-    if not np.any(w > 0):
+def split_zonotope(z: Zonotope, j: int) -> tuple[Zonotope, Zonotope]:
+    """Z = Z₁ ∪ Z₂ with β_j ∈ [−1, 0] and [0, 1]: centres c ∓ g_j/2, generator g_j/2 (exact), plus a box
+    covering the rounding of the new centres (|fl(c ∓ g_j/2) − (c ∓ g_j/2)| ≤ u |fl(·)|)."""
+    half = 0.5 * z.g[:, j]
+    g = z.g.copy()
+    g[:, j] = half
+    out = []
+    for sign in (-1.0, 1.0):
+        c = z.c + sign * half
+        out.append(Zonotope(c, g.copy()).add_box(safe_up(2 * U * np.abs(c))))
+    return out[0], out[1]
+
+
+def _split(part: PartResult) -> tuple[Start, Start] | None:
+    """Bisect the part's zonotope at a segment start, along the generator its linear flow to the failure
+    stretches most. Where: the latest segment start at which the set was at most SPLIT_SIZE of its size at
+    the failure (so the halves are re-propagated only from there), else the part's own start."""
+    if not part.checkpoints:
         return None
-    sens = np.abs(part.sensitivity).sum(axis=0) if part.sensitivity is not None else np.ones_like(w)
-    j = int(np.argmax(w * (sens + 1e-12)))
-    mid = 0.5 * (part.lo[j] + part.hi[j])
-    if not (part.lo[j] < mid < part.hi[j]):
+    pick = 0
+    for idx, (_k, zk, _r, _w) in enumerate(part.checkpoints):
+        if float(zk.radius().sum()) <= SPLIT_SIZE * part.last_size:
+            pick = idx
+    k, zk, running, where_t = part.checkpoints[pick]
+    if zk.g.shape[1] == 0:
         return None
-    hi1 = part.hi.copy()
-    hi1[j] = mid
-    lo2 = part.lo.copy()
-    lo2[j] = mid
-    return (part.lo.copy(), hi1), (lo2, part.hi.copy())
+    flow = np.eye(zk.dim)
+    for lin in part.seg_linear[pick:]:
+        flow = lin @ flow
+    score = np.abs(flow @ zk.g).sum(axis=0) + 1e-12 * np.abs(zk.g).sum(axis=0)
+    j = int(np.argmax(score))
+    if not np.any(zk.g[:, j] != 0):
+        return None
+    a, b = split_zonotope(zk, j)
+    w = 0.5 * part.start.weight
+    return (Start(a, k, running.copy(), where_t.copy(), w), Start(b, k, running.copy(), where_t.copy(), w))
 
 
 def verify_reach_impl(problem: Problem, eps: float, time_limit: float | None, budget: float | None,
@@ -261,7 +322,7 @@ def verify_reach_impl(problem: Problem, eps: float, time_limit: float | None, bu
     preds = compile_spec(problem.spec, list(problem.dynamics.states))  # type: ignore[attr-defined]
     deadline = start + time_limit if time_limit is not None else math.inf
     run = _Run(problem, model, preds, opts, deadline, cancel, progress, budget)
-    queue: list[tuple[np.ndarray, np.ndarray, float]] = [(problem.initial_box.lower.copy(), problem.initial_box.upper.copy(), 1.0)]
+    queue: list[Start] = [root_start(run, problem.initial_box.lower.copy(), problem.initial_box.upper.copy())]
     finished: list[PartResult] = []
     failed: PartResult | None = None
     stopped = ""
@@ -270,20 +331,18 @@ def verify_reach_impl(problem: Problem, eps: float, time_limit: float | None, bu
     with np.errstate(all="ignore"):
         try:
             while queue:
-                lo, hi, weight = queue.pop()
-                part = run_part(run, lo, hi, weight)
+                part = run_part(run, queue.pop())
                 last = part
                 if part.bound > 0:
                     finished.append(part)
-                    run.done_fraction += weight
+                    run.done_fraction += part.start.weight
                     continue
                 halves = _split(part) if len(finished) + len(queue) + 2 <= int(opts["max_parts"]) else None
                 if halves is None:
                     failed = part
                     break
                 splits += 1
-                for a, b in halves[::-1]:
-                    queue.append((a, b, weight / 2))
+                queue.extend(halves[::-1])
         except _Stop as exc:
             stopped = str(exc)
     wall = _time.monotonic() - start
