@@ -11,6 +11,8 @@ another method.
 from __future__ import annotations
 
 import math
+import os
+import sys
 import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
@@ -40,8 +42,14 @@ MODE_METHODS = ("adaptive", "reach", "auto")
 
 
 def deprecated(text: str) -> None:
-    """One line, once per call site: the old spelling still works for this release."""
-    warnings.warn(text, DeprecationWarning, stacklevel=4)
+    """One line, once per call site (the caller's first frame outside the engine): the old spelling still works."""
+    level, frame = 2, sys._getframe(1)  # stacklevel 2: the caller of deprecated()
+    while frame is not None and (frame.f_code.co_filename.startswith(_ENGINE) or frame.f_code.co_filename.startswith("<")):
+        level, frame = level + 1, frame.f_back
+    warnings.warn(text, DeprecationWarning, stacklevel=level)
+
+
+_ENGINE = os.path.dirname(os.path.abspath(__file__))
 
 
 def _budget(value: Any, what: str = "budget") -> float:
