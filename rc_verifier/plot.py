@@ -284,11 +284,11 @@ def plot_result(data: dict[str, Any], out: Path, *, x: str | None, y: str | None
         h = evaluate(fn, gx, gy, t_draw)
         when = f" at t = D_T = {t_draw:g} s" if moving and cx is not None else ""
         if atom.kind == "eventually":
-            ax.contourf(gx, gy, h, levels=[0.0, np.inf], colors=["#2ca02c"], alpha=0.15)
+            ax.contourf(gx, gy, h, levels=[0.0, np.inf], colors=["#2ca02c"], alpha=0.15).set_gid(f"target:{atom.predicate.label}")
             region = Patch(facecolor="#2ca02c", alpha=0.25, edgecolor="#1a6b1a", label=f"target (must be reached: h ≥ 0){when}")
             line_color = "#1a6b1a"
         else:
-            ax.contourf(gx, gy, h, levels=[-np.inf, 0.0], colors=["#d62728"], alpha=0.18)
+            ax.contourf(gx, gy, h, levels=[-np.inf, 0.0], colors=["#d62728"], alpha=0.18).set_gid(f"unsafe:{atom.predicate.label}")
             scope = "at t = D_T" if atom.kind == "final" else "at any time"
             region = Patch(facecolor="#d62728", alpha=0.3, edgecolor="#8b0000", label=f"unsafe: g < 0 ({scope}){when}")
             line_color = "#8b0000"
@@ -311,7 +311,8 @@ def plot_result(data: dict[str, Any], out: Path, *, x: str | None, y: str | None
         drawn.append(f"{atom.kind} {atom.predicate.label}")
 
     few = xs.shape[1] <= 30
-    ax.plot(xs, ys, color="#1f77b4", lw=1.3 if few else 0.6, alpha=0.8 if few else 0.35)
+    for line in ax.plot(xs, ys, color="#1f77b4", lw=1.3 if few else 0.6, alpha=0.8 if few else 0.35):
+        line.set_gid("chain")  # gids name what an artist shows (tests find them; an SVG keeps them)
     legend.append(Line2D([], [], color="#1f77b4", lw=1.3, alpha=0.8, label=f"sampled chains: {xs.shape[1]} of {total:,} re-simulated"))
     ax.scatter(xs[-1], ys[-1], s=22 if few else 4, marker="s", color="#1f4e79", alpha=1.0 if few else 0.6, zorder=4)
     legend.append(Line2D([], [], color="#1f4e79", marker="s", ms=4, ls="", label=f"chain states at t = D_T = {problem.duration:g} s"))
@@ -327,7 +328,7 @@ def plot_result(data: dict[str, Any], out: Path, *, x: str | None, y: str | None
         kind = "genuine falsifier" if genuine else "least robust chain (relaxed)"
         g_text = f"{float(g):.4g}" if isinstance(g, (int, float)) else str(g)
         ax.plot(wx, wy, color="white", lw=4.5, zorder=5)
-        ax.plot(wx, wy, color=color, lw=2.6, zorder=6)
+        ax.plot(wx, wy, color=color, lw=2.6, zorder=6, gid="witness")
         ax.plot(wx[0], wy[0], "o", color=color, ms=7, zorder=7)
         ax.plot(wx[-1], wy[-1], "s", color=color, ms=7, zorder=7)
         legend.append(Line2D([], [], color=color, lw=2.6, marker="o", ms=6, label=f"witness: {kind}, g = {g_text} (○ start, □ end)"))
@@ -414,7 +415,7 @@ def plot_bag(bag: Path, out: Path) -> str:
     for i, (t, s) in enumerate(verdicts):
         t_next = verdicts[i + 1][0] if i + 1 < len(verdicts) else span_end
         color = COLORS.get(lab(s), "#999999")
-        strip.axvspan(t, t_next, color=color, alpha=0.85, lw=0)
+        strip.axvspan(t, t_next, color=color, alpha=0.85, lw=0, gid=f"verdict:{int(s.run_id)}")
         share = (t_next - t) / total
         text = f"run {int(s.run_id)}\n{lab(s)}" if share >= 0.1 else f"run\n{int(s.run_id)}" if share >= 0.03 else ""
         strip.text((t + t_next) / 2, 0.5, text, ha="center", va="center", fontsize=8, color="white", fontweight="bold", clip_on=True)
@@ -440,7 +441,8 @@ def plot_bag(bag: Path, out: Path) -> str:
         rob.plot(ts, r, color="#888888", lw=0.8)
         for t, s in verdicts:
             if math.isfinite(float(s.robustness)):
-                rob.plot(t, float(s.robustness), "o", color=COLORS.get(lab(s), "#999999"), ms=8, mec="black", zorder=3)
+                rob.plot(t, float(s.robustness), "o", color=COLORS.get(lab(s), "#999999"), ms=8, mec="black", zorder=3,
+                         gid=f"robustness:{int(s.run_id)}")
                 rob.annotate(f"{float(s.robustness):+.3f}", (t, float(s.robustness)), textcoords="offset points", xytext=(5, 6), fontsize=8)
     rob.margins(y=0.15)
     bottom, top = rob.get_ylim()
@@ -462,7 +464,7 @@ def plot_bag(bag: Path, out: Path) -> str:
         tt = [p[0] for p in pts] + [span_end]
         vv = [p[1] for p in pts] + [pts[-1][1]]
         style = ":" if name.endswith(" bound") else "-"
-        inp.step(tt, vv, where="post", lw=1.8, ls=style, label=name, color=f"C{i}")
+        inp.step(tt, vv, where="post", lw=1.8, ls=style, label=name, color=f"C{i}", gid=f"input:{name}")
     for t, _s in errors:
         inp.axvline(t, color="black", lw=0.8, ls="--", alpha=0.6)
     inp.set_ylabel("inputs answered\n(gains, disturbance bounds)", fontsize=11)

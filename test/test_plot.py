@@ -1,25 +1,29 @@
 """``rc-verifier plot``: PNGs of a result (explored chains, unsafe set, witness) and of a bag (verdict timeline).
 
-The pictures themselves were looked at by eye when the module was written; here they are checked
-to be real PNGs of a legible size, and every bad source to fail in one line.
+What is drawn is checked on the figure's artists (found by their gid: the witness line and its
+data, the chains, the unsafe set, one coloured span per recorded verdict, the robustness markers,
+the inputs each verdict answered) and on pixel colours of the saved PNG at known places; every bad
+source must fail in one line.
 """
 
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 from matplotlib.image import imread
+from replay_helpers import LANE, run
 
-from rc_verifier.cli import main
+from rc_verifier import plot as plot_module
+from rc_verifier.bagio import BagReader
 from rc_verifier.core.registry import get_problem
 from rc_verifier.core.verify import verify
-from rc_verifier.plot import MAX_CHAINS, _chains
-
-REPO = Path(__file__).resolve().parents[1]
-LANE = REPO / "bags" / "lane_tuning"
+from rc_verifier.plot import COLORS, MAX_CHAINS, _chains
+from rc_verifier.status_codes import is_running, label_of
 
 
 def result_file(
@@ -41,15 +45,35 @@ def assert_png(path: Path, min_width: int = 1000, min_height: int = 600) -> None
     assert np.std(image[..., :3]) > 0.05  # not a blank canvas
 
 
-def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
-    code = main(list(argv))
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
+@pytest.fixture
+def figures(monkeypatch: pytest.MonkeyPatch) -> list[Any]:
+    """Every figure ``plot`` saves, kept for its artists (the PNG is still written)."""
+    kept: list[Any] = []
+    save = plot_module._save
+
+    def keep(fig: Any, out: Path) -> None:
+        kept.append(fig)
+        save(fig, out)
+
+    monkeypatch.setattr(plot_module, "_save", keep)
+    return kept
 
 
-def test_result_with_witness(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+def by_gid(fig: Any, prefix: str) -> list[Any]:
+    """The artists of ``fig`` whose gid starts with ``prefix``, in drawing order."""
+    return [a for ax in fig.axes for a in ax.get_children() if str(a.get_gid() or "").startswith(prefix)]
+
+
+def rgb(color: Any) -> tuple[float, float, float]:
+    from matplotlib.colors import to_rgb
+
+    return tuple(round(c, 3) for c in to_rgb(color))  # type: ignore[return-value]
+
+
+def test_result_with_witness(capsys: pytest.CaptureFixture[str], tmp_path: Path, figures: list[Any]) -> None:
     source = result_file(tmp_path, "lane-keeping", params={"kp": 1.0, "kd": 1.2}, box=([-1.0], [1.0]))
-    assert json.loads(source.read_text())["verdict"] == "falsified"
+    data = json.loads(source.read_text())
+    assert data["verdict"] == "falsified" and data["witness"]["genuine"]
     png = tmp_path / "witness.png"
     code, out, err = run(capsys, "plot", str(source), "-o", str(png))
     assert code == 0, err
@@ -58,6 +82,20 @@ def test_result_with_witness(capsys: pytest.CaptureFixture[str], tmp_path: Path)
     code, out, err = run(capsys, "plot", str(source), "-o", str(tmp_path / "ve.png"), "--x", "v", "--y", "e")
     assert code == 0, err
     assert_png(tmp_path / "ve.png")
+
+    # the second picture, v across and e up: the witness is the recorded trajectory, in the falsifier's red
+    fig = figures[-1]
+    names = data["state_names"]
+    states = np.asarray(data["witness"]["states"], dtype=float).reshape(len(data["witness"]["times"]), len(names))
+    (line,) = by_gid(fig, "witness")
+    assert np.allclose(line.get_xdata(), states[:, names.index("v")]) and np.allclose(line.get_ydata(), states[:, names.index("e")])
+    assert rgb(line.get_color()) == rgb(COLORS["FALSIFIED"])
+    chains = by_gid(fig, "chain")
+    drawn = re.search(r": (\d+) of (\d+) chains", out)
+    assert drawn is not None and len(chains) == int(drawn[1]) <= int(drawn[2])  # "N of M chains": N lines drawn
+    (unsafe,) = by_gid(fig, "unsafe:")
+    assert rgb(unsafe.get_facecolor()[0]) == rgb("#d62728")
+    assert rgb(fig.axes[0].title.get_color()) == rgb(COLORS["FALSIFIED"])
 
 
 def test_result_with_moving_target(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
@@ -69,12 +107,39 @@ def test_result_with_moving_target(capsys: pytest.CaptureFixture[str], tmp_path:
     assert_png(png)
 
 
-def test_bag_timeline(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+def test_bag_timeline(capsys: pytest.CaptureFixture[str], tmp_path: Path, figures: list[Any]) -> None:
     png = tmp_path / "session.png"
     code, out, err = run(capsys, "plot", str(LANE), "-o", str(png))
     assert code == 0, err
     assert "7 verdicts and 1 bad input" in out
     assert_png(png)
+
+    # what the bag says, read independently: the final statuses of runs (bad inputs, run 0, are marked apart)
+    reader = BagReader(LANE)
+    statuses = [reader.decode(r) for r in reader.messages({"/rc_verifier/status"})]
+    final = [s for s in statuses if not is_running(int(s.verdict), s.verdict_label)]
+    runs = [s for s in final if int(s.run_id) != 0 or label_of(int(s.verdict), s.verdict_label) != plot_module.ERROR]
+    assert len(runs) == 7
+    fig = figures[-1]
+    spans = by_gid(fig, "verdict:")
+    assert [a.get_gid() for a in spans] == [f"verdict:{int(s.run_id)}" for s in runs]
+    assert [rgb(a.get_facecolor()) for a in spans] == [rgb(COLORS[label_of(int(s.verdict), s.verdict_label)]) for s in runs]
+    assert len({rgb(a.get_facecolor()) for a in spans}) >= 2  # the session has more than one verdict: colours differ
+    markers = by_gid(fig, "robustness:")
+    assert [float(m.get_ydata()[0]) for m in markers] == [float(s.robustness) for s in runs if np.isfinite(float(s.robustness))]
+    kp = by_gid(fig, "input:kp")[0]
+    answered = [float(dict(zip(s.param_names, s.param_values))["kp"]) for s in runs]
+    assert list(kp.get_ydata())[: len(answered)] == answered  # the gain each verdict answered, as a step
+
+    # the PNG itself: inside the widest span (away from its label), the pixel is that verdict's colour over white
+    image = imread(png)[..., :3]
+    strip = fig.axes[0]
+    widest = max(spans, key=lambda a: a.get_width())
+    x0, width = widest.get_x(), widest.get_width()
+    px, py = strip.transData.transform((x0 + 0.15 * width, 0.12))
+    pixel = image[round(float(image.shape[0] - py)), round(float(px))]
+    want = 0.85 * np.array(rgb(widest.get_facecolor())) + 0.15  # alpha 0.85 on white
+    assert np.allclose(pixel, want, atol=0.03), (pixel, want)
 
 
 def test_chain_subset_is_deterministic_and_bounded() -> None:

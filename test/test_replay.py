@@ -22,29 +22,10 @@ from typing import Any
 
 import numpy as np
 import pytest
+from replay_helpers import LANE, NODE_LOG, REPO, SQLITE, one_error_line, rewrite_mcap, run
 
 from rc_verifier.bagio import STATUS_TYPE, BagReader, BagWriter, OutTopic, shipped_definitions, string_msg
-from rc_verifier.cli import main
 from rc_verifier.replay import DEFAULT_TOPICS, Config, Inputs, effective
-
-REPO = Path(__file__).resolve().parents[1]
-BAGS = REPO / "bags"
-LANE = BAGS / "lane_tuning"
-SQLITE = BAGS / "lane_tuning_sqlite"
-NODE_LOG = BAGS / "node_log.mcap"
-
-
-def run(capsys: pytest.CaptureFixture[str], *argv: str) -> tuple[int, str, str]:
-    code = main(list(argv))
-    captured = capsys.readouterr()
-    return code, captured.out, captured.err
-
-
-def one_error_line(err: str) -> str:
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    assert lines[0].startswith("rc-verifier: error: ") and "Traceback" not in err
-    return lines[0]
 
 
 def copy_bag(src: Path, dst: Path, *, drop: tuple[str, ...] = (), edit: Callable[[str, Any], Any] | None = None,
@@ -170,27 +151,7 @@ def test_sqlite3_bag_replays_without_any_ros_module(tmp_path: Path) -> None:
 
 def test_metadata_fallback_for_a_log_without_config_topic(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     """A node log of before ~/config: the configuration comes from its rc_verifier.problem metadata."""
-    from mcap.records import Channel, Message, Metadata, Schema
-    from mcap.stream_reader import StreamReader
-    from mcap.writer import Writer
-
-    out = tmp_path / "old_log.mcap"
-    with NODE_LOG.open("rb") as src, out.open("wb") as dst:
-        writer = Writer(dst)
-        writer.start(profile="ros2", library="test")
-        config_channels: set[int] = set()
-        for record in StreamReader(src).records:
-            if isinstance(record, Schema):
-                writer.register_schema(record.name, record.encoding, record.data)
-            elif isinstance(record, Channel):
-                if record.topic == "/rc_verifier/config":
-                    config_channels.add(record.id)
-                writer.register_channel(record.topic, record.message_encoding, record.schema_id, record.metadata)
-            elif isinstance(record, Message) and record.channel_id not in config_channels:
-                writer.add_message(record.channel_id, record.log_time, record.data, record.publish_time, record.sequence)
-            elif isinstance(record, Metadata):
-                writer.add_metadata(record.name, record.metadata)
-        writer.finish()
+    out = rewrite_mcap(NODE_LOG, tmp_path / "old_log.mcap", keep=lambda topic, i: topic != "/rc_verifier/config")
     code, text, err = run(capsys, "replay", str(out), "--check", "--out", str(tmp_path / "out"))
     assert code == 0, text + err
     assert "configuration from MCAP metadata rc_verifier.problem (2 records)" in text
