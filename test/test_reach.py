@@ -361,3 +361,26 @@ def test_zonotope_split_covers_and_parts_cover_x_init() -> None:
     assert res.verdict is Verdict.VERIFIED and cov["splits"] >= 1, res.message
     assert cov["parts_proven"] == cov["parts_total"] and abs(cov["proven_fraction"] - 1.0) < 1e-12
     assert 0 < res.robustness <= 3 - 2.45  # y = 2.45 at t = 0
+
+
+def test_validated_exponential_bounds_hold_at_every_order() -> None:
+    from rc_verifier.core.reach import linear
+
+    rng = np.random.default_rng(9)
+    for scale in (1e-3, 0.05, 0.5, 1.9):
+        a = rng.normal(size=(4, 4))
+        h = scale / float(np.abs(a).sum(axis=1).max())
+        flow = linear.linear_flow(a, h)
+        assert flow is not None
+        exact = expm(a * h)
+        assert np.all(np.abs(flow.e - exact) <= flow.e_err)
+        # ∫₀ʰ e^{As} ds from the augmented matrix exponential
+        aug = np.zeros((8, 8))
+        aug[:4, :4], aug[:4, 4:] = a, np.eye(4)
+        integral = expm(aug * h)[:4, 4:]
+        assert np.all(np.abs(flow.p - integral) <= flow.p_err)
+        # a low order is still valid (its tail is in the error bound), only wider
+        if scale >= 0.5:
+            rough = linear.linear_flow(a, h, order=1)
+            assert rough is not None and np.all(np.abs(rough.e - exact) <= rough.e_err)
+            assert linear.series_order(scale) > 4

@@ -197,6 +197,7 @@ def _step(model: Model, z: Zonotope, h: float, hint: tuple[np.ndarray, np.ndarra
     a[:n] = 0.5 * (jlo + jhi)
     da = safe_up(np.maximum(jhi - a[:n], a[:n] - jlo))
     during: Zonotope | None = None
+    flow = None
     for refine in range(passes + 1):
         hlo, hhi = np.minimum(tlo, zs), np.maximum(thi, zs)  # hull(T, z*): convex, holds every segment [z*, z]
         dist = safe_up(np.maximum(np.abs(hhi - zs), np.abs(zs - hlo)))  # |z − z*| ≤ dist on hull(T, z*)
@@ -232,9 +233,10 @@ def _step(model: Model, z: Zonotope, h: float, hint: tuple[np.ndarray, np.ndarra
         vr[:n] = safe_up(vr0 + rem + U * np.abs(vc[:n]))
         if not (np.all(np.isfinite(vr)) and np.all(np.isfinite(a))):
             raise StepFailure("remainder is not finite")
-        flow = linear_flow(a, h)
-        if flow is None:
-            raise StepFailure("‖A h‖ too large for the validated series")
+        if flow is None:  # A is the same in every pass
+            flow = linear_flow(a, h)
+            if flow is None:
+                raise StepFailure("‖A h‖ too large for the validated series")
         d = c - zs
         gsum = abs_rowsum(g)
         absd = safe_up(np.abs(d) * (1 + 2 * U))

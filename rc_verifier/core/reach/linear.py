@@ -30,8 +30,29 @@ def _norm_inf(m: np.ndarray) -> float:
     return float(safe_up(np.abs(m).sum(axis=1).max())) if m.size else 0.0
 
 
-def linear_flow(a: np.ndarray, h: float, order: int = 14) -> LinearFlow | None:
-    """The validated flow of ẇ = A w over [0, h]; None when ‖A h‖ is too large for the series."""
+#: the series stops at the first order whose tail bound is below this (or at MAX_ORDER): the tail is added
+#: to the error bounds whatever the order, so the order affects tightness and time only
+TAIL_TARGET = 1e-18
+MIN_ORDER, MAX_ORDER = 4, 30
+
+
+def _tail(nm: float, p: int) -> float:
+    """‖Σ_{k>p} M^k/k!‖ ≤ ‖M‖^{p+1}/(p+1)! / (1 − ‖M‖/(p+2)), for ‖M‖ < p + 2."""
+    return nm ** (p + 1) / math.factorial(p + 1) / (1.0 - nm / (p + 2))
+
+
+def series_order(nm: float) -> int:
+    """The smallest order in [MIN_ORDER, MAX_ORDER] whose tail bound is ≤ TAIL_TARGET."""
+    p = MIN_ORDER
+    while p < MAX_ORDER and _tail(nm, p) > TAIL_TARGET:
+        p += 1
+    return p
+
+
+def linear_flow(a: np.ndarray, h: float, order: int | None = None) -> LinearFlow | None:
+    """The validated flow of ẇ = A w over [0, h]; None when ‖A h‖ is too large for the series.
+
+    ``order``: the series order (default: :func:`series_order` of ‖A h‖∞)."""
     n = a.shape[0]
     m = a * h
     dm = safe_up(U * np.abs(m))  # |fl(A h) − A h| ≤ u |A h|
@@ -39,7 +60,7 @@ def linear_flow(a: np.ndarray, h: float, order: int = 14) -> LinearFlow | None:
     ndm = float(dm.sum(axis=1).max()) if n else 0.0
     if not math.isfinite(nm) or nm > 2.0:
         return None
-    p = order
+    p = series_order(nm) if order is None else order
     eye = np.eye(n)
     term = eye.copy()  # M^k / k!
     aterm = eye.copy()  # |M|^k / k!
