@@ -14,6 +14,7 @@ swap in another implementation, which is how the end-to-end before/after of the 
 
 from __future__ import annotations
 
+import os
 import resource
 import time
 from collections.abc import Callable
@@ -90,3 +91,28 @@ class Meter:
 
     def __exit__(self, kind: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None) -> None:
         search_module.integrate_segments = self._saved  # type: ignore[assignment]
+
+
+def spread(values: list[float]) -> dict[str, float]:
+    """Median, min and max of repeated measurements (how every headline figure is reported)."""
+    a = np.asarray([v for v in values if v is not None and np.isfinite(v)], dtype=float)
+    if a.size == 0:
+        return {"median": float("nan"), "min": float("nan"), "max": float("nan"), "n": 0}
+    return {"median": float(np.median(a)), "min": float(a.min()), "max": float(a.max()), "n": int(a.size)}
+
+
+def fmt_spread(s: dict[str, float], scale: float = 1.0, digits: int = 3, unit: str = "") -> str:
+    """'median [min–max] unit (n runs)'."""
+    if not s.get("n"):
+        return "-"
+    med, lo, hi = (s[k] * scale for k in ("median", "min", "max"))
+    return f"{med:.{digits}g} [{lo:.{digits}g}–{hi:.{digits}g}]{unit} (n={s['n']})"
+
+
+def load_average() -> str:
+    """The machine's load average, printed beside every block: the figures move with it."""
+    try:
+        one, five, fifteen = os.getloadavg()
+    except OSError:
+        return "load average unavailable"
+    return f"load average {one:.2f} / {five:.2f} / {fifteen:.2f} (1 / 5 / 15 min, {os.cpu_count()} CPUs)"

@@ -8,7 +8,10 @@ The node runs as its own process (the installed executable, DDS on the loopback 
 ``--in-process``. Prints p50/p95 and writes bench/node_latency.json, with the engine's own compute
 time per run so that the node's overhead (latency - compute) can be read off.
 
-    .venv/bin/python bench/node_latency.py [--updates 20] [--in-process]
+    .venv/bin/python bench/node_latency.py [--updates 20] [--blocks 3] [--in-process]
+
+``--blocks`` repeats the measurement (``--updates`` each, one node): p50 and p95 are reported per
+block as median [min–max], beside the machine's load average, and pooled over all updates.
 """
 
 from __future__ import annotations
@@ -22,9 +25,12 @@ import sys
 import time
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
 import numpy as np
 from rclpy.parameter import Parameter
 
+from bench.measure import fmt_spread, load_average, spread
 from rc_verifier.ros.harness import Session, VerifierClient, next_domain_id, node_command, start_node_process, stop_node_process
 from rc_verifier.ros.node import VerifierNode
 
@@ -33,9 +39,9 @@ PARAMS = REPO / "launch_scripts" / "rc_verifier.params.yaml"
 GAINS = [((1.0, 1.2), "VERIFIED"), ((0.0, -1.0), "FALSIFIED")]
 
 
-def measure(client: VerifierClient, updates: int, timeout: float) -> list[dict]:
+def measure(client: VerifierClient, updates: int, timeout: float, first: int = 0) -> list[dict]:
     samples = []
-    for i in range(updates):
+    for i in range(first, first + updates):
         (kp0, kd), expected = GAINS[i % 2]
         kp = kp0 + 0.001 * i  # a fresh setting every update: no memoised transformation search is reused
         sent = time.monotonic()
@@ -69,7 +75,8 @@ def stats(values: list[float]) -> dict[str, float]:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--updates", type=int, default=20)
+    parser.add_argument("--updates", type=int, default=20, help="updates per block")
+    parser.add_argument("--blocks", type=int, default=3, help="blocks of --updates, each reported on its own")
     parser.add_argument("--in-process", action="store_true", help="node in this process (same Context) instead of the executable")
     parser.add_argument("--timeout", type=float, default=30.0)
     parser.add_argument("--out", default=str(REPO / "bench" / "node_latency.json"))
@@ -87,7 +94,10 @@ def main(argv: list[str] | None = None) -> int:
         client = VerifierClient(session, name="rc_verifier_bench")
         client.wait_connected(timeout=20.0)
         client.wait_final(run_id=1, timeout=args.timeout)  # start-up run: worker warm, engine caches filled
-        samples = measure(client, args.updates, args.timeout)
+        blocks = []
+        for b in range(max(1, args.blocks)):
+            blocks.append({"load_average": load_average(), "samples": measure(client, args.updates, args.timeout, b * args.updates)})
+        samples = [s for block in blocks for s in block["samples"]]
     finally:
         session.close()
         if proc is not None:
@@ -96,10 +106,15 @@ def main(argv: list[str] | None = None) -> int:
     compute = stats([s["compute_s"] for s in samples])
     overhead = stats([s["latency_s"] - s["compute_s"] for s in samples])
     wrong = [s for s in samples if s["verdict"] != s["expected"]]
+    per_block = [stats([s["latency_s"] for s in block["samples"]]) for block in blocks]
+    blocks_spread = {key: spread([b[key] for b in per_block]) for key in ("p50_s", "p95_s", "max_s")}
     report = {
         "benchmark": "ControllerParams published -> final VerificationStatus received (lane-keeping, |w| <= 0.3)",
         "node": "in-process" if args.in_process else "separate process (installed executable), DDS on the loopback",
         "updates": len(samples),
+        "updates_per_block": args.updates,
+        "blocks": [{"load_average": b["load_average"], **stats([s["latency_s"] for s in b["samples"]])} for b in blocks],
+        "blocks_spread": blocks_spread,
         "latency": latency,
         "engine_compute": compute,
         "node_overhead": overhead,
@@ -109,6 +124,7 @@ def main(argv: list[str] | None = None) -> int:
             "cpus": os.cpu_count(),
             "platform": platform.platform(),
             "load_average_1min": os.getloadavg()[0],  # engine times grow with other work on the machine
+            "load_average": load_average(),
         },
         "samples": samples,
     }
@@ -118,6 +134,10 @@ def main(argv: list[str] | None = None) -> int:
         f"(engine p50 {compute['p50_s'] * 1e3:.1f} ms; node overhead p50 {overhead['p50_s'] * 1e3:.1f} ms, "
         f"p95 {overhead['p95_s'] * 1e3:.1f} ms) -> {args.out}"
     )
+    for b in blocks:
+        st = stats([s["latency_s"] for s in b["samples"]])
+        print(f"  block of {len(b['samples'])}: p50 {st['p50_s'] * 1e3:.1f} ms, p95 {st['p95_s'] * 1e3:.1f} ms [{b['load_average']}]")
+    print(f"  per block: p50 {fmt_spread(blocks_spread['p50_s'], 1e3, 3, ' ms')}, p95 {fmt_spread(blocks_spread['p95_s'], 1e3, 3, ' ms')}")
     if wrong:
         print(f"{len(wrong)} verdicts differ from the expected ones: {wrong[:2]}", file=sys.stderr)
     return 1 if wrong else 0

@@ -49,7 +49,7 @@ import sympy
 
 from bench import baseline, cases
 from bench.legacy_integrate import integrate_segments_before
-from bench.measure import RSS_SOURCE, Meter, peak_rss_mb, reset_peak
+from bench.measure import RSS_SOURCE, Meter, fmt_spread, load_average, peak_rss_mb, reset_peak, spread
 from rc_verifier.core import compiled, integrate
 from rc_verifier.core.problem import Problem
 from rc_verifier.core.registry import get_problem
@@ -77,9 +77,10 @@ FULL: dict[str, Any] = {
     "layouts": ("lockstep", "serial"),
     "limit_repeats": 3,
     "e2e": (8, 6),
-    "runs": 2,
+    "runs": 3,
     "engine_threads": (1, 2),
     "fresh_process": True,
+    "cold_repeats": 3,
     "compile_probe": True,
 }
 QUICK: dict[str, Any] = {
@@ -99,6 +100,7 @@ QUICK: dict[str, Any] = {
     "runs": 1,
     "engine_threads": (1,),
     "fresh_process": False,
+    "cold_repeats": 1,
     "compile_probe": False,
 }
 
@@ -121,8 +123,8 @@ def _counts(r: VerificationResult) -> tuple[int, int, int]:
     return int(c.get("segments", 0) or 0), int(c.get("probe_segments", 0) or 0), int(c.get("rk_steps", 0) or 0)
 
 
-#: best of this many runs for rows that take under a second (set from the configuration)
-RUNS = {"max": 2}
+#: rows that take under a second run this many times; the median run is reported, with min and max
+RUNS = {"max": 3}
 
 
 def engine_row(section: str, label: str, problem: Problem, size: float | None = None, note: str = "", **kwargs: Any) -> dict[str, Any]:
@@ -133,20 +135,18 @@ def engine_row(section: str, label: str, problem: Problem, size: float | None = 
 def run_engine(
     section: str, label: str, problem: Problem, size: float | None = None, note: str = "", **kwargs: Any
 ) -> tuple[dict[str, Any], VerificationResult]:
-    """verify() once (best of RUNS if it took < 1 s), with peak RSS and the meter's counts."""
+    """verify() RUNS times (once if it took > 1 s): the median run, with min and max wall, peak RSS and the meter's counts."""
     reset_peak()
-    best: tuple[VerificationResult, Meter] | None = None
-    runs = 0
-    while runs < RUNS["max"]:
+    done: list[tuple[VerificationResult, Meter]] = []
+    while len(done) < RUNS["max"]:
         with Meter() as meter:
             r = verify(problem, **kwargs)
-        runs += 1
-        if best is None or r.wall_time < best[0].wall_time:
-            best = (r, meter)
+        done.append((r, meter))
         if r.wall_time > 1.0:
             break
-    assert best is not None
-    r, meter = best
+    runs = len(done)
+    walls = [d[0].wall_time for d in done]
+    r, meter = sorted(done, key=lambda d: d[0].wall_time)[(runs - 1) // 2]
     segs, probe, rk = _counts(r)
     total = segs + probe
     notes = [note] if note else []
@@ -178,6 +178,8 @@ def run_engine(
         "integrated_column_steps": meter.column_steps,
         "integrate_s": meter.seconds,
         "wall_s": wall,
+        "wall_runs_s": walls,
+        "wall_spread": f"{min(walls):.3f}–{max(walls):.3f}" if runs > 1 else "-",
         "segments_per_s": meter.columns / wall if wall > 0 else None,  # every pass verify() made
         "column_steps_per_s": meter.column_steps / wall if wall > 0 else None,
         "peak_rss_mb": peak_rss_mb(),
@@ -260,15 +262,21 @@ def paper_rows() -> list[dict[str, Any]]:
         note = "" if name.startswith("paper") else "built-in example (not from the paper)"
         row = engine_row("paper", name, get_problem(name), note=note)
         if FRESH["on"]:
-            for label, cold in (("first_run_cold", True), ("first_run_warm_cache", False)):
-                row[label] = first_run(f"get_problem({name!r})", {}, cold)
-                row[label + "_s"] = row[label].get("wall_s")
+            colds = [first_run(f"get_problem({name!r})", {}, True) for _ in range(FRESH["cold_repeats"])]
+            row["first_run_cold_runs"] = colds
+            row["first_run_cold_spread"] = spread([c.get("wall_s") for c in colds])
+            row["first_run_cold"] = colds[0]
+            row["first_run_cold_s"] = row["first_run_cold_spread"]["median"]
+            row["first_run_warm_cache"] = first_run(f"get_problem({name!r})", {}, False)
+            row["first_run_warm_cache_s"] = row["first_run_warm_cache"].get("wall_s")
         rows.append(row)
     return rows
 
 
-#: whether rows also time a first run in a fresh process (set from the configuration)
-FRESH = {"on": True}
+#: whether rows also time a first run in a fresh process, and how many cold ones (set from the configuration)
+FRESH: dict[str, Any] = {"on": True, "cold_repeats": 3}
+#: the cold first run each paper problem must stay under (issue 16), as a median over fresh processes
+COLD_FIRST_RUN_TARGET_S = 0.2
 
 
 @contextlib.contextmanager
@@ -507,10 +515,14 @@ def _limit_one(name: str, cfg: dict[str, Any], steps: int) -> tuple[dict[str, An
             jobs[f"kernel_{kr.layout}_{t}t"] = lambda kr=kr, t=t: run_kernel(kr, t)
     timings: dict[str, float] = {}
     results: dict[str, Any] = {}
+    per_repeat: list[dict[str, float]] = []
     for _ in range(cfg["limit_repeats"]):  # interleaved, so load on the machine hits all alike
+        this: dict[str, float] = {}
         for key, job in jobs.items():
             elapsed, results[key] = _best(job, 1)
+            this[key] = elapsed
             timings[key] = min(timings.get(key, math.inf), elapsed)
+        per_repeat.append(this)
     numba.set_num_threads(threads)
     cs = {key: (chunk if "chunk_hook" in key else count) * steps / t for key, t in timings.items()}
     ref, before = results["engine"], results["engine_before"]
@@ -520,6 +532,16 @@ def _limit_one(name: str, cfg: dict[str, Any], steps: int) -> tuple[dict[str, An
     best1 = max(k1, key=lambda key: k1[key])
     best_all = max(kall, key=lambda key: kall[key])
     kres = results[best1]
+
+    def repeat_fraction(engine_key: str) -> dict[str, float]:
+        """engine / best 1-thread limit within each repeat (both timed back to back)."""
+        fractions = []
+        for t in per_repeat:
+            limit_1t = max(count * steps / t[k] for k in t if k.startswith("kernel_") and k.endswith("_1t"))
+            width = chunk if "chunk_hook" in engine_key else count
+            fractions.append(width * steps / t[engine_key] / limit_1t)
+        return spread(fractions)
+
     row = {
         "problem": name,
         "states": problem.n,
@@ -534,6 +556,8 @@ def _limit_one(name: str, cfg: dict[str, Any], steps: int) -> tuple[dict[str, An
         "fraction_of_limit_1thread": cs["compiled_1t"] / k1[best1],
         "fraction_of_limit": max(v for k, v in cs.items() if k.startswith("compiled_") and "search" not in k) / kall[best_all],
         "fraction_search_1thread": cs["compiled_search_1t"] / k1[best1],
+        "fraction_search_1thread_spread": repeat_fraction("compiled_search_1t"),
+        "fraction_of_limit_1thread_spread": repeat_fraction("compiled_1t"),
         "fraction_numpy_1thread": cs["engine"] / k1[best1],
         "fraction_before_1thread": cs["engine_before"] / k1[best1],
         "compiled_max_abs_dx": float(np.max(np.abs(results["compiled_1t"].x_end - ref.x_end))),
@@ -622,8 +646,9 @@ ENGINE_COLUMNS = [
     ("section", "section", "s"), ("problem", "label", "s"), ("ε", "eps", "g"), ("α_x", "alpha_x", "g"), ("α_u", "alpha_u", "g"),
     ("mode", "mode", "s"), ("verdict", "verdict", "s"), ("segments", "segments_total", "i"), ("(probe)", "probe_segments", "i"),
     ("all passes", "integrated_columns", "i"),
-    ("RK steps", "rk_steps", "i"), ("wall s", "wall_s", "f3"), ("seg/s", "segments_per_s", "i"), ("col-steps/s", "column_steps_per_s", "e"),
-    ("peak RSS MB", "peak_rss_mb", "f2"), ("1st run cold s", "first_run_cold_s", "f3"), ("1st run cached s", "first_run_warm_cache_s", "f3"),
+    ("RK steps", "rk_steps", "i"), ("wall s (median)", "wall_s", "f3"), ("[min–max]", "wall_spread", "s"),
+    ("seg/s", "segments_per_s", "i"), ("col-steps/s", "column_steps_per_s", "e"),
+    ("peak RSS MB", "peak_rss_mb", "f2"), ("1st run cold s (median)", "first_run_cold_s", "f3"), ("1st run cached s", "first_run_warm_cache_s", "f3"),
 ]
 BASELINE_COLUMNS = [
     ("search", "label", "s"), ("baseline", "baseline", "s"), ("segments eng/base", "segs", "s"), ("verdict eng/base", "verdicts", "s"),
@@ -645,6 +670,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     cfg = QUICK if args.quick else FULL
     RUNS["max"] = cfg["runs"]
     FRESH["on"] = cfg["fresh_process"]
+    FRESH["cold_repeats"] = cfg["cold_repeats"]
     started = time.perf_counter()
 
     # the problems the large rows use (limit, scaling, baseline); the paper rows get what auto gives them
@@ -657,19 +683,31 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"{len(kernels) - len(cold)} loaded from the disk cache, {sum(k['seconds'] for k in kernels if k['warm']):.2f} s)\n")
     probe = compile_probe("get_problem('lane-keeping')", parallel=max(cfg["engine_threads"]) > 1) if cfg["compile_probe"] else None
 
+    print(f"[{load_average()}] before the engine rows")
     rows = paper_rows()
     scale, fits = scaling_rows(cfg)
     rows += scale
     print("Engine runs: segments = search + probe (result.counts); all passes = columns integrated over every search pass verify() made;")
     print("seg/s = all passes / wall; RK steps = result.counts['rk_steps']; peak RSS: " + RSS_SOURCE)
     print(table(rows, ENGINE_COLUMNS))
+    print(f"[{load_average()}] after the engine rows")
     for r in rows:
         if r["note"]:
             print(f"  note {r['label']}: {r['note']}")
+    cold_rows = [r for r in rows if r.get("first_run_cold_spread")]
+    if cold_rows:
+        print(f"\nCold first run: verify() as the first call of a fresh interpreter, every cache empty (no transformation "
+              f"on disk, no machine code), {FRESH['cold_repeats']} fresh processes per problem [{load_average()}]")
+        for r in cold_rows:
+            sp = r["first_run_cold_spread"]
+            verdict = "met" if sp["median"] < COLD_FIRST_RUN_TARGET_S else "MISSED"
+            print(f"  {r['label']:<13} {fmt_spread(sp, unit=' s')}; target median < {COLD_FIRST_RUN_TARGET_S} s: {verdict}"
+                  f" (imports before it: {r['first_run_cold'].get('import_s', float('nan')):.2f} s, not counted)")
     print("\nGrowth fits:")
     for f in fits:
         print("  " + describe_fit(f))
 
+    print(f"\n[{load_average()}] before the baseline rows")
     base = baseline_rows(cfg)
     for b in base:
         b["segs"] = f"{b['segments_engine']}/{b['segments_baseline']}"
@@ -681,7 +719,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     steps_of = {r["problem"]: r["steps_per_segment"] for r in rows if r["steps_per_segment"]}
     steps_of["quadrotor6"] = next((r["steps_per_segment"] for r in rows if r["problem"] == "quadrotor6"), 16)
     limit, task_b, skipped = ([], [], "skipped (--no-limit)") if args.no_limit else limit_rows(cfg, steps_of)
-    print("\nLimit: engine integrate_segments vs a fused numba DP5 kernel on the same batch (column-steps/s)")
+    print(f"\nLimit: engine integrate_segments vs a fused numba DP5 kernel on the same batch (column-steps/s, best of "
+          f"{cfg['limit_repeats']} interleaved repeats; fractions: median [min–max] over the repeats) [{load_average()}]")
     if skipped:
         print("  " + skipped)
     for r in limit:
@@ -690,9 +729,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         engines = ", ".join(f"{k[9:]} {v:.3g}" for k, v in cs.items() if k.startswith("compiled_"))
         print(f"  {r['problem']:<13} n={r['states']} {r['columns']:,} cols × {r['steps']} steps: engine compiled {engines}; "
               f"engine numpy {cs['engine']:.3g} (before the buffer rewrite {cs['engine_before']:.3g}); limit kernel {limits}")
+        print(f"  {'':<13} per repeat: engine/limit 1 thread {fmt_spread(r['fraction_of_limit_1thread_spread'], 100, 3, '%')}")
         print(f"  {'':<13} engine = {100 * r['fraction_of_limit_1thread']:.1f}% of the best 1-thread limit ({r['best_kernel_1thread'][7:]}), "
               f"{100 * r['fraction_of_limit']:.1f}% of the best overall ({r['best_kernel'][7:]}); as the search calls it "
-              f"(spec inside, 32k chunks) {100 * r['fraction_search_1thread']:.1f}%; numpy path {100 * r['fraction_numpy_1thread']:.1f}%; "
+              f"(spec inside, 32k chunks) {100 * r['fraction_search_1thread']:.1f}%, per repeat "
+              f"{fmt_spread(r['fraction_search_1thread_spread'], 100, 3, '%')}; numpy path {100 * r['fraction_numpy_1thread']:.1f}%; "
               f"compiled vs numpy bitwise equal: {r['compiled_bitwise_equal']} (|Δx| ≤ {r['compiled_max_abs_dx']:.1e}); "
               f"limit vs engine |Δx| ≤ {r['kernel_max_abs_dx']:.1e}")
     if probe is not None:
@@ -719,8 +760,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     if latency:
         for name, rep in latency.items():
             lat, eng = rep["latency"], rep["engine_compute"]
-            print(f"\nNode latency ({name}: {rep['node']}; {rep['updates']} updates): p50 {lat['p50_s'] * 1e3:.1f} ms, "
-                  f"p95 {lat['p95_s'] * 1e3:.1f} ms, max {lat['max_s'] * 1e3:.1f} ms (engine p50 {eng['p50_s'] * 1e3:.1f} ms)")
+            load = rep.get("machine", {}).get("load_average")
+            print(f"\nNode latency ({name}: {rep['node']}; {rep['updates']} updates; load average when written: {load}): "
+                  f"p50 {lat['p50_s'] * 1e3:.1f} ms, p95 {lat['p95_s'] * 1e3:.1f} ms, max {lat['max_s'] * 1e3:.1f} ms "
+                  f"(engine p50 {eng['p50_s'] * 1e3:.1f} ms), all updates pooled")
+            for key, label in (("p50_s", "p50"), ("p95_s", "p95")):
+                if rep.get("blocks_spread", {}).get(key):
+                    print(f"  per block of {rep.get('updates_per_block')} updates, {label}: "
+                          f"{fmt_spread(rep['blocks_spread'][key], 1e3, 3, ' ms')}")
     else:
         print("\nNode latency: no bench/node_latency*.json yet (bench/node_latency.py writes it; make bench runs it first)")
 
