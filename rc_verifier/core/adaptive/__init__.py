@@ -31,12 +31,11 @@ from .cells import Cells
 from .enclosure import DOMAIN_ISOLATE
 from .limits import OuterBoxLeft, OuterDomainError
 from .report import Coverage
-from .search import BATCH, DEFAULT_BUDGET, DIVE, MAX_OPEN, AdaptiveSearch, pad_box, verify_adaptive, widen
+from .search import BATCH, DIVE, MAX_OPEN, AdaptiveSearch, pad_box, verify_adaptive, widen
 from .sensitivity import MAX_STEPS, SegmentAccumulator, Simulator
 
 __all__ = [
     "BATCH",
-    "DEFAULT_BUDGET",
     "DIVE",
     "DOMAIN_ISOLATE",
     "MAX_OPEN",

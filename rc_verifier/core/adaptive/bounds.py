@@ -176,7 +176,9 @@ class LocalBound:
         force = np.where(finite, force, np.inf)
         return mu.reshape(n_cells, K), force.reshape(n_cells, K), rate.reshape(n_cells, K, n), finite.reshape(n_cells, K)
 
-    def _local_chunk(self, xlo, xhi, ulo, uhi, msup, hu, guess):  # type: ignore[no-untyped-def]
+    def _local_chunk(
+        self, xlo: np.ndarray, xhi: np.ndarray, ulo: np.ndarray, uhi: np.ndarray, msup: np.ndarray, hu: np.ndarray, guess: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`local` on (B, ·) rows: (μ, F, |f|, first-order remainder used) per box."""
         m = self.m
         (jxl, jul, fl), (jxh, juh, fh), hmag = self.jac.safe(xlo, xhi, ulo, uhi, self.allowance.tick)
@@ -254,7 +256,10 @@ class LocalBound:
         mu_l, rate_l, r, dd, lo, hi = best
         return self._spec_bounds(cells, mu_l, rate_l, r, dd, valid, lo, hi)
 
-    def _spec_bounds(self, cells, mu, rate, r, dd, valid, lo, hi) -> Bounds:  # type: ignore[no-untyped-def]
+    def _spec_bounds(
+        self, cells: Cells, mu: np.ndarray, rate: np.ndarray, r: np.ndarray, dd: np.ndarray, valid: np.ndarray, lo: np.ndarray, hi: np.ndarray
+    ) -> Bounds:
+        """g's lower bound per cell from the proven tube (remainder r at the nodes, dd on the segments), and where to split."""
         n_cells, K, q = len(cells), self.K, len(self.atoms.kinds)
         rows = np.arange(n_cells)
         atom_lo = np.empty((q, n_cells))

@@ -164,11 +164,13 @@ class Jacobians:
                 tick()
                 h = b // 2
                 parts = [self.safe(xlo[:h], xhi[:h], ulo[:h], uhi[:h], tick), self.safe(xlo[h:], xhi[h:], ulo[h:], uhi[h:], tick)]
-                lo = tuple(np.concatenate([p[0][i] for p in parts]) for i in range(3))
-                hi = tuple(np.concatenate([p[1][i] for p in parts]) for i in range(3))
-                return lo, hi, np.concatenate([p[2] for p in parts])  # type: ignore[return-value]
-            inf = np.full((b, n, n), np.inf), np.full((b, n, m), np.inf), np.full((b, n), np.inf)
-            return tuple(-a for a in inf), inf, np.full((b, n, n + m, n + m), np.inf)  # type: ignore[return-value]
+
+                def cat(side: int, i: int) -> np.ndarray:
+                    return np.concatenate([p[side][i] for p in parts])
+
+                return (cat(0, 0), cat(0, 1), cat(0, 2)), (cat(1, 0), cat(1, 1), cat(1, 2)), np.concatenate([p[2] for p in parts])
+            jx, ju, f = np.full((b, n, n), np.inf), np.full((b, n, m), np.inf), np.full((b, n), np.inf)
+            return (-jx, -ju, -f), (jx, ju, f), np.full((b, n, n + m, n + m), np.inf)
 
 
 def point_jacobians(problem: Problem) -> Callable[[np.ndarray, np.ndarray, int], tuple[np.ndarray, np.ndarray]]:

@@ -25,6 +25,7 @@ import sympy
 from ..dynamics import SymbolicDynamics
 from ..errors import InputError, NumericalError
 from ..interval import IntervalDomainError
+from ..methods import DEFAULT_BUDGET
 from ..problem import Box, Problem
 from ..result import Verdict, VerificationResult, Witness
 from .atoms import Atoms
@@ -41,8 +42,6 @@ BATCH = 2048
 DIVE = 8
 #: open cells kept at most (≈1.5 kB each for K = 10, n = 4): beyond it the run stops, inconclusive
 MAX_OPEN = 400_000
-#: the default budget in integrated segments
-DEFAULT_BUDGET = 2.0e7
 
 
 class AdaptiveSearch:
@@ -425,7 +424,7 @@ def verify_adaptive(problem: Problem, eps: float, **kwargs: Any) -> Verification
             if spent:
                 result.counts["segments"] = int(result.counts["segments"]) + spent
                 result.checks.append(f"{spent} segment(s) spent by earlier attempts over smaller outer boxes are counted")
-            if any(outer is b for b in tried):
+            if outer is not None and any(outer is b for b in tried):
                 result.checks.append(
                     f"f leaves its domain over X widened by its widths: global constants (error growth, spec) taken over the "
                     f"narrower outer box {outer.to_list()}; every proven tube stays inside it"
@@ -437,6 +436,7 @@ def verify_adaptive(problem: Problem, eps: float, **kwargs: Any) -> Verification
                 )
             result.wall_time = time.perf_counter() - started
             return result
-    raise InputError(f"problem {problem.name!r}: the trajectories keep leaving every box tried (last {outer.to_list()})")
+    last = outer.to_list() if outer is not None else problem.state_box.to_list()
+    raise InputError(f"problem {problem.name!r}: the trajectories keep leaving every box tried (last {last})")
 
 

@@ -13,16 +13,15 @@ from collections.abc import Callable
 import numpy as np
 
 from .. import reference
+from ..dynamics import SymbolicDynamics
 from ..integrate import integrate_segments
+from ..methods import MAX_STEPS
 from ..problem import Problem
 from ..result import Witness
 from .atoms import Atoms
 from .cells import Cells
 from .enclosure import point_jacobians
 from .limits import Allowance, OverBudget
-
-#: RK steps per segment at most
-MAX_STEPS = 8192
 
 
 class Simulator:
@@ -38,9 +37,10 @@ class Simulator:
         self.f = problem.dynamics.batch(problem.params)
         self.jac_point = point_jacobians(problem)
         dyn = problem.dynamics
-        moving = set(dyn.states) | set(dyn.inputs)  # type: ignore[attr-defined]
+        assert isinstance(dyn, SymbolicDynamics)  # the search refuses black-box dynamics before it simulates
+        moving = set(dyn.states) | set(dyn.inputs)
         #: constant Jacobians: every cell shares one sensitivity S(t), integrated once
-        self.linear = all(not (e.free_symbols & moving) for e in list(dyn.jacobian_x) + list(dyn.jacobian_u))  # type: ignore[attr-defined]
+        self.linear = all(not (e.free_symbols & moving) for e in list(dyn.jacobian_x) + list(dyn.jacobian_u))
         self.shared: list[np.ndarray] | None = None  # linear: S at every step of every segment
         self._err_scale = np.concatenate([np.ones(self.n), np.zeros(self.n * self.P)])  # errors of x only
         self.t_grid = np.arange(self.K + 1) * self.dt
