@@ -429,6 +429,14 @@ def accept(
         )
         bounds = {**current.bounds, **got_bounds} if merge else got_bounds
         new = replace(new, bounds=bounds, bounds_seq=bounds_at[0], bounds_stamp=bounds_at[1])
+    # the engine's own checks, of the part given only (each rebuilds the problem: milliseconds on the node's executor)
     run_params, box_names, box_lower, box_upper = effective(config, new)
-    p.with_params(run_params).with_input_box(box_lower, box_upper, box_names)  # the engine's own checks
+    given_params = param_names is not None or param_values is not None
+    given_bounds = input_names is not None or lower is not None or upper is not None
+    if given_params == given_bounds:  # a goal with both or neither: the whole run
+        p.with_params(run_params).with_input_box(box_lower, box_upper, box_names)
+    elif given_params:
+        p.with_params(run_params)
+    else:
+        p.with_input_box(box_lower, box_upper, box_names)
     return new

@@ -30,38 +30,43 @@ def to_count(value: Any) -> int:
 
 @dataclass(frozen=True)
 class WitnessFields:
-    """WitnessTrajectory's fields: states and inputs flattened row-major."""
+    """A witness trajectory: states by row (the Path needs rows), inputs flattened row-major as the message has them."""
 
     state_names: list[str] = field(default_factory=list)
     input_names: list[str] = field(default_factory=list)
     times: list[float] = field(default_factory=list)
-    states: list[float] = field(default_factory=list)
+    states: list[list[float]] = field(default_factory=list)
     inputs: list[float] = field(default_factory=list)
     g: float = NAN
     genuine: bool = False
-    rows: list[list[float]] = field(default_factory=list)  # the states unflattened, for the witness Path
 
     @classmethod
     def from_dict(cls, witness: Mapping[str, Any]) -> WitnessFields:
-        rows = [[float(v) for v in row] for row in witness.get("states", [])]
         return cls(
             state_names=[str(s) for s in witness.get("state_names", [])],
             input_names=[str(s) for s in witness.get("input_names", [])],
             times=[float(t) for t in witness.get("times", [])],
-            states=[v for row in rows for v in row],
+            states=[[float(v) for v in row] for row in witness.get("states", [])],
             inputs=[float(v) for row in witness.get("inputs", []) for v in row],
             g=to_float(witness.get("g")),
             genuine=bool(witness.get("genuine", False)),
-            rows=rows,
         )
 
     def message_fields(self) -> dict[str, Any]:
-        """Keyword arguments of a WitnessTrajectory."""
-        return {f.name: getattr(self, f.name) for f in fields(self) if f.name != "rows"}
+        """Keyword arguments of a WitnessTrajectory (states flattened row-major)."""
+        return {
+            "state_names": self.state_names,
+            "input_names": self.input_names,
+            "times": self.times,
+            "states": [v for row in self.states for v in row],
+            "inputs": self.inputs,
+            "g": self.g,
+            "genuine": self.genuine,
+        }
 
     def as_dict(self) -> dict[str, Any]:
-        """The witness as ``VerificationResult.to_dict()`` writes it (what ``convert.witness_path`` reads)."""
-        return {"state_names": self.state_names, "input_names": self.input_names, "times": self.times, "states": self.rows, "g": self.g}
+        """The witness in ``VerificationResult.to_dict()``'s shape, as far as ``convert.witness_path`` reads it."""
+        return {"state_names": self.state_names, "input_names": self.input_names, "times": self.times, "states": self.states, "g": self.g}
 
 
 @dataclass(frozen=True)

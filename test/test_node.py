@@ -12,7 +12,6 @@ import ast
 import math
 import os
 import signal
-import time
 from pathlib import Path as FsPath
 from typing import Any
 
@@ -120,27 +119,42 @@ def test_late_subscriber_gets_latched_verdict(session: Session) -> None:
     assert len(late.paths[-1].poses) == len(final.witness.times) > 0
 
 
+def counts_of(client: VerifierClient, minimum: dict[str, int], what: str) -> dict[str, str]:
+    """The first diagnostics values whose counters have reached ``minimum`` (what the node publishes, not its state)."""
+
+    def find() -> dict[str, str] | None:
+        for array in client.diagnostics:
+            values = {kv.key: kv.value for kv in array.status[0].values}
+            if all(key in values and int(values[key]) >= n for key, n in minimum.items()):
+                return values
+        return None
+
+    return client.wait_until(find, 10.0, what)
+
+
 def test_stale_run_is_cancelled_by_newer_input(session: Session) -> None:
     """A long run is superseded: the final status answers the newest seq, the stale verdict never appears."""
     node, client = start(session, **LONG)
     old = client.send_params(["kp", "kd"], [1.0, 1.2])  # several seconds at eps = 0.02
     running = wait_in_worker(node, client, old)
-    # the executor stays responsive during the run: a bad input is answered at once, the run goes on
-    t0 = time.monotonic()
+    # the executor stays responsive during the run: a bad input is answered while the long run is still the one in the worker
     bad = client.send_params(["kp"], [math.nan])
-    assert client.wait_final(params_seq=bad, timeout=5.0).verdict == VerificationStatus.ERROR
-    assert time.monotonic() - t0 < 1.0 and node._active == running.run_id
-    sent = time.monotonic()
+    refused = client.wait_final(params_seq=bad, timeout=5.0)
+    assert refused.verdict == VerificationStatus.ERROR and node.active_run == running.run_id
+    assert client.final(params_seq=old) is None  # answered before the long run ended
     new = client.send_params(["kp", "kd"], [0.0, -1.0])  # unstable: falsified by the probe in about 0.2 s
     final = client.wait_final(params_seq=new, timeout=15.0)
-    took = time.monotonic() - sent
     assert final.verdict == VerificationStatus.FALSIFIED, final.detail
     assert list(final.param_values) == [0.0, -1.0] and final.run_id == running.run_id + 1
+    # the newer input did not wait behind the stale run: that run stopped as cancelled (the engine's cancel hook),
+    # not with a verdict, and nothing of it was published
     assert client.final(params_seq=old) is None, "the stale run's verdict must never be published"
-    assert took < 5.0, f"the newer input waited {took:.1f} s behind the stale run"
-    client.wait_until(lambda: node._counts["cancelled"] >= 1, 5.0, "the stale run to be counted as cancelled")
-    time.sleep(0.3)
-    assert client.statuses[-1] is final  # nothing after it: the latched status answers the newest input
+    values = counts_of(client, {"cancelled": 1, "verdicts": 1}, "the stale run counted as cancelled, the new one as a verdict")
+    assert (values["cancelled"], values["verdicts"], values["run_id"]) == ("1", "1", str(final.run_id))
+    # a later, positive event proves the quiet period: a new input's RUNNING comes right after the final status
+    probe = client.send_bounds(["w"], [-0.3], [0.3])
+    probe_running = client.wait_running(bounds_seq=probe)
+    assert client.statuses[index_of(client, probe_running) - 1] is final  # nothing between: no stale verdict was published
 
 
 BAD_INPUTS: list[tuple[str, tuple[Any, ...], str]] = [
@@ -175,7 +189,7 @@ def test_bad_inputs_give_error_naming_the_field(session: Session) -> None:
         assert "problem 'lane-keeping'" in msg.detail or "ControllerParams" in msg.detail or "DisturbanceBounds" in msg.detail
         assert f"last verdict: VERIFIED (run {good.run_id})" in msg.detail  # the last good verdict is kept
         assert list(msg.param_values) == [1.0, 1.2] and list(msg.input_upper) == [0.3]  # the inputs still in use
-    assert node._counts["input_errors"] == len(BAD_INPUTS) and node._counts["runs_started"] == 1
+    assert node.counts["input_errors"] == len(BAD_INPUTS) and node.counts["runs_started"] == 1
     seq = client.send_params(["kp", "kd"], [0.1, 0.1])
     answer = client.wait_final(params_seq=seq)
     assert answer.verdict != VerificationStatus.ERROR and answer.run_id == 2, answer.detail
@@ -191,6 +205,8 @@ def test_parameters_validated_and_trigger_runs(session: Session) -> None:
     refused = {
         "eps": Parameter("eps", value=-1.0),
         "mode": Parameter("mode", value="fast"),
+        "method": Parameter("method", value="fastest"),
+        "search": Parameter("search", value="Tree"),
         "problem": Parameter("problem", value="no-such-problem"),
         "controller": Parameter("controller.names", value=["kq", "kd"]),
         "disturbance": Parameter("disturbance.upper", value=[4.0]),
@@ -200,14 +216,15 @@ def test_parameters_validated_and_trigger_runs(session: Session) -> None:
         assert not result.successful and key in result.reason, result.reason
     (result,) = node.set_parameters([Parameter("log_dir", value="/tmp/x")])
     assert not result.successful  # read-only
-    assert node._counts["runs_started"] == 1
+    assert node.counts["runs_started"] == 1
 
     (result,) = node.set_parameters([Parameter("eps", value=0.1)])
     assert result.successful
     msg = client.wait_final(run_id=2)
     assert msg.eps == pytest.approx(0.1) and msg.verdict == VerificationStatus.VERIFIED, msg.detail
-    (result,) = node.set_parameters([Parameter("mode", value="grid")])
-    assert result.successful and client.wait_final(run_id=3).mode == "grid"
+    (result,) = node.set_parameters([Parameter("search", value="grid")])
+    msg = client.wait_final(run_id=3)
+    assert result.successful and (msg.method, msg.mode) == ("uniform", "grid")
     (result,) = node.set_parameters([Parameter("budget", value=100.0)])
     msg = client.wait_final(run_id=4)
     assert result.successful and msg.verdict == VerificationStatus.OVER_BUDGET and "over budget" in msg.detail
@@ -267,38 +284,49 @@ def test_launch_file_and_params_yaml(session: Session) -> None:
         + [Parameter("run_on_start", value=False)],
     )
     session.add(node)
-    declared = set(node._parameters)
+    declared = set(node.list_parameters([], 0).names)
     assert set(flat) <= declared, set(flat) - declared
     for name, value in flat.items():
         if name != "run_on_start":
             assert node.get_parameter(name).value == value, name
 
 
-def test_adaptive_mode(session: Session) -> None:
-    """mode = 'adaptive': the same status topic carries the adaptive search's verified and falsified verdicts."""
-    _, client = start(session, mode="adaptive", **VERIFIED_BOX)
+def test_adaptive_method(session: Session) -> None:
+    """method = 'adaptive': the same status topic carries the adaptive search's verified and falsified verdicts."""
+    _, client = start(session, method="adaptive", **VERIFIED_BOX)
     first = client.wait_final(run_id=1)
-    assert first.verdict == VerificationStatus.VERIFIED and first.mode == "adaptive", first.detail
+    assert first.verdict == VerificationStatus.VERIFIED and (first.method, first.mode) == ("adaptive", "adaptive"), first.detail
     assert "proves g ≥ 0" in first.detail and "sensitivities" in first.detail
     seq = client.send_bounds(["w"], [-1.0], [1.0])
     falsified = client.wait_final(bounds_seq=seq)
     assert falsified.verdict == VerificationStatus.FALSIFIED and falsified.witness.genuine and falsified.witness.g < 0
 
 
-def test_adaptive_progress_is_published_as_running_status(session: Session) -> None:
-    """Adaptive runs report the certified fraction as it grows: RUNNING statuses, rate-limited, answering the run's inputs."""
-    from rc_verifier.ros.node import Run
+def test_deprecated_mode_parameter_still_selects_the_method(session: Session) -> None:
+    """mode = 'adaptive' (the old spelling) runs the adaptive method and says so in diagnostics; mode + a different method is refused."""
+    node, client = start(session, mode="adaptive", **VERIFIED_BOX)
+    first = client.wait_final(run_id=1)
+    assert first.method == "adaptive" and first.verdict == VerificationStatus.VERIFIED, first.detail
+    diag = diag_for(client, 1, "VERIFIED")
+    values = {kv.key: kv.value for kv in diag.values}
+    assert (values["method"], values["mode"]) == ("adaptive", "adaptive")
+    (result,) = node.set_parameters([Parameter("method", value="reach")])
+    assert not result.successful and "mode" in result.reason and "set only method" in result.reason
 
-    node, client = start(session, mode="adaptive", run_on_start=False, **VERIFIED_BOX)
-    job = node._job_for(7, 0)
-    run = Run(job, node._inputs, "test")
-    node._publish_anytime(run, 0.42, 1234)
-    node._publish_anytime(run, 0.43, 1300)  # within 0.5 s of the last: dropped
-    msg = client.wait_until(lambda: next((m for m in client.statuses if "certified so far" in m.detail), None), 5.0, "an anytime status")
-    assert msg.verdict == VerificationStatus.RUNNING and msg.run_id == 7 and msg.mode == "adaptive"
-    assert "42.00% of X_init × U certified so far, 1234 segments" in msg.detail
-    time.sleep(0.3)
-    assert sum("certified so far" in m.detail for m in client.statuses) == 1
+
+def test_anytime_status_of_an_adaptive_run() -> None:
+    """An adaptive run's anytime RUNNING status: the certified fraction, the run's id, method and ε (rate: runs.Throttle)."""
+    from rc_verifier.core.registry import get_problem
+    from rc_verifier.inputs import Inputs
+    from rc_verifier.ros.node import anytime_status
+    from rc_verifier.ros.runs import Run
+    from rc_verifier.ros.worker import RunJob
+    from rc_verifier.runconfig import RunConfig
+
+    config = RunConfig(get_problem("lane-keeping"), 0.2, "adaptive")
+    fields = anytime_status(Run(RunJob(7, "{}"), config, Inputs(), "test"), 0.42, 1234)
+    assert fields.verdict == VerificationStatus.RUNNING and fields.method == "adaptive" and fields.eps == 0.2
+    assert "run 7, 42.00% of X_init × U certified so far, 1234 segments" in fields.detail
 
 
 def test_main_keeps_the_users_discovery_environment(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -22,7 +22,8 @@ uint64 params_seq                        # node-side sequence number of the Cont
 builtin_interfaces/Time params_stamp     # header stamp of the ControllerParams used
 uint64 bounds_seq                        # node-side sequence number of the DisturbanceBounds used
 builtin_interfaces/Time bounds_stamp     # header stamp of the DisturbanceBounds used
-string mode                              # search mode: tree, grid or adaptive
+string method                            # method of the run: uniform, adaptive or reach (auto: the one that decided)
+string mode                              # deprecated alias kept for old readers: the uniform search (tree, grid), else the method
 float64 eps                              # relaxation ε of the run, in units of g (g < eps is a relaxed falsifier)
 float64 margin                           # part of eps spent on numerical integration and time sampling, units of g
 float64 alpha_x                          # state dispersion used by the run, in the state metric's units (Theorem 3)
@@ -31,13 +32,13 @@ float64 rc_lambda                        # λ of the RC inequality (dimensionles
 float64 rc_gamma                         # γ of the RC inequality (state-metric units per input unit)
 float64 rc_sigma                         # σ = eps / L_b, in the state metric's units (L_b: Lipschitz constant of g)
 float64 rc_lhs                           # λ·alpha_x + γ·alpha_u + margin/L_b, state metric's units; verified needs rc_lhs < rc_sigma
-float64 l_x                              # L_x: Lipschitz constant of the dynamics in the state, 1/s (adaptive: largest local μ2)
+float64 l_x                              # growth bound in the state, 1/s: L_x (uniform, bound norm), μ̄ (lognorm), largest local μ2 (adaptive); see lipschitz_source
 float64 l_u                              # L_u: Lipschitz constant of the dynamics in the input, state units/s per input unit
-string lipschitz_source                  # how l_x and l_u were obtained (engine-defined label)
+string lipschitz_source                  # which bound l_x holds and how l_x and l_u were obtained (engine-defined label)
 float64 robustness                       # least g over the explored chains, units of g (the witness's g when falsified)
 uint64 nodes                             # number of search nodes explored
 uint64 segments                          # number of simulated trajectory segments
-uint64 cells                             # occupied grid cells (grid mode), 0 for the tree
+uint64 cells                             # occupied grid cells (uniform search grid), 0 for the tree
 float64 compute_time                     # wall-clock time of the run, seconds
 string detail                            # human-readable detail or error message
 string[] param_names                     # controller parameter names used for the run

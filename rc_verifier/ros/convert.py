@@ -1,13 +1,12 @@
-"""Pure conversions between the engine's data and the ROS messages, and validation of incoming messages.
+"""The rclpy adapters between the engine's data and the ROS messages (pure functions, no node).
 
-Kept apart from the node so that every rule (which field a number comes from, what a bad message is
-called) can be unit-tested without a context, a node or DDS. The validation of incoming messages lives
-in ``rc_verifier.inputs`` (no ROS imports: the offline replay shares it) and is re-exported here.
+Which field a number comes from is decided once, ROS-free, in ``rc_verifier.status_fields`` (the
+replay's rosbags adapter uses the same mapping); here its :class:`StatusFields` become rclpy messages.
+The validation of incoming messages lives in ``rc_verifier.inputs`` and is re-exported here.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -19,6 +18,7 @@ from std_msgs.msg import Header
 
 from rc_verifier.inputs import NAN, InputFieldError, bounds_from_msg, params_from_msg, to_float
 from rc_verifier.status_codes import VERDICT_CODES, VERDICT_LABELS
+from rc_verifier.status_fields import StatusFields, WitnessFields, to_count
 
 __all__ = [
     "NAN",
@@ -30,6 +30,7 @@ __all__ = [
     "params_from_msg",
     "plot_columns",
     "status_from_result",
+    "status_msg",
     "to_count",
     "to_float",
     "witness_msg",
@@ -38,15 +39,7 @@ __all__ = [
 
 
 
-# ------------------------------------------------------------------------------------------ numbers
-
-
-def to_count(value: Any) -> int:
-    """A uint64 field: counts the engine did not report (or reported as non-finite) become 0."""
-    number = to_float(value)
-    if not math.isfinite(number) or number < 0:
-        return 0
-    return int(number)
+# ------------------------------------------------------------------------------------------ stamps
 
 
 def stamp_from_ns(ns: int) -> Time:
@@ -60,83 +53,31 @@ def ns_from_stamp(stamp: Time) -> int:
 # ------------------------------------------------------------------------------------------ results
 
 
-def witness_msg(witness: Mapping[str, Any]) -> WitnessTrajectory:
-    """Witness dict -> WitnessTrajectory with row-major flattened states and inputs."""
-    states = [float(v) for row in witness.get("states", []) for v in row]
-    inputs = [float(v) for row in witness.get("inputs", []) for v in row]
-    return WitnessTrajectory(
-        state_names=[str(s) for s in witness.get("state_names", [])],
-        input_names=[str(s) for s in witness.get("input_names", [])],
-        times=[float(t) for t in witness.get("times", [])],
-        states=states,
-        inputs=inputs,
-        g=to_float(witness.get("g")),
-        genuine=bool(witness.get("genuine", False)),
-    )
+def witness_msg(witness: Mapping[str, Any] | WitnessFields) -> WitnessTrajectory:
+    """A witness (``to_dict()`` form or WitnessFields) -> WitnessTrajectory with row-major flattened states and inputs."""
+    fields = witness if isinstance(witness, WitnessFields) else WitnessFields.from_dict(witness)
+    return WitnessTrajectory(**fields.message_fields())
 
 
-def status_from_result(result: Mapping[str, Any]) -> VerificationStatus:
-    """The verdict, numbers, inputs and witness of a run; the node fills header, run_id and input seqs."""
-    counts = result.get("counts") or {}
-    margin = result.get("margin") or {}
-    summary = result.get("problem_summary") or {}
-    params = result.get("params") or {}
-    box = result.get("input_box") or []
-    witness = result.get("witness")
-    msg = VerificationStatus(
-        verdict=VERDICT_CODES.get(str(result.get("verdict")), VerificationStatus.ERROR),
-        problem=str(result.get("problem", "")),
-        mode=str(result.get("mode", "")),
-        eps=to_float(result.get("eps")),
-        margin=to_float(margin.get("total")),
-        alpha_x=to_float(result.get("alpha_x")),
-        alpha_u=to_float(result.get("alpha_u")),
-        rc_lambda=to_float(result.get("lambda")),
-        rc_gamma=to_float(result.get("gamma")),
-        rc_sigma=to_float(result.get("sigma")),
-        rc_lhs=to_float(result.get("rc_lhs")),
-        l_x=to_float(result.get("L_x")),
-        l_u=to_float(result.get("L_u")),
-        lipschitz_source=str(result.get("lipschitz_source", "")),
-        robustness=to_float(result.get("robustness")),
-        nodes=to_count(counts.get("nodes")),
-        segments=to_count(counts.get("segments")),
-        cells=to_count(counts.get("cells")),
-        compute_time=to_float(result.get("wall_time")),
-        detail=str(result.get("message", "")),
-        param_names=[str(k) for k in params],
-        param_values=[to_float(v) for v in params.values()],
-        input_names=[str(s) for s in summary.get("inputs", [])][: len(box)],
-        input_lower=[to_float(lo) for lo, _ in box],
-        input_upper=[to_float(hi) for _, hi in box],
-        has_witness=witness is not None,
-    )
-    msg.verdict_label = VERDICT_LABELS[msg.verdict]
-    if witness is not None:
-        msg.witness = witness_msg(witness)
+def status_msg(fields: StatusFields, stamp: Time | None = None) -> VerificationStatus:
+    """The VerificationStatus of ``fields`` (the one mapping, ``status_fields``), stamped ``stamp``."""
+    msg = VerificationStatus(**fields.message_fields())
+    msg.params_stamp, msg.bounds_stamp = stamp_from_ns(fields.params_stamp_ns), stamp_from_ns(fields.bounds_stamp_ns)
+    if stamp is not None:
+        msg.header.stamp = stamp
+    if fields.witness is not None:
+        msg.witness = witness_msg(fields.witness)
     return msg
+
+
+def status_from_result(result: Any) -> VerificationStatus:
+    """The verdict, numbers, inputs and witness of a run (a VerificationResult or its dict); the node fills the rest."""
+    return status_msg(StatusFields.from_result(result))
 
 
 def blank_status(verdict: int, problem: str, detail: str) -> VerificationStatus:
     """A status without run numbers (RUNNING, ERROR): every number NaN, so none is mistaken for a result."""
-    return VerificationStatus(
-        verdict=verdict,
-        verdict_label=VERDICT_LABELS[verdict],
-        problem=problem,
-        eps=NAN,
-        margin=NAN,
-        alpha_x=NAN,
-        alpha_u=NAN,
-        rc_lambda=NAN,
-        rc_gamma=NAN,
-        rc_sigma=NAN,
-        rc_lhs=NAN,
-        l_x=NAN,
-        l_u=NAN,
-        robustness=NAN,
-        compute_time=NAN,
-        detail=detail,
-    )
+    return status_msg(StatusFields.blank(verdict, problem, detail))
 
 
 def plot_columns(state_names: Sequence[str], plot_xy: tuple[str, str] | None) -> tuple[int | None, int | None]:

@@ -1,5 +1,9 @@
 """In-process ROS plumbing shared by the tests, the demo and the latency benchmark.
 
+Why it ships in the package (and not under test/): ``scripts/demo.py``, ``scripts/record_sample_bags.py``,
+``scripts/stress/load.py`` and ``bench/node_latency.py`` drive a node with it from an installed tree,
+where ``test/`` is not importable. It only runs when imported; the node never imports it.
+
 :class:`Session` owns a private rclpy Context (its own domain id) and an executor spinning in a
 thread, so several sessions can live in one process one after another and each shuts down cleanly.
 :class:`VerifierClient` is the other side of the node: it publishes inputs and collects statuses,
@@ -41,7 +45,8 @@ from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
-from .node import INPUTS, VerifierNode, join_callbacks
+from .node import INPUTS, VerifierNode
+from .process import join_callbacks
 
 #: the client keeps every status (RUNNING included), and a late joiner still gets the latched one
 COLLECT = QoSProfile(

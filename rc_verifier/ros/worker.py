@@ -4,15 +4,25 @@ Why a process: a run is CPU-bound numpy/Python for up to seconds, which would st
 threads (GIL) and could not be stopped from outside. Why 'spawn': fork() after DDS threads exist can
 hang, and the child must not load rclpy (this module imports nothing from ROS; see ``_bare_main``).
 
-Protocol: the node puts :class:`Job` on the job queue and sets the job's slot of ``wanted`` (a
+Protocol: the node puts :class:`RunJob` on the job queue and sets the job's slot of ``wanted`` (a
 ``multiprocessing.Value`` per slot) to the job's run_id; a run whose slot no longer holds its run_id
 is stale and cancels itself the next time the engine calls the cancel hook. The worker answers with
-:class:`Reply` records (started, progress, result, error, cancelled) on the reply queue.
+:class:`Reply` records (ready, started, progress, result, error, cancelled) on the reply queue; a
+result carries the typed :class:`~rc_verifier.core.result.VerificationResult` and the
+:class:`~rc_verifier.status_fields.StatusFields` computed from it here, off the node's executor.
+
+A job is the run's configuration as ``RunConfig`` JSON (a Problem does not pickle; the JSON carries a
+problem file's definition too) plus the :class:`~rc_verifier.inputs.Inputs`: the worker applies the
+same :func:`~rc_verifier.inputs.effective` rule as the node and the replay. At start-up the worker
+starts preparing the node's configured problem (``core/warmup.py``, in the background), so that the
+first input does not pay the warm-up when it comes a moment after start-up.
 """
 
 from __future__ import annotations
 
 import contextlib
+import functools
+import inspect
 import json
 import multiprocessing as mp
 import os
@@ -23,10 +33,18 @@ import threading
 import time
 import traceback
 import types
+import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from multiprocessing.sharedctypes import Synchronized
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+from rc_verifier.inputs import Inputs
+
+if TYPE_CHECKING:
+    from rc_verifier.core.result import VerificationResult
+    from rc_verifier.runconfig import RunConfig
+    from rc_verifier.status_fields import StatusFields
 
 #: slot of ``wanted`` for runs driven by the topics (latest input wins)
 SLOT_TOPIC = 0
@@ -41,11 +59,30 @@ PROGRESS_RATE_HZ = 10.0
 PARENT_CHECK_S = 0.5
 #: how often the reply pump checks that the worker still lives while no reply comes
 PUMP_TIMEOUT_S = 0.1
+#: configurations the worker keeps parsed (by their JSON): the node's current one and a goal's or two
+CONFIG_CACHE = 4
+
+
+@dataclass(frozen=True)
+class RunJob:
+    """One run to do: the configuration (``RunConfig.to_json``) and the inputs in effect."""
+
+    run_id: int
+    config: str
+    inputs: Inputs = field(default_factory=Inputs)
+    slot: int = SLOT_TOPIC
+
+    @property
+    def problem(self) -> str:
+        """The problem's name (for error texts; parses the JSON: not for hot paths)."""
+        with contextlib.suppress(Exception):
+            return str(json.loads(self.config)["problem"])
+        return "?"
 
 
 @dataclass(frozen=True)
 class Job:
-    """One run to do: everything the worker needs to rebuild the problem (a Problem does not pickle)."""
+    """Deprecated: the old flat job (effective params and box, ``mode``); :meth:`WorkerHandle.submit` converts it."""
 
     run_id: int
     problem: str
@@ -57,7 +94,19 @@ class Job:
     mode: str | None
     budget: float
     slot: int = SLOT_TOPIC
-    config: dict[str, Any] | None = None  # a problem file's mapping (the node's problem_file); None: registered ``problem``
+    config: dict[str, Any] | None = None  # a problem file's mapping; None: registered ``problem``
+
+    def run_job(self) -> RunJob:
+        """The same run as a RunJob (its effective params and box become the configuration's defaults)."""
+        from rc_verifier.core.problem_file import problem_from_config
+        from rc_verifier.core.registry import get_problem
+        from rc_verifier.runconfig import RunConfig
+
+        problem = get_problem(self.problem) if self.config is None else problem_from_config(self.config, f"job {self.run_id}")
+        eps = self.eps if self.eps is not None else float(problem.default_eps or 0.0)
+        bounds = {n: (float(lo), float(hi)) for n, lo, hi in zip(self.input_names, self.lower, self.upper)}
+        config = RunConfig.from_mode(problem, eps, self.mode or "", self.budget, self.params, bounds)
+        return RunJob(self.run_id, config.to_json(next_run_id=None, reason="job", starts_run=True), Inputs(), self.slot)
 
 
 @dataclass(frozen=True)
@@ -67,12 +116,13 @@ class Reply:
     kind: str  # 'ready' | 'started' | 'progress' | 'result' | 'error' | 'cancelled'
     run_id: int = NO_RUN
     slot: int = SLOT_TOPIC
-    result: dict[str, Any] | None = None  # VerificationResult.to_dict() for 'result'
+    result: VerificationResult | None = None  # for 'result'
+    status: StatusFields | None = None  # for 'result': the VerificationStatus fields of ``result``
     error: str = ""  # for 'error': names the problem and the bad input
     fraction: float = 0.0
     segments: int = 0
     wall_time: float = 0.0
-    info: dict[str, Any] = field(default_factory=dict)  # for 'ready': pid, modules loaded
+    info: dict[str, Any] = field(default_factory=dict)  # for 'ready': pid, modules loaded, warm-up
 
 
 # ---------------------------------------------------------------------------------------- child side
@@ -83,42 +133,86 @@ def _parent_alive() -> bool:
     return parent is None or parent.is_alive()
 
 
-#: problems built from a problem file's mapping in this worker, by the mapping's JSON (building one compiles it)
-_FILE_PROBLEMS: dict[str, Any] = {}
+#: configurations parsed in this worker, by their JSON (parsing a problem file's definition compiles it)
+_CONFIGS: dict[str, RunConfig] = {}
 
 
-def _problem_of(job: Job) -> Any:
-    """The job's problem: registered by name, or built from the problem file's mapping (the same whitelist parser)."""
-    from rc_verifier.core.registry import get_problem
+def config_of(text: str) -> RunConfig:
+    """The RunConfig of a job's JSON, parsed once (the registered problem when the definition is its own)."""
+    from rc_verifier.runconfig import RunConfig
 
-    if job.config is None:
-        return get_problem(job.problem)
-    from rc_verifier.core.problem_file import problem_from_config
-
-    key = json.dumps(job.config, sort_keys=True, default=str)
-    if key not in _FILE_PROBLEMS:
-        _FILE_PROBLEMS.clear()  # one problem file per node: keep one
-        _FILE_PROBLEMS[key] = problem_from_config(job.config, f"problem file of {job.problem}")
-    return _FILE_PROBLEMS[key].with_params({})
+    config = _CONFIGS.get(text)
+    if config is None:
+        config, _ = RunConfig.from_json(text)
+        if len(_CONFIGS) >= CONFIG_CACHE:
+            _CONFIGS.clear()
+        _CONFIGS[text] = config
+    return config
 
 
-def run_job(job: Job, cancel: Callable[[], bool], progress: Callable[[float, int], None]) -> dict[str, Any]:
-    """Build the problem of ``job`` and verify it; engine errors propagate (the caller words them)."""
-    from rc_verifier.core.auto import ANYTIME_LIMIT_S, ANYTIME_MODES
+@functools.cache
+def _search_keyword() -> str:
+    """``verify``'s keyword for the uniform search: ``search`` (the vocabulary), else the older ``mode``."""
     from rc_verifier.core.verify import verify
 
-    problem = _problem_of(job).with_params(job.params)
-    if job.input_names:
-        problem = problem.with_input_box(job.lower, job.upper, job.input_names)
-    time_limit = ANYTIME_LIMIT_S if job.mode in ANYTIME_MODES else None
-    result = verify(problem, job.eps, mode=job.mode or None, budget=job.budget, cancel=cancel, progress=progress, time_limit=time_limit)
-    return result.to_dict()
+    return "search" if "search" in inspect.signature(verify).parameters else "mode"
+
+
+def run_job(job: RunJob, cancel: Callable[[], bool], progress: Callable[[float, int], None]) -> VerificationResult:
+    """Build the run of ``job`` and verify it; engine errors propagate (the caller words them)."""
+    from rc_verifier.core.auto import ANYTIME_LIMIT_S, ANYTIME_MODES
+    from rc_verifier.core.verify import verify
+    from rc_verifier.inputs import effective
+
+    config = config_of(job.config)
+    params, names, lower, upper = effective(config, job.inputs)
+    problem = config.problem.with_params(params)
+    if names:
+        problem = problem.with_input_box(lower, upper, names)
+    options: dict[str, Any] = {"method": config.run_method, "budget": config.budget}
+    if config.run_method == "uniform":
+        options[_search_keyword()] = config.run_search
+    time_limit = ANYTIME_LIMIT_S if config.run_method in ANYTIME_MODES else None
+    return verify(problem, config.eps, cancel=cancel, progress=progress, time_limit=time_limit, **options)
+
+
+def warm_up(warm: str) -> dict[str, Any]:
+    """Start preparing the node's configured problem (a RunConfig JSON, or a registered problem's name).
+
+    Why: the first run of a fresh process built its per-dynamics helpers, imported the integrators and
+    loaded its kernels itself (about 5 s on a loaded 2-core machine for lane-keeping at eps 0.02);
+    ``core/warmup.py`` does that once, in a background thread, so that the worker answers 'ready' and
+    takes jobs at once (a job that comes meanwhile shares the CPU with it; verdicts never depend on it).
+    compile=False: only kernels already in the disk cache are loaded (a cold cache's 5-20 s compile
+    is left to the runs that want it). An optimisation only: a failure is reported in the 'ready' info
+    (the node logs one line), never fatal.
+    """
+    started = time.perf_counter()
+    try:
+        from rc_verifier.core.warmup import warm_up as prepare
+
+        if warm.lstrip().startswith("{"):
+            from rc_verifier.inputs import effective
+
+            config = config_of(warm)
+            params, names, lower, upper = effective(config, Inputs())  # the problem of a run on the defaults
+            problem = config.problem.with_params(params)
+            if names:
+                problem = problem.with_input_box(lower, upper, names)
+            prepare(problem, eps=config.eps, mode=config.run_search or None, compile=False, background=True)
+        else:
+            from rc_verifier.core.registry import get_problem
+
+            prepare(get_problem(warm), compile=False, background=True)
+    except Exception as exc:
+        return {"warm_up_s": time.perf_counter() - started, "warm_up_error": f"{type(exc).__name__}: {exc}"}
+    return {"warm_up_s": time.perf_counter() - started, "warm_up_error": ""}
 
 
 class _ProgressSender:
     """The engine's progress hook: forwards at most PROGRESS_RATE_HZ replies a second, and the last one."""
 
-    def __init__(self, replies: Any, job: Job) -> None:
+    def __init__(self, replies: Any, job: RunJob) -> None:
         self._replies, self._job, self._last = replies, job, 0.0
 
     def __call__(self, fraction: float, segments: int) -> None:
@@ -130,17 +224,18 @@ class _ProgressSender:
             )
 
 
-def worker_main(jobs: Any, replies: Any, wanted: tuple[Synchronized, ...], warm_problem: str | None) -> None:
+def worker_main(jobs: Any, replies: Any, wanted: tuple[Synchronized, ...], warm: str | None) -> None:
     """Process entry: warm up the engine, then answer jobs until a ``None`` job or the parent dies."""
     from rc_verifier.core.errors import Cancelled, RCVerifierError
-    from rc_verifier.core.registry import get_problem
+    from rc_verifier.status_fields import StatusFields
 
     # Ctrl-C reaches the whole process group: the node decides when the worker stops, not the terminal
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    if warm_problem:
-        with contextlib.suppress(Exception):  # a bad name is reported by the run itself, not here
-            get_problem(warm_problem)
-    replies.put(Reply("ready", info={"pid": os.getpid(), "rclpy_loaded": "rclpy" in sys.modules}))
+    info: dict[str, Any] = {"pid": os.getpid()}
+    if warm:
+        info.update(warm_up(warm))
+    info["rclpy_loaded"] = "rclpy" in sys.modules
+    replies.put(Reply("ready", info=info))
     while True:
         try:
             job = jobs.get(timeout=PARENT_CHECK_S)
@@ -162,6 +257,7 @@ def worker_main(jobs: Any, replies: Any, wanted: tuple[Synchronized, ...], warm_
 
         try:
             result = run_job(job, cancel, _ProgressSender(replies, job))
+            status = StatusFields.from_result(result)
         except Cancelled:
             replies.put(Reply("cancelled", job.run_id, job.slot, wall_time=time.perf_counter() - started))
         except RCVerifierError as exc:
@@ -175,7 +271,8 @@ def worker_main(jobs: Any, replies: Any, wanted: tuple[Synchronized, ...], warm_
             )
             replies.put(Reply("error", job.run_id, job.slot, error=text, wall_time=time.perf_counter() - started))
         else:
-            replies.put(Reply("result", job.run_id, job.slot, result=result, wall_time=time.perf_counter() - started))
+            took = time.perf_counter() - started
+            replies.put(Reply("result", job.run_id, job.slot, result=result, status=status, wall_time=took))
 
 
 # --------------------------------------------------------------------------------------- parent side
@@ -205,9 +302,10 @@ class WorkerHandle:
     once instead of polling; :meth:`poll` then drains what the pump collected.
     """
 
-    def __init__(self, warm_problem: str | None = None, notify: Callable[[], None] | None = None) -> None:
+    def __init__(self, warm: str | None = None, notify: Callable[[], None] | None = None) -> None:
+        """``warm``: what the worker prepares at start-up (and at each restart): a RunConfig JSON or a problem name."""
         self._ctx = mp.get_context("spawn")
-        self._warm = warm_problem
+        self.warm = warm  # public: the node updates it when its settings change
         self._notify = notify
         self.restarts = 0
         self.pid: int | None = None
@@ -224,7 +322,7 @@ class WorkerHandle:
         self._wanted = tuple(self._ctx.Value("Q", NO_RUN) for _ in SLOTS)
         self._process = self._ctx.Process(
             target=worker_main,
-            args=(self._jobs, self._replies, self._wanted, self._warm),
+            args=(self._jobs, self._replies, self._wanted, self.warm),
             name="rc_verifier-worker",
             daemon=True,
         )
@@ -266,8 +364,11 @@ class WorkerHandle:
     def sentinel(self) -> int:
         return self._process.sentinel
 
-    def submit(self, job: Job) -> None:
+    def submit(self, job: RunJob | Job) -> None:
         """Queue ``job`` and make it the wanted run of its slot (an older run there goes stale)."""
+        if isinstance(job, Job):
+            warnings.warn("worker.Job is deprecated; submit a RunJob", DeprecationWarning, stacklevel=2)
+            job = job.run_job()
         self._wanted[job.slot].value = job.run_id
         self._jobs.put(job)
 
