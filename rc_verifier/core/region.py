@@ -19,6 +19,7 @@ the order of their paths, so any runner — serial here, Dask in ``rc_verifier/d
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import time
@@ -416,6 +417,7 @@ def region_json(request: RegionRequest, final: Mapping[str, dict[str, Any]], *, 
         "schema_version": REGION_SCHEMA_VERSION,
         "kind": KIND,
         "problem": cfg.get("name"),
+        "problem_fingerprint": problem_fingerprint(cfg),
         "eps": eps,
         "ranges": request.ranges_json(),
         "inputs": request.inputs_json() or _default_inputs(cfg),
@@ -440,6 +442,25 @@ def region_json(request: RegionRequest, final: Mapping[str, dict[str, Any]], *, 
                    "task_cpu_time": float(stats.get("task_cpu_time", 0.0)),
                    "tasks_per_second": tasks / wall if wall > 0 else None},
     }
+
+
+#: problem-file keys that do not change what a proof is about (text, plotting, the search's own knobs; ε is
+#: recorded and checked apart)
+_COSMETIC = frozenset({"name", "description", "notes", "plot", "mode", "search", "method", "bound", "eps", "alpha_x",
+                       "alpha_u", "transform", "budget"})
+
+
+def problem_fingerprint(config: Mapping[str, Any]) -> str:
+    """A hash of what a region's proofs are about: dynamics, spec, boxes, steps, the parameter and input names.
+
+    Parameter values and disturbance bounds are left out (the boxes, ``fixed_params`` and ``inputs``
+    say which values a proof covers), so a node whose gains differ from the file's still matches;
+    every other key, unknown ones included, enters (a change the hash misses would be a false match).
+    """
+    cfg = {k: v for k, v in config.items() if k not in _COSMETIC}
+    cfg["params"] = sorted(str(k) for k in (config.get("params") or {}))
+    cfg["inputs"] = {str(k): (v.get("range") if isinstance(v, Mapping) else None) for k, v in (config.get("inputs") or {}).items()}
+    return hashlib.sha256(_canonical(cfg).encode()).hexdigest()[:32]
 
 
 def _default_inputs(cfg: Mapping[str, Any]) -> dict[str, list[float]]:
@@ -520,5 +541,5 @@ def _as_input_dict(input_box: Any, names: list[str]) -> dict[str, tuple[float, f
 
 __all__ = [
     "KIND", "METHODS", "REGION_SCHEMA_VERSION", "RegionRequest", "RegionSettings", "Runner", "SerialRunner", "bisect",
-    "decide_box", "deterministic_part", "lookup", "pave", "region_json",
+    "decide_box", "deterministic_part", "lookup", "pave", "problem_fingerprint", "region_json",
 ]
