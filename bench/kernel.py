@@ -190,3 +190,71 @@ def build(dyn: SymbolicDynamics, params: dict[str, float], layout: str = "lockst
     started = time.perf_counter()
     run(np.zeros((n, 2)), np.zeros((m, 2)), 1.0, 1, 0.0, np.ones(n))
     return Kernel(layout, run, time.perf_counter() - started, rhs_text + kernel_text)
+
+
+_SPIN_PROBE = """
+import os, statistics as st, sys, time
+sys.path.insert(0, {root!r})
+import numpy as np
+from bench import cases
+from rc_verifier.core import compiled, integrate
+from rc_verifier.core.verify import prepare
+p = cases.quadrotor()
+prep = prepare(p, transform="identity")
+compiled.numba_module()
+compiled.preload(p.dynamics, p.spec)
+f, spec, steps, rng = p.dynamics.batch(p.params), compiled.spec_code(p.spec), 27, np.random.default_rng(0)
+def batch(cols):
+    return (p.initial_box.lower[:, None] + p.initial_box.widths[:, None] * rng.random((p.n, cols)),
+            p.input_box.lower[:, None] + p.input_box.widths[:, None] * rng.random((p.m, cols)))
+small, big = batch(3072), batch(12288)
+def run(xu, parallel):
+    integrate._CHOOSER.force = parallel
+    sampler = integrate.SpecSampler(spec, p.spec.initial_running(xu[0].shape[1]), 0.0, True)
+    t = time.perf_counter()
+    integrate.integrate_segments(f, xu[0], xu[1], p.dt, steps, prep.constants.growth, 1.0 / prep.transform.tx,
+                                 lambda *a: None, sampler=sampler, kernel="numba")
+    return time.perf_counter() - t
+for _ in range(3):
+    run(small, True), run(big, False), run(small, False)
+after_par, after_ser = [], []
+for _ in range({repeats}):
+    run(small, True); after_par.append(run(big, False))
+    run(small, False); after_ser.append(run(big, False))
+rate = lambda ts: 12288 * steps / st.median(ts) / 1e6
+print(f"{{rate(after_par):.1f}} {{rate(after_ser):.1f}} {{os.getloadavg()[0]:.1f}}")
+"""
+
+
+def serial_after_parallel(repeats: int = 21, rounds: int = 2) -> list[str]:
+    """Settle the 'serial batch right after a parallel one is slower' question (quadrotor6, spec inside).
+
+    Fresh processes alternate libgomp's default spin with the engine's GOMP_SPINCOUNT=0 (compiled.py);
+    each times a 12k-column serial batch right after a parallel 3k one and right after a serial 3k one,
+    interleaved, median of ``repeats`` (Mcol-steps/s).
+    """
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = str(Path(__file__).resolve().parents[1])
+    out = []
+    for _ in range(rounds):
+        for spin in ("", "0"):  # "": libgomp's own default; numba_module() keeps a value that is set, even an empty one
+            env = dict(os.environ, GOMP_SPINCOUNT=spin)
+            code = _SPIN_PROBE.format(root=root, repeats=repeats)
+            proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=False)
+            if proc.returncode != 0:
+                out.append(f"GOMP_SPINCOUNT={spin or '(libgomp default)'}: failed: {proc.stderr.strip().splitlines()[-1:]}")
+                continue
+            par, ser, load = proc.stdout.split()[-3:]
+            out.append(f"GOMP_SPINCOUNT={spin or '(libgomp default)'}: serial 12k after a parallel batch {par} Mcol-steps/s, "
+                       f"after a serial one {ser} "
+                       f"(median of {repeats}; load average {load})")
+    return out
+
+
+if __name__ == "__main__":
+    for line in serial_after_parallel():
+        print(line)

@@ -371,3 +371,14 @@ def test_transform_search_finds_the_cheapest_plan_of_paper3_tree(monkeypatch: py
     result = verify(get_problem("paper-3"), mode="tree", alpha_u=4.5e-4)
     assert result.verdict.value == "verified"
     assert result.counts["segments"] <= 9330, result.counts["segments"]
+
+
+@pytest.mark.parametrize("given, want", [(None, "0"), ("7", "7")])
+def test_gomp_spin_default(given: str | None, want: str) -> None:
+    """numba's OpenMP workers do not spin after a parallel batch (it slowed the next serial one), unless the user says so."""
+    env = {k: v for k, v in os.environ.items() if k != compiled.GOMP_SPIN_ENV}
+    if given is not None:
+        env[compiled.GOMP_SPIN_ENV] = given
+    code = "import os; from rc_verifier.core import compiled; compiled.numba_module(); print(os.environ.get('GOMP_SPINCOUNT'))"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True, cwd=str(Path(__file__).parents[1]))
+    assert out.stdout.strip().splitlines()[-1] == want

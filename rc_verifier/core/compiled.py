@@ -96,11 +96,21 @@ def kernel_choice(override: str | None = None) -> str:
 
 
 _NUMBA: list[Any] = []  # [module] once imported, [None] if unavailable
+#: libgomp's spin before an idle OpenMP worker sleeps (numba's ``omp`` threading layer). Its default
+#: (300k spins) keeps the second vCPU busy after every parallel batch, so a serial batch right after
+#: one ran slower: measured on quadrotor6, 12k columns after a parallel 3k batch, interleaved, median
+#: of 21, two processes each: default 4.0–6.1 Mcol-steps/s against 5.7–9.9 after a serial batch;
+#: with 0 spins 7.6–8.7 against 7.0–7.7 (no gap), parallel 12k batches 5.4–7.5 against 4.9–5.3
+#: (load average 12–14, so absolute figures are low). Set before numba loads libgomp; a value in
+#: the environment wins.
+GOMP_SPIN_ENV = "GOMP_SPINCOUNT"
+GOMP_SPIN_DEFAULT = "0"
 
 
 def numba_module() -> Any | None:
     """numba, or None if it cannot be imported (the engine then stays on numpy)."""
     if not _NUMBA:
+        os.environ.setdefault(GOMP_SPIN_ENV, GOMP_SPIN_DEFAULT)  # before libgomp is loaded (see GOMP_SPIN_ENV)
         try:
             import numba
 
