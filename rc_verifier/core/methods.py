@@ -16,6 +16,7 @@ import sys
 import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
+from types import FrameType
 from typing import Any, ClassVar, Union
 
 from .errors import InputError
@@ -43,13 +44,20 @@ MODE_METHODS = ("adaptive", "reach", "auto")
 
 def deprecated(text: str) -> None:
     """One line, once per call site (the caller's first frame outside the engine): the old spelling still works."""
-    level, frame = 2, sys._getframe(1)  # stacklevel 2: the caller of deprecated()
-    while frame is not None and (frame.f_code.co_filename.startswith(_ENGINE) or frame.f_code.co_filename.startswith("<")):
+    frame: FrameType | None = sys._getframe(1)
+    level = 2  # stacklevel 2: the caller of deprecated()
+    while frame is not None and _in_engine(frame):
         level, frame = level + 1, frame.f_back
     warnings.warn(text, DeprecationWarning, stacklevel=level)
 
 
 _ENGINE = os.path.dirname(os.path.abspath(__file__))
+
+
+def _in_engine(frame: FrameType) -> bool:
+    """A frame of the engine, or a dataclass's generated __init__ (file "<string>") called by it."""
+    name = frame.f_code.co_filename
+    return name.startswith(_ENGINE) or (name.startswith("<") and frame.f_code.co_name == "__init__")
 
 
 def _budget(value: Any, what: str = "budget") -> float:
@@ -234,6 +242,10 @@ def resolve(method: str | Method | None, mode: str | None = None, **flat: Any) -
         current = getattr(given, key) if hasattr(given, key) else dict(getattr(given, "extra", {})).get(key)
         if key == "bound":
             value = bound_name(value)
-        if current != value:
+        try:
+            differs = bool(current != value)
+        except (TypeError, ValueError):  # e.g. a Transform holding arrays
+            differs = current is not value
+        if differs:
             deprecated(f"{key}={value!r} conflicts with {given!r}: the method's {key}={current!r} is used")
     return given
