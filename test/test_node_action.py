@@ -41,7 +41,21 @@ def test_goal_result_and_feedback(client: VerifierClient) -> None:
     assert status.verdict == VerificationStatus.FALSIFIED and status.has_witness, status.detail
     assert list(status.input_lower) == [-1.0] and list(status.param_values) == [1.0, 1.2]
     assert feedback and feedback[0].stage == "queued"
+    assert (status.method, status.mode) == ("uniform", "tree")  # the node's method and the problem's search
     assert client.statuses[before:] == []  # goals answer the client, not ~/status
+
+
+def test_goal_names_its_method(client: VerifierClient) -> None:
+    """A goal's method (and the deprecated mode) choose the run's method; the node's own runs keep theirs."""
+    code, result, _ = client.verify_goal(Verify.Goal(method="adaptive"))
+    assert code == GoalStatus.STATUS_SUCCEEDED and result.status.method == "adaptive", result.status.detail
+    assert result.status.verdict == VerificationStatus.VERIFIED and "sensitivities" in result.status.detail
+    code, result, _ = client.verify_goal(Verify.Goal(mode="grid"))
+    assert code == GoalStatus.STATUS_SUCCEEDED and (result.status.method, result.status.mode) == ("uniform", "grid")
+    code, result, _ = client.verify_goal(Verify.Goal(method="adaptive", search="grid"))
+    assert code == GoalStatus.STATUS_ABORTED and result.status.detail.startswith("Verify.Goal.search"), result.status.detail
+    seq = client.send_params(["kp", "kd"], [1.0, 1.2])
+    assert client.wait_final(params_seq=seq).method == "uniform"
 
 
 def test_bad_goal_is_aborted_with_the_field(client: VerifierClient) -> None:
@@ -51,13 +65,15 @@ def test_bad_goal_is_aborted_with_the_field(client: VerifierClient) -> None:
     assert "Verify.Goal.param_values" in result.status.detail, result.status.detail
     code, result, _ = client.verify_goal(Verify.Goal(mode="fastest"))
     assert code == GoalStatus.STATUS_ABORTED and "Verify.Goal.mode" in result.status.detail
+    code, result, _ = client.verify_goal(Verify.Goal(method="fastest"))
+    assert code == GoalStatus.STATUS_ABORTED and "Verify.Goal.method" in result.status.detail
     code, result, _ = client.verify_goal(Verify.Goal(problem="nope"))
     assert code == GoalStatus.STATUS_ABORTED and "Verify.Goal.problem" in result.status.detail
 
 
 def test_goal_cancel(client: VerifierClient) -> None:
-    """A long goal (eps = 0.02: seconds) cancelled after 0.5 s ends CANCELED, quickly."""
+    """A long goal (eps = 0.02: seconds) cancelled after 0.5 s ends CANCELED (how fast is bench/node_latency's to measure)."""
     goal = Verify.Goal(eps=0.02, param_names=["kp", "kd"], param_values=[1.0, 1.2])
-    code, result, _ = client.verify_goal(goal, timeout=10.0, cancel_after=0.5)
+    code, result, _ = client.verify_goal(goal, timeout=30.0, cancel_after=0.5)
     assert code == GoalStatus.STATUS_CANCELED, result.status.detail
     assert "cancelled" in result.status.detail

@@ -129,7 +129,7 @@ def test_worker_runs_without_rclpy(worker: WorkerHandle) -> None:
     assert end.kind == "result" and end.result is not None and end.result.verdict.value == "verified"
     assert end.status is not None and end.status.verdict == VerificationStatus.VERIFIED and end.status.method == "uniform"
     assert next(r.kind for r in replies if r.run_id == 1) == "started"
-    assert "warm_up_s" in worker.info and worker.info["warm_up_error"] == ""  # the configured problem was prepared
+    assert worker.info["warm_up_error"] == "" and worker.info["warm_up_s"] > 0  # the configured problem was prepared first
 
 
 def test_worker_takes_the_deprecated_job() -> None:

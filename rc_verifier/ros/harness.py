@@ -294,8 +294,11 @@ def start_verifier(session: Session, **params: Any) -> tuple[VerifierNode, Verif
     return node, client
 
 
-def wait_in_worker(node: VerifierNode, client: VerifierClient, params_seq: int, timeout: float = 10.0) -> VerificationStatus:
-    """The RUNNING status of the run that answers ``params_seq``, once the node's worker has started it."""
+def wait_in_worker(node: VerifierNode, client: VerifierClient, params_seq: int, timeout: float = 30.0) -> VerificationStatus:
+    """The RUNNING status of the run that answers ``params_seq``, once the node's worker has started it.
+
+    The worker starts a run only after its warm-up (``worker.warm_up``): seconds on a loaded machine.
+    """
     running = client.wait_running(params_seq=params_seq)
     client.wait_until(lambda: node.active_run == running.run_id, timeout, f"the worker to start run {running.run_id}")
     return running

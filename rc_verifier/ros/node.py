@@ -755,7 +755,7 @@ class VerifierNode(LifecycleNode):
     def _worker_ready(self, info: dict[str, Any]) -> None:
         self.get_logger().info(f"worker ready (pid {info.get('pid')}, warm-up {float(info.get('warm_up_s', 0.0)):.2f} s)")
         if info.get("warm_up_error"):
-            self.get_logger().warning(f"worker warm-up failed (the runs do it themselves): {info['warm_up_error']}")
+            self.get_logger().warning(f"worker warm-up failed (the runs prepare themselves): {info['warm_up_error']}")
         if info.get("rclpy_loaded"):
             self.get_logger().warning("the worker process loaded rclpy; it must not (see worker.py)")
 

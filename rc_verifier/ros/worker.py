@@ -14,8 +14,8 @@ result carries the typed :class:`~rc_verifier.core.result.VerificationResult` an
 A job is the run's configuration as ``RunConfig`` JSON (a Problem does not pickle; the JSON carries a
 problem file's definition too) plus the :class:`~rc_verifier.inputs.Inputs`: the worker applies the
 same :func:`~rc_verifier.inputs.effective` rule as the node and the replay. At start-up the worker
-starts preparing the node's configured problem (``core/warmup.py``, in the background), so that the
-first input does not pay the warm-up when it comes a moment after start-up.
+prepares the node's configured problem (``core/warmup.py``) before it answers 'ready', so that the
+first input pays no warm-up (and its run, whose preparation was not cancellable, can be cancelled).
 """
 
 from __future__ import annotations
@@ -122,7 +122,7 @@ class Reply:
     fraction: float = 0.0
     segments: int = 0
     wall_time: float = 0.0
-    info: dict[str, Any] = field(default_factory=dict)  # for 'ready': pid, modules loaded, warm-up
+    info: dict[str, Any] = field(default_factory=dict)  # for 'ready': pid, modules loaded, warm_up_s, warm_up_error
 
 
 # ---------------------------------------------------------------------------------------- child side
@@ -177,15 +177,13 @@ def run_job(job: RunJob, cancel: Callable[[], bool], progress: Callable[[float, 
 
 
 def warm_up(warm: str) -> dict[str, Any]:
-    """Start preparing the node's configured problem (a RunConfig JSON, or a registered problem's name).
+    """Prepare the node's configured problem (a RunConfig JSON, or a registered problem's name); what it took.
 
     Why: the first run of a fresh process built its per-dynamics helpers, imported the integrators and
-    loaded its kernels itself (about 5 s on a loaded 2-core machine for lane-keeping at eps 0.02);
-    ``core/warmup.py`` does that once, in a background thread, so that the worker answers 'ready' and
-    takes jobs at once (a job that comes meanwhile shares the CPU with it; verdicts never depend on it).
-    compile=False: only kernels already in the disk cache are loaded (a cold cache's 5-20 s compile
-    is left to the runs that want it). An optimisation only: a failure is reported in the 'ready' info
-    (the node logs one line), never fatal.
+    prepared its bounds itself (about 5 s on a loaded 2-core machine for lane-keeping), none of it
+    cancellable: a stale first run then blocked newer input for seconds. ``core/warmup.py`` does it once.
+    compile=False: only kernels already in the disk cache are loaded (a cold cache's 5-20 s compile is
+    left to the runs that want it). An optimisation only: never raises, verdicts never depend on it.
     """
     started = time.perf_counter()
     try:
@@ -199,11 +197,11 @@ def warm_up(warm: str) -> dict[str, Any]:
             problem = config.problem.with_params(params)
             if names:
                 problem = problem.with_input_box(lower, upper, names)
-            prepare(problem, eps=config.eps, mode=config.run_search or None, compile=False, background=True)
+            prepare(problem, eps=config.eps, mode=config.run_search or None, compile=False)
         else:
             from rc_verifier.core.registry import get_problem
 
-            prepare(get_problem(warm), compile=False, background=True)
+            prepare(get_problem(warm), compile=False)
     except Exception as exc:
         return {"warm_up_s": time.perf_counter() - started, "warm_up_error": f"{type(exc).__name__}: {exc}"}
     return {"warm_up_s": time.perf_counter() - started, "warm_up_error": ""}
@@ -231,9 +229,9 @@ def worker_main(jobs: Any, replies: Any, wanted: tuple[Synchronized, ...], warm:
 
     # Ctrl-C reaches the whole process group: the node decides when the worker stops, not the terminal
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    info: dict[str, Any] = {"pid": os.getpid()}
-    if warm:
-        info.update(warm_up(warm))
+    # the warm-up comes before 'ready' and before any job: a job sent meanwhile waits for it (it would have done the
+    # same preparation itself, uncancellable), and no run shares the CPU with it
+    info: dict[str, Any] = {"pid": os.getpid(), **(warm_up(warm) if warm else {})}
     info["rclpy_loaded"] = "rclpy" in sys.modules
     replies.put(Reply("ready", info=info))
     while True:
