@@ -6,6 +6,15 @@ is pure in its box (``region.decide_box``) the redone task gives the same answer
 problem's JSON config, not pickled sympy objects; each worker process builds and caches the extended
 problem once (``region._extended``, a small LRU cache).
 
+Speed (bench/region.py, bench/README.md): every worker is warmed once before the timed run
+(``region.warm``: the extended problem, the probe's scorer and the reach model, ≈ 1 s per worker,
+reported apart); a box's children go to the scheduler the moment it is decided, with the parent's
+cost as their priority (an expensive, undecided box tends to have expensive children: they start
+first, so the tree's longest chain is not left for the end); a LocalCluster's workers run one
+kernel thread each (one worker per core: numba's threads would only compete), and their own
+background work (the 20 ms event-loop tick, profiling, the system monitor) is made rare, because
+it runs in the worker's main thread and takes the GIL from the task thread.
+
 Dask is optional (``pip install rc_verifier[distributed]``): ``available()`` says whether it imports.
 """
 
@@ -14,16 +23,24 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import time
 from collections.abc import Callable
 from typing import Any
 
 from .core.errors import RCVerifierError
-from .core.region import decide_box
+from .core.region import decide_box, warm
 
 #: environment variable naming an existing scheduler (like --scheduler)
 SCHEDULER_ENV = "RC_VERIFIER_SCHEDULER"
 #: seconds to wait for a scheduler before saying it cannot be reached
 CONNECT_TIMEOUT = 10.0
+#: a LocalCluster worker's environment: one thread for our kernel and for BLAS (a worker per core)
+WORKER_ENV = {"RC_VERIFIER_THREADS": "1", "NUMBA_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
+              "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+#: a LocalCluster's Dask settings: the worker's own periodic work, which takes the GIL from the task
+#: thread, made rare (defaults: a 20 ms tick, a 10 ms profiler, a 0.5 s system monitor)
+WORKER_CONFIG = {"distributed.admin.tick.interval": "1s", "distributed.worker.profile.enabled": False,
+                 "distributed.admin.system-monitor.interval": "5s", "distributed.worker.memory.monitor-interval": "1s"}
 
 
 class SchedulerError(RCVerifierError):
@@ -71,9 +88,11 @@ class DaskRunner:
                 self.name = f"dask scheduler {self.scheduler}"
             else:
                 n = self.workers or max(1, os.cpu_count() or 1)
-                # loopback only, no dashboard: nothing leaves this machine
-                self.cluster = LocalCluster(n_workers=n, threads_per_worker=self.threads_per_worker, processes=True,
-                                            host="127.0.0.1", dashboard_address=None, silence_logs=50)
+                # loopback only, no dashboard: nothing leaves this machine; the settings reach the workers
+                with dask.config.set(WORKER_CONFIG):
+                    self.cluster = LocalCluster(n_workers=n, threads_per_worker=self.threads_per_worker, processes=True,
+                                                host="127.0.0.1", dashboard_address=None, silence_logs=50,
+                                                env=WORKER_ENV)
                 self.client = Client(self.cluster)
                 self.name = f"dask LocalCluster ({n} workers)"
         except (OSError, TimeoutError) as exc:
@@ -95,15 +114,30 @@ class DaskRunner:
                     pass
         self.client = self.cluster = None
 
+    def warm(self, task: dict[str, Any]) -> float:
+        """Warm every worker there is now (``region.warm``) in parallel; returns the seconds it took."""
+        if self.client is None:
+            raise SchedulerError("the Dask runner is not started (use it as a context manager)")
+        started = time.perf_counter()
+        try:
+            self.client.run(warm, task)
+        except Exception:  # a worker lost while warming: its replacement warms on its first task
+            pass
+        return time.perf_counter() - started
+
     def run(self, tasks: list[dict[str, Any]], on_done: Callable[[dict[str, Any]], list[dict[str, Any]]]) -> None:
-        """Submit the tasks; as each finishes, submit the children ``on_done`` returns, until none is left."""
+        """Submit the tasks; as each finishes, submit the children ``on_done`` returns, until none is left.
+
+        Children get their parent's CPU time (ms) as priority: Dask starts higher ones first. Order
+        changes no answer (each task is pure; the paving is merged by path).
+        """
         from distributed import as_completed
 
         if self.client is None:
             raise SchedulerError("the Dask runner is not started (use it as a context manager)")
 
-        def submit(task: dict[str, Any]) -> Any:
-            return self.client.submit(decide_box, task, key=_key(task), pure=False, retries=2)
+        def submit(task: dict[str, Any], priority: int = 0) -> Any:
+            return self.client.submit(decide_box, task, key=_key(task), pure=False, retries=2, priority=priority)
 
         pending = as_completed([submit(t) for t in tasks])
         live: set[Any] = set(pending.futures)
@@ -112,8 +146,9 @@ class DaskRunner:
                 live.discard(future)
                 result = future.result()
                 future.release()  # the result is ours now: the worker's memory is freed
+                priority = int(1000 * float(result.get("cpu_time", 0.0)))
                 for child in on_done(result):
-                    f = submit(child)
+                    f = submit(child, priority)
                     live.add(f)
                     pending.add(f)
         except KeyboardInterrupt:
@@ -122,4 +157,4 @@ class DaskRunner:
             raise
 
 
-__all__ = ["CONNECT_TIMEOUT", "SCHEDULER_ENV", "DaskRunner", "SchedulerError", "available"]
+__all__ = ["CONNECT_TIMEOUT", "SCHEDULER_ENV", "WORKER_CONFIG", "WORKER_ENV", "DaskRunner", "SchedulerError", "available"]

@@ -25,7 +25,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from functools import lru_cache
 from typing import Any, Protocol
 
@@ -211,6 +211,29 @@ def decide_box(task: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
+def warm(task: Mapping[str, Any]) -> float:
+    """Build once in this process what every box of the region needs; returns the seconds it took.
+
+    The extended problem (sympy parsing), the probe's scorer and the reach model (interval evaluators
+    compiled from sympy) are cached per process; a worker's first box would otherwise carry them
+    (≈ 1 s). Runners call this before the timed run, so start-up is reported apart. Warming changes
+    no verdict: the caches hold what a task would build anyway.
+    """
+    started = time.perf_counter()
+    try:
+        settings = RegionSettings(**task["settings"])
+        ext = _extended(_canonical(task["config"]), _canonical(task["ranges"]), _canonical(task.get("inputs") or {}))
+        problem = restrict(ext, {k: (float(v[0]), float(v[1])) for k, v in task["box"].items()}, settings.pad)
+        _probe(problem, replace(settings, probe_batch=8, probe_rounds=0))
+        if settings.method == "reach":
+            from .reach.model import build_model
+
+            build_model(problem)
+    except Exception:  # warming is only a head start: the task itself reports whatever fails here
+        pass
+    return time.perf_counter() - started
+
+
 def _original_witness(witness: Any, params: Sequence[str]) -> dict[str, Any]:
     """The witness as ``verify`` writes it, over the original states (the parameter states dropped)."""
     d = witness.to_dict()
@@ -229,7 +252,8 @@ class Runner(Protocol):
 
     ``run(tasks, on_done)`` starts ``tasks``; for each finished one it calls ``on_done(result)``, which
     returns the new tasks (its children) to start; it returns when nothing is left. Order of completion
-    is the runner's business: the paving does not depend on it.
+    is the runner's business: the paving does not depend on it. A runner may also have
+    ``warm(task) -> seconds``: ``pave`` calls it first, outside the timed run (``timing.warm_time``).
     """
 
     name: str
@@ -241,6 +265,9 @@ class SerialRunner:
     """One task after another in this process, breadth first."""
 
     name = "serial"
+
+    def warm(self, task: Mapping[str, Any]) -> float:
+        return warm(task)
 
     def run(self, tasks: list[dict[str, Any]], on_done: Callable[[dict[str, Any]], list[dict[str, Any]]]) -> None:
         queue = deque(tasks)
@@ -344,6 +371,8 @@ def pave(
     flight stay undecided); after ``time_limit`` no new boxes are started, those in flight are finished.
     """
     runner = runner or SerialRunner()
+    warm_up = getattr(runner, "warm", None)  # start-up (imports, models) reported apart from the run
+    warm_time = float(warm_up(request.task("", request.ranges))) if callable(warm_up) else 0.0
     started = time.perf_counter()
     final: dict[str, dict[str, Any]] = {}
     inflight: dict[str, dict[str, tuple[float, float]]] = {"": dict(request.ranges)}
@@ -392,7 +421,7 @@ def pave(
                                 "message": state["reason"] or "not decided"}, falsified, request.ranges)
     wall = time.perf_counter() - started
     return region_json(request, final, partial=bool(state["partial"]), reason=str(state["reason"]), runner=runner.name,
-                       wall=wall, stats=stats)
+                       wall=wall, stats={**stats, "warm_time": warm_time})
 
 
 def region_json(request: RegionRequest, final: Mapping[str, dict[str, Any]], *, partial: bool, reason: str, runner: str,
@@ -439,7 +468,7 @@ def region_json(request: RegionRequest, final: Mapping[str, dict[str, Any]], *, 
             "values in it may be safe. falsified_fraction is the area of such boxes, not of unsafe gains."
         ),
         "timing": {"runner": runner, "wall_time": wall, "tasks": tasks, "task_time": float(stats.get("task_time", 0.0)),
-                   "task_cpu_time": float(stats.get("task_cpu_time", 0.0)),
+                   "task_cpu_time": float(stats.get("task_cpu_time", 0.0)), "warm_time": float(stats.get("warm_time", 0.0)),
                    "tasks_per_second": tasks / wall if wall > 0 else None},
     }
 
@@ -541,5 +570,5 @@ def _as_input_dict(input_box: Any, names: list[str]) -> dict[str, tuple[float, f
 
 __all__ = [
     "KIND", "METHODS", "REGION_SCHEMA_VERSION", "RegionRequest", "RegionSettings", "Runner", "SerialRunner", "bisect",
-    "decide_box", "deterministic_part", "lookup", "pave", "problem_fingerprint", "region_json",
+    "decide_box", "deterministic_part", "lookup", "pave", "problem_fingerprint", "region_json", "warm",
 ]
