@@ -73,6 +73,28 @@ def stats(values: list[float]) -> dict[str, float]:
     }
 
 
+_FILL_CACHE = (
+    "import json, time; t = time.perf_counter(); from rc_verifier.core import compiled; "
+    "from rc_verifier.core.registry import get_problem; p = get_problem('lane-keeping'); "
+    "log = compiled.preload(p.dynamics, p.spec); print(json.dumps({'s': time.perf_counter() - t, 'warm': all(e[3] for e in log)}))"
+)
+
+
+def fill_kernel_cache() -> str:
+    """Put lane-keeping's kernels in the disk cache, in a separate process, before the node starts.
+
+    Why: the node's worker loads at start-up only kernels already cached (a cold compile costs 5–20 s
+    once per machine); on a machine that never compiled them every update would run on numpy and the
+    benchmark would measure that one-time state instead of the node.
+    """
+    proc = subprocess.run([sys.executable, "-c", _FILL_CACHE], capture_output=True, text=True, check=False, cwd=str(REPO),
+                          env=dict(os.environ, PYTHONPATH=str(REPO)))
+    if proc.returncode != 0:
+        return f"could not ready the kernels ({proc.stderr.strip().splitlines()[-1:]}); the node runs on numpy"
+    info = json.loads(proc.stdout.strip().splitlines()[-1])
+    return f"kernels {'loaded from the disk cache' if info['warm'] else 'compiled into the disk cache'} in {info['s']:.1f} s"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--updates", type=int, default=20, help="updates per block")
@@ -80,7 +102,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--in-process", action="store_true", help="node in this process (same Context) instead of the executable")
     parser.add_argument("--timeout", type=float, default=30.0)
     parser.add_argument("--out", default=str(REPO / "bench" / "node_latency.json"))
+    parser.add_argument("--no-cache-fill", action="store_true", help="do not put the kernels in the disk cache first")
     args = parser.parse_args(argv)
+    cache_note = "not filled (--no-cache-fill)" if args.no_cache_fill else fill_kernel_cache()
+    print(f"before the node starts: {cache_note} [{load_average()}]")
     domain = next_domain_id()
     proc = None
     if args.in_process:
@@ -112,6 +137,7 @@ def main(argv: list[str] | None = None) -> int:
         "benchmark": "ControllerParams published -> final VerificationStatus received (lane-keeping, |w| <= 0.3)",
         "node": "in-process" if args.in_process else "separate process (installed executable), DDS on the loopback",
         "updates": len(samples),
+        "kernel_cache": cache_note,
         "updates_per_block": args.updates,
         "blocks": [{"load_average": b["load_average"], **stats([s["latency_s"] for s in b["samples"]])} for b in blocks],
         "blocks_spread": blocks_spread,
