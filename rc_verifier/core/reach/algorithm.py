@@ -25,7 +25,7 @@ from .zonotope import U, Zonotope, reduce_girard, safe_up
 
 DEFAULTS: dict[str, Any] = {
     "max_step": 0.02,  # largest time step (s); the segment is cut into 2^p equal steps
-    "max_order": 30,  # generators per dimension kept by Girard's reduction
+    "max_order": 60,  # generators per dimension kept by Girard's reduction (60: vdp1 5 parts, lalo_W005 12, against 6 and 15 at 30)
     "max_parts": 64,  # most initial sub-boxes (splitting)
     "max_halvings": 6,  # a step that cannot be validated is halved at most this often
     "refine": 1,  # passes that tighten each step's box by its time-interval enclosure (0: none)
