@@ -581,6 +581,11 @@ class BagReader:
         """Log time of the last message of the wanted topics (0 without one)."""
         return self._times[1] if self._times else 0
 
+    @property
+    def store(self) -> Any:
+        """The rosbags typestore this bag's messages decode with: ours, overridden by the definitions the bag embeds."""
+        return self._store
+
     def has_type(self, msgtype: str) -> bool:
         return msgtype in self._store.fielddefs
 
@@ -598,6 +603,13 @@ class BagReader:
                 f"{self.path}: message {record.index} on {record.topic} ({record.msgtype}) does not decode: {exc}"
             ) from None
 
+
+    def encode(self, msg: Any, msgtype: str) -> bytes:
+        """``msg`` (decoded by :meth:`decode`, perhaps edited) serialized again with this bag's definitions of ``msgtype``."""
+        try:
+            return bytes(self._store.serialize_cdr(msg, msgtype))
+        except Exception as exc:
+            raise BagError(f"{self.path}: a {msgtype} message does not encode with the bag's definition: {exc}") from None
 
 # ----------------------------------------------------------------------------------------- writing
 
@@ -664,10 +676,21 @@ class BagWriter:
         self.count = 0
 
     def add_topic(self, topic: OutTopic) -> None:
+        """A topic; with ``msgdef`` (the definition its bytes were recorded with) that definition is embedded, else ours.
+
+        A definition without its type hash (a bare .mcap file's schema) gets the hash computed from it: the
+        recorded bytes must go out with their own definition, never with ours (it may have other fields).
+        """
         store = typestore()
-        if topic.msgdef and topic.digest:
+        if topic.msgdef:
+            digest = topic.digest
+            if not digest:
+                try:
+                    digest = make_typestore(_types_from_definition(topic.msgtype, "ros2msg", topic.msgdef)).hash_rihs01(topic.msgtype)
+                except Exception as exc:
+                    raise BagError(f"{self.path}: the definition of {topic.msgtype} (topic {topic.name}) does not parse: {exc}") from None
             conn = self._writer.add_connection(
-                topic.name, topic.msgtype, msgdef=topic.msgdef, rihs01=topic.digest, offered_qos_profiles=list(topic.qos)
+                topic.name, topic.msgtype, msgdef=topic.msgdef, rihs01=digest, offered_qos_profiles=list(topic.qos)
             )
         else:
             if topic.msgtype not in store.fielddefs:

@@ -25,24 +25,29 @@ import pytest
 from replay_helpers import LANE, NODE_LOG, REPO, SQLITE, one_error_line, rewrite_mcap, run
 
 from rc_verifier.bagio import STATUS_TYPE, BagReader, BagWriter, OutTopic, shipped_definitions, string_msg
-from rc_verifier.replay import DEFAULT_TOPICS, Config, Inputs, effective
+from rc_verifier.replay import DEFAULT_TOPICS, Config, Inputs, ReplayError, config_text, effective
+from rc_verifier.runconfig import RunConfig
 
 
 def copy_bag(src: Path, dst: Path, *, drop: tuple[str, ...] = (), edit: Callable[[str, Any], Any] | None = None,
              extra: tuple[tuple[str, str, int, Any], ...] = ()) -> Path:
-    """A copy of ``src`` as a new mcap bag without the ``drop`` topics; ``edit(topic, msg)`` may change decoded messages."""
+    """A copy of ``src`` as a new mcap bag without the ``drop`` topics; ``edit(topic, msg)`` may change decoded messages.
+
+    Recorded topics keep their recorded definitions (the messages are encoded again with them); ``extra``
+    messages (topic, type, time, message of our typestore) go on topics of our definitions.
+    """
     reader = BagReader(src)
     writer = BagWriter(dst)
     for topic, info in reader.topics.items():
         if topic not in drop:
-            writer.add_topic(OutTopic(topic, info.msgtype, info.qos))
+            writer.add_topic(OutTopic(topic, info.msgtype, info.qos, info.msgdef if info.msgdef_format == "ros2msg" else "", info.digest))
     for topic, msgtype, _, _ in extra:
         writer.add_topic(OutTopic(topic, msgtype))
-    for record in reader.records:
+    for record in reader.messages():
         if record.topic in drop:
             continue
-        msg = reader.decode(record)
-        writer.write(record.topic, record.time_ns, edit(record.topic, msg) if edit else msg)
+        raw = reader.encode(edit(record.topic, reader.decode(record)), record.msgtype) if edit else record.raw
+        writer.write_raw(record.topic, record.time_ns, raw)
     for topic, _, t, msg in extra:
         writer.write(topic, t, msg)
     writer.close()
@@ -290,11 +295,11 @@ def test_effective_and_status_agree_with_the_node() -> None:
     from rc_verifier.ros import node as ros_node
 
     problem = get_problem("lane-keeping")
-    settings = ros_node.Settings(problem, 0.2, "", 1e6, {"kd": 1.5}, {"w": (-1.0, 1.0)})
-    config = Config(problem, 0.2, "tree", 1e6, {"kd": 1.5}, {"w": (-1.0, 1.0)}, 0, "test")
+    run = RunConfig(problem, 0.2, "", "tree", 1e6, {"kd": 1.5}, {"w": (-1.0, 1.0)})
+    config = Config(run, 0, "test")
     for params, bounds in (({}, {}), ({"kp": 2.0}, {}), ({"kp": 2.0, "kd": 0.5}, {"w": (-0.2, 0.1)})):
         node_in = ros_node.Inputs(params, 1, 0, bounds, 1, 0)
-        assert effective(config, Inputs(params, 1, 0, bounds, 1, 0)) == ros_node.effective(settings, node_in)
+        assert effective(config, Inputs(params, 1, 0, bounds, 1, 0)) == ros_node.effective(run, node_in)
     result = verify(problem.with_params({"kp": 1.0, "kd": 1.2}).with_input_box([-1.0], [1.0]), 0.2).to_dict()
     row = Row(0, "bounds", "DisturbanceBounds #1", "", 0, 0, 1, config, Inputs(bounds={"w": (-1.0, 1.0)}, bounds_seq=1), run_id=2)
     row.result, row.verdict = result, str(result["verdict"]).upper()
@@ -315,18 +320,29 @@ def test_effective_and_status_agree_with_the_node() -> None:
 
 
 def test_config_json_reads_back() -> None:
-    pytest.importorskip("rclpy")
+    """The ~/config JSON the node writes (RunConfig.to_json) and an old one (schema 1: mode, sorted keys) read back."""
     from rc_verifier.core.registry import get_problem
     from rc_verifier.replay import config_from_json
-    from rc_verifier.ros import node as ros_node
 
     problem = get_problem("paper-1")
-    settings = ros_node.Settings(problem, 0.3, "", 5e6, {}, {"u": (6.0, 7.0)})
-    text = ros_node.config_json(settings, next_run_id=4, reason="parameters eps changed", starts_run=True)
+    text = RunConfig(problem, 0.3, budget=5e6, bounds={"u": (6.0, 7.0)}).to_json(
+        next_run_id=4, reason="parameters eps changed", starts_run=True
+    )
     config = config_from_json(text, 10, "test", [])
     assert config.problem is not None and config.problem.state_names == problem.state_names  # order kept
     assert (config.eps, config.mode, config.budget, config.params, config.bounds) == (0.3, "tree", 5e6, {}, {"u": (6.0, 7.0)})
-    assert (config.next_run_id, config.starts_run) == (4, True)
+    assert (config.run.run_method, config.run.run_search, config.next_run_id, config.starts_run) == ("uniform", "tree", 4, True)
+    assert config.json() == text  # the recorded text is what the output bag carries
+    old = json.loads(text)
+    for key in ("method", "search"):
+        del old[key]
+    old.update(schema_version=1, mode="grid", next_run_id=None)
+    config = config_from_json(json.dumps(old, sort_keys=True), 10, "test", [])
+    assert (config.run.run_method, config.run.run_search, config.mode, config.next_run_id) == ("uniform", "grid", "grid", None)
+    with pytest.warns(DeprecationWarning, match="config_text"):
+        assert config_text(config) == config.json()
+    with pytest.raises(ReplayError, match=r"^test: .*not an rc_verifier configuration"):
+        config_from_json("[1, 2]", 10, "test", [])
     assert STATUS_TYPE == "rc_verifier_msgs/msg/VerificationStatus"
 
 
@@ -334,11 +350,9 @@ def test_problem_change_drops_the_inputs(capsys: pytest.CaptureFixture[str], tmp
     """A configuration for another problem: the node's inputs are dropped, the message seqs go on counting."""
     from rc_verifier.bagio import BOUNDS_TYPE, CONFIG_TYPE, PARAMS_TYPE, header_msg, msg_class
     from rc_verifier.core.registry import get_problem
-    from rc_verifier.replay import config_text
 
     def config(name: str, eps: float, next_run: int) -> Any:
-        c = Config(get_problem(name), eps, get_problem(name).default_mode, 1e6, {}, {}, 0, "test", next_run, True)
-        return string_msg(config_text(c))
+        return string_msg(Config(RunConfig(get_problem(name), eps, budget=1e6), 0, "test", next_run, True).json())
 
     params = msg_class(PARAMS_TYPE)(header=header_msg(0), names=["kp", "kd"], values=np.array([0.5, 0.5]))
     bounds = msg_class(BOUNDS_TYPE)(header=header_msg(0), names=["u"], lower=np.array([6.0]), upper=np.array([7.0]))

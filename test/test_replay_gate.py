@@ -238,11 +238,11 @@ def test_stored_input_topic_under_another_name_that_metadata_does_not_list(capsy
 def test_a_second_final_status_for_the_same_inputs(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     """A forged final status for run 2's inputs (another verdict) recorded just before the real one: before, the later
     one silently replaced it; now both are compared and the gate fails."""
-    from rc_verifier.bagio import BagReader, typestore
+    from rc_verifier.bagio import BagReader
     from rc_verifier.status_codes import VERDICT_CODES, is_running
 
-    store = typestore()
     reader = BagReader(LANE)
+    store = reader.store  # the bag's own definitions: the bytes keep their recorded layout
     statuses = [(r, reader.decode(r)) for r in reader.records if r.topic == STATUS]
     target = next(r for r, s in statuses if int(s.run_id) == 2 and not is_running(int(s.verdict), s.verdict_label))
     real = reader.decode(target)
@@ -276,10 +276,10 @@ def test_a_lost_configuration_message(capsys: pytest.CaptureFixture[str], tmp_pa
 
 def test_a_status_recorded_twice_is_no_difference(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     """The same final status delivered twice (a latched status taken again): one answer, the gate passes."""
-    from rc_verifier.bagio import typestore
+    from rc_verifier.bagio import BagReader
     from rc_verifier.status_codes import is_running
 
-    store = typestore()
+    store = BagReader(LANE).store
 
     def again(topic: str, i: int, t: int, data: bytes) -> list[tuple[int, bytes]]:
         if topic != STATUS:
@@ -294,12 +294,12 @@ def test_a_status_recorded_twice_is_no_difference(capsys: pytest.CaptureFixture[
 
 def test_a_status_for_other_inputs(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
     """A final status whose parameters are not those of the input it cites (same verdict): not the recorded run."""
-    from rc_verifier.bagio import BagReader, BagWriter, typestore
+    from rc_verifier.bagio import BagReader, BagWriter
     from rc_verifier.status_codes import is_running
 
-    store = typestore()
     status_type = "rc_verifier_msgs/msg/VerificationStatus"
     reader = BagReader(LANE)
+    store = reader.store
     bag = tmp_path / "forged_params"
     writer = BagWriter(bag)
     for topic, info in reader.topics.items():

@@ -7,6 +7,7 @@ one when they differ (the bag says what the node verified).
 from __future__ import annotations
 
 import json
+import warnings as _warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from typing import Any
@@ -14,6 +15,7 @@ from typing import Any
 from rc_verifier.bagio import BagReader, Record
 from rc_verifier.core.errors import RCVerifierError
 from rc_verifier.core.problem import Problem
+from rc_verifier.runconfig import DEFAULT_BUDGET, ProblemLookup, RunConfig
 
 from .model import DEFAULT_TOPICS, Config, ReplayError
 
@@ -59,67 +61,26 @@ def _problem(name: str, problem_config: Mapping[str, Any] | None, where: str, wa
     return _PROBLEMS[key].with_params({})
 
 
-def _defaults(problem: Problem, names: Sequence[str], values: Sequence[float], d_names: Sequence[str],
-              lower: Sequence[float], upper: Sequence[float]) -> tuple[dict[str, float], dict[str, tuple[float, float]]]:
-    params = dict(zip([str(n) for n in names], [float(v) for v in values]))
-    bounds = {str(n): (float(lo), float(hi)) for n, lo, hi in zip(d_names, lower, upper)}
-    unknown = [n for n in params if n not in problem.params] + [n for n in bounds if n not in problem.input_names]
-    if unknown:
-        raise ReplayError(f"the recorded defaults name {unknown}, which problem {problem.name!r} does not have")
-    return params, bounds
+def _lookup(where: str, warnings: list[str]) -> ProblemLookup:
+    """The replay's problem lookup for ``RunConfig.from_json`` (:func:`_problem`, its warnings naming ``where``)."""
+    return lambda name, problem_config: _problem(name, problem_config, where, warnings)
 
 
 def config_from_json(text: str, time_ns: int, where: str, warnings: list[str]) -> Config:
-    """A ~/config message (see ``rc_verifier.ros.node.config_json``) as a Config."""
+    """A ~/config message as a Config: read by ``RunConfig.from_json`` (the one reader), provenance beside it."""
     try:
-        data = json.loads(text)
-        name = str(data["problem"])
-        problem = _problem(name, data.get("problem_config"), where, warnings)
-        ctrl, dist = data.get("controller") or {}, data.get("disturbance") or {}
-        params, bounds = _defaults(
-            problem, ctrl.get("names", []), ctrl.get("values", []), dist.get("names", []), dist.get("lower", []), dist.get("upper", [])
-        )
-        nxt = data.get("next_run_id")
-        return Config(
-            problem,
-            float(data["eps"]),
-            str(data.get("mode") or problem.default_mode),
-            float(data.get("budget", 2e7)),
-            params,
-            bounds,
-            time_ns,
-            "config topic",
-            int(nxt) if nxt is not None else None,
-            bool(data.get("starts_run", True)),
-            text,
-        )
-    except RCVerifierError:
+        run, provenance = RunConfig.from_json(text, _lookup(where, warnings))
+    except ReplayError:
         raise
-    except (ValueError, KeyError, TypeError, AttributeError) as exc:
-        raise ReplayError(f"{where} is not an rc_verifier configuration (JSON with problem, eps, ...): {type(exc).__name__}: {exc}") from None
+    except RCVerifierError as exc:
+        raise ReplayError(f"{where}: {exc}") from None
+    return Config(run, time_ns, "config topic", provenance["next_run_id"], provenance["starts_run"], text)
 
 
 def config_text(c: Config) -> str:
-    """The ~/config JSON of a Config (for configurations that did not come from the topic)."""
-    names = list(c.bounds)
-    return json.dumps(
-        {
-            "schema_version": 1,
-            "node": "rc-verifier replay",
-            "problem": c.problem.name,
-            "eps": c.eps,
-            "mode": c.mode,
-            "budget": c.budget,
-            "controller": {"names": list(c.params), "values": list(c.params.values())},
-            "disturbance": {"names": names, "lower": [c.bounds[n][0] for n in names], "upper": [c.bounds[n][1] for n in names]},
-            "problem_config": c.problem.config,
-            "next_run_id": c.next_run_id,
-            "reason": c.source,
-            "starts_run": c.starts_run,
-        },
-        sort_keys=True,
-        default=str,
-    )
+    """Deprecated: the ~/config JSON of a Config; use ``Config.json()`` (``RunConfig.to_json`` writes it)."""
+    _warnings.warn("rc_verifier.replay.config_text is deprecated; use Config.json()", DeprecationWarning, stacklevel=2)
+    return c.json()
 
 
 def configs_from_metadata(metadata: Sequence[tuple[str, dict[str, str]]], statuses: Sequence[tuple[int, Any]], start_ns: int,
@@ -129,24 +90,38 @@ def configs_from_metadata(metadata: Sequence[tuple[str, dict[str, str]]], status
     The first applies from the start; a later one from its first run's first status (``next_run_id``).
     Their params/bounds are the node's effective values at that moment, taken as the defaults: exact
     when the messages that follow name every parameter and input (as the node's logs before ~/config).
+    A record (``RunConfig.metadata``'s shape) is read as the ~/config JSON it stands for, by the one reader.
     """
     out: list[Config] = []
     records = [m for name, m in metadata if name == "rc_verifier.problem"]
     for i, meta in enumerate(records):
+        here = f"{where} (metadata rc_verifier.problem #{i + 1})"
         try:
-            name = meta["problem"]
-            problem_config = json.loads(meta.get("config", "null"))
-            problem = _problem(name, problem_config, f"{where} (metadata rc_verifier.problem #{i + 1})", warnings)
             params = json.loads(meta.get("params", "{}"))
-            params_, bounds = _defaults(
-                problem, list(params), list(params.values()), json.loads(meta.get("input_names", "[]")),
-                json.loads(meta.get("input_lower", "[]")), json.loads(meta.get("input_upper", "[]")),
-            )
+            record: dict[str, Any] = {
+                "schema_version": 2 if "method" in meta else 1,
+                "problem": meta["problem"],
+                "problem_config": json.loads(meta.get("config", "null")),
+                "eps": float(meta["eps"]),
+                "budget": float(meta.get("budget", repr(DEFAULT_BUDGET))),
+                "controller": {"names": list(params), "values": list(params.values())},
+                "disturbance": {
+                    "names": json.loads(meta.get("input_names", "[]")),
+                    "lower": json.loads(meta.get("input_lower", "[]")),
+                    "upper": json.loads(meta.get("input_upper", "[]")),
+                },
+            }
+            for key in ("method", "search", "mode"):
+                if key in meta:
+                    record[key] = meta[key]
             nxt = int(meta.get("next_run_id", "1"))
-        except RCVerifierError:
+            run, _ = RunConfig.from_json(json.dumps(record), _lookup(here, warnings))
+        except ReplayError:
             raise
-        except (ValueError, KeyError, TypeError) as exc:
-            raise ReplayError(f"{where}: metadata rc_verifier.problem #{i + 1} does not parse: {exc}") from None
+        except RCVerifierError as exc:
+            raise ReplayError(f"{here}: {exc}") from None
+        except (ValueError, KeyError, TypeError, AttributeError) as exc:
+            raise ReplayError(f"{here} does not parse: {type(exc).__name__}: {exc}") from None
         if i == 0:
             when = start_ns
         else:
@@ -155,23 +130,24 @@ def configs_from_metadata(metadata: Sequence[tuple[str, dict[str, str]]], status
                 warnings.append(f"metadata rc_verifier.problem #{i + 1} (runs from {nxt}) has no status to place it in time; ignored")
                 continue
             when = min(when_list) - 1
-        c = Config(problem, float(meta["eps"]), str(meta.get("mode") or problem.default_mode), float(meta.get("budget", "2e7")),
-                   params_, bounds, when, "MCAP metadata rc_verifier.problem", nxt, True)
-        out.append(replace(c, text=config_text(c)))
+        out.append(Config(run, when, "MCAP metadata rc_verifier.problem", nxt, True))
     return out
 
 
 def _override(c: Config, problem_name: str | None, eps: float | None, warnings: list[str]) -> Config:
     """--problem NAME (the registered definition; a different problem resets the defaults) and --eps E."""
+    run = c.run
     if problem_name:
         problem = _problem(problem_name, None, "--problem", warnings)
-        if problem.name != c.problem.name:
-            c = replace(c, problem=problem, params={}, bounds={}, eps=float(problem.default_eps or c.eps), mode=problem.default_mode)
+        if problem.name != run.problem.name:
+            run = RunConfig(problem, float(problem.default_eps or run.eps), budget=run.budget)
         else:
-            c = replace(c, problem=problem)
+            run = run.replace(problem=problem)
     if eps is not None:
-        c = replace(c, eps=float(eps))
-    return replace(c, text=config_text(c) if (problem_name or eps is not None) else c.text)
+        run = run.replace(eps=float(eps))
+    changed = bool(problem_name) or eps is not None
+    return replace(c, run=run, text="" if changed else c.text)  # text '': Config.json() writes the new one
+
 
 def configurations(
     reader: BagReader,
@@ -200,11 +176,10 @@ def configurations(
                 "rc_verifier.problem metadata; give --problem NAME (and --eps E)"
             )
         base = _problem(problem, None, "--problem", warnings)
-        c = Config(base, float(eps if eps is not None else base.default_eps or 0.0), base.default_mode, 2e7, {}, {}, start,
-                   "command line", None, bool(final and any(int(s.run_id) == 1 for _, s in final)))
-        if not (c.eps > 0):
+        run = RunConfig(base, float(eps if eps is not None else base.default_eps or 0.0))
+        if not (run.eps > 0):
             raise ReplayError(f"problem {base.name!r} has no default ε: give --eps")
-        configs = [replace(c, text=config_text(c))]
+        configs = [Config(run, start, "command line", None, bool(final and any(int(s.run_id) == 1 for _, s in final)))]
         source = "command line (--problem)"
     elif problem or eps is not None:
         configs = [_override(c, problem, eps, warnings) for c in configs]

@@ -18,7 +18,8 @@ from typing import Any
 
 from rc_verifier.bagio import BagReader, Record, ns_of
 from rc_verifier.core.errors import RCVerifierError
-from rc_verifier.inputs import Inputs, bounds_from_msg, effective, params_from_msg
+from rc_verifier.inputs import Inputs
+from rc_verifier.runconfig import accept as accept_input
 
 from .model import ERROR, Config, Row, _fmt
 
@@ -40,7 +41,7 @@ def order_events(configs: Sequence[Config], by_role: Mapping[str, Sequence[Recor
     return events
 
 
-def accept(reader: BagReader, events: Sequence[Event]) -> list[Row]:
+def candidate_rows(reader: BagReader, events: Sequence[Event]) -> list[Row]:
     """One row per run the node started (not yet run) and per bad input (an ERROR row), in event order."""
     rows: list[Row] = []
     config: Config | None = None
@@ -72,22 +73,13 @@ def accept(reader: BagReader, events: Sequence[Event]) -> list[Row]:
         msg = reader.decode(rec)
         rx[kind] += 1
         seq, stamp = rx[kind], ns_of(msg.header.stamp)
-        p = config.problem
-        try:
+        try:  # the node's one acceptance of an input (rc_verifier.runconfig.accept)
             if kind == "params":
-                values = params_from_msg(list(msg.names), [float(v) for v in msg.values], list(p.params), p.name)
-                p.with_params({**p.params, **config.params, **values})
-                new_inputs = replace(inputs, params=values, params_seq=seq, params_stamp=stamp)
+                new_inputs = accept_input(config.run, inputs, param_names=list(msg.names), param_values=[float(v) for v in msg.values],
+                                          params_at=(seq, stamp))
             else:
-                declared = p.declared_input_box
-                assert declared is not None
-                bounds = bounds_from_msg(
-                    list(msg.names), [float(v) for v in msg.lower], [float(v) for v in msg.upper], list(p.input_names),
-                    list(zip(declared.lower, declared.upper)), p.name,
-                )
-                _, names, lower, upper = effective(config, Inputs(bounds=bounds))
-                p.with_input_box(lower, upper, names)
-                new_inputs = replace(inputs, bounds=bounds, bounds_seq=seq, bounds_stamp=stamp)
+                new_inputs = accept_input(config.run, inputs, input_names=list(msg.names), lower=[float(v) for v in msg.lower],
+                                          upper=[float(v) for v in msg.upper], bounds_at=(seq, stamp))
         except RCVerifierError as exc:
             what = "ControllerParams" if kind == "params" else "DisturbanceBounds"
             if kind == "params":

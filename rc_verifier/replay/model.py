@@ -12,6 +12,7 @@ from typing import Any
 from rc_verifier.bagio import BOUNDS_TYPE, CONFIG_TYPE, PARAMS_TYPE, STATUS_TYPE, BagError
 from rc_verifier.core.problem import Problem
 from rc_verifier.inputs import Inputs, effective
+from rc_verifier.runconfig import RunConfig
 from rc_verifier.status_codes import VERDICT_CODES, VERDICT_LABELS
 
 SCHEMA_VERSION = 1
@@ -36,22 +37,57 @@ class ReplayError(BagError):
 
 @dataclass(frozen=True)
 class Config:
-    """The node's run configuration at some time: what ``settings_from`` validated, plus provenance."""
+    """The node's run configuration from some time on: a :class:`~rc_verifier.runconfig.RunConfig`, plus where it came from."""
 
-    problem: Problem
-    eps: float
-    mode: str
-    budget: float
-    params: dict[str, float]  # controller defaults (a subset of the problem's parameters)
-    bounds: dict[str, tuple[float, float]]  # disturbance defaults
+    run: RunConfig
     time_ns: int
     source: str  # where it came from: the config topic, the MCAP metadata, the command line
     next_run_id: int | None = None
     starts_run: bool = True
-    text: str = ""  # the ~/config JSON as recorded or rebuilt
+    text: str = ""  # the ~/config JSON as recorded, else RunConfig.to_json of ``run`` (see :meth:`json`)
+
+    @classmethod
+    def from_mode(cls, problem: Problem, eps: float, mode: str, budget: float, params: dict[str, float],
+                  bounds: dict[str, tuple[float, float]], time_ns: int, source: str, next_run_id: int | None = None,
+                  starts_run: bool = True) -> Config:
+        """The old positional shape (problem, eps, mode, budget, params, bounds, time, source, ...)."""
+        return cls(RunConfig.from_mode(problem, eps, mode, budget, params, bounds), time_ns, source, next_run_id, starts_run)
+
+    # the run's fields, read through (``effective`` and the rows read them from here)
+    @property
+    def problem(self) -> Problem:
+        return self.run.problem
+
+    @property
+    def eps(self) -> float:
+        return self.run.eps
+
+    @property
+    def budget(self) -> float:
+        return self.run.budget
+
+    @property
+    def params(self) -> dict[str, float]:
+        return self.run.params
+
+    @property
+    def bounds(self) -> dict[str, tuple[float, float]]:
+        return self.run.bounds
+
+    @property
+    def mode(self) -> str:
+        """The old ``mode`` word of the run (a search, else the method), as the replay's JSON and old logs say it."""
+        return self.run.legacy_mode
+
+    def json(self) -> str:
+        """The ``~/config`` JSON of this configuration: as recorded, else written by ``RunConfig.to_json``."""
+        return self.text or self.run.to_json(node="rc-verifier replay", next_run_id=self.next_run_id, reason=self.source,
+                                             starts_run=self.starts_run)
 
     def describe(self) -> dict[str, Any]:
-        return {"problem": self.problem.name, "eps": self.eps, "mode": self.mode, "budget": self.budget}
+        run = self.run
+        return {"problem": run.problem.name, "eps": run.eps, "method": run.run_method, "search": run.run_search, "mode": self.mode,
+                "budget": run.budget}
 
 
 @dataclass
@@ -76,7 +112,7 @@ class Row:
     recorded: dict[str, Any] | None = None
     skipped: str = ""  # why it was not rerun
     missing: str = ""  # a recorded final verdict that no replayed run answers: why (a difference)
-    mismatch: str = ""  # the recorded run had another problem, ε, mode or inputs than the replayed one: what (a difference)
+    mismatch: str = ""  # the recorded run had another problem, ε, method or inputs than the replayed one: what (a difference)
 
     @property
     def key(self) -> tuple[int, int, int]:
@@ -160,7 +196,8 @@ def _row_dict(r: Row, start: int) -> dict[str, Any]:
         return {
             "time": max(r.time_ns - start, 0) / 1e9, "time_ns": r.time_ns, "run_id": r.run_id, "source": r.source,
             "trigger": r.trigger, "changed": "", "config_index": r.version, "params_seq": r.params_seq,
-            "bounds_seq": r.bounds_seq, "problem": r.config.problem.name, "eps": r.config.eps, "mode": r.config.mode,
+            "bounds_seq": r.bounds_seq, "problem": r.config.problem.name, "eps": r.config.eps, "method": r.config.run.run_method,
+            "search": r.config.run.run_search, "mode": r.config.mode,
             "params": None, "input_box": None, "verdict": None, "robustness": "nan", "compute_time": "nan",
             "detail": r.missing, "recorded": r.recorded, "match": False, "skipped": None, "missing": r.missing,
             "mismatch": None, "verify_args": None,
@@ -178,6 +215,8 @@ def _row_dict(r: Row, start: int) -> dict[str, Any]:
         "bounds_seq": r.bounds_seq,
         "problem": r.config.problem.name,
         "eps": r.config.eps,
+        "method": r.config.run.run_method,
+        "search": r.config.run.run_search,
         "mode": r.config.mode,
         "params": params,
         "input_box": {n: [lo, hi] for n, lo, hi in zip(names, lower, upper)},
@@ -197,7 +236,11 @@ def _row_dict(r: Row, start: int) -> dict[str, Any]:
 def verify_args(r: Row) -> list[str]:
     """``rc-verifier verify`` arguments that rerun this row's problem alone (e.g. to ``--out`` and ``plot`` its witness)."""
     params, names, lower, upper = effective(r.config, r.inputs)
-    args = [r.config.problem.name, "--eps", f"{r.config.eps:g}", "--mode", r.config.mode, "--budget", f"{r.config.budget:g}"]
+    run = r.config.run
+    args = [run.problem.name, "--eps", f"{run.eps:g}", "--method", run.run_method]
+    if run.run_search:
+        args += ["--search", run.run_search]
+    args += ["--budget", f"{run.budget:g}"]
     for k, v in params.items():
         args += ["--param", f"{k}={v!r}"]
     for n, lo, hi in zip(names, lower, upper):

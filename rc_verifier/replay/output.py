@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -13,6 +14,7 @@ from rc_verifier.bagio import (
     CONFIG_TYPE,
     REPLAY_MARK,
     STATUS_TYPE,
+    WITNESS_TYPE,
     BagReader,
     BagWriter,
     OutTopic,
@@ -24,83 +26,54 @@ from rc_verifier.bagio import (
     string_msg,
     time_msg,
 )
-from rc_verifier.inputs import effective, to_float
+from rc_verifier.inputs import effective
 from rc_verifier.status_codes import VERDICT_CODES
+from rc_verifier.status_fields import StatusFields
 
-from .model import DEFAULT_TOPICS, ERROR, LABELS, Config, Replay, Row
+from .model import DEFAULT_TOPICS, ERROR, Config, Replay, Row
 
 
 def _arr(values: Sequence[float]) -> np.ndarray:
     return np.asarray([float(v) for v in values], dtype=np.float64)
 
 
-def status_msg(row: Row, stamp_ns: int) -> Any:
-    """The VerificationStatus the node would have published for ``row`` (rosbags object of our typestore)."""
-    r = row.result or {}
-    counts, margin, summary, witness = r.get("counts") or {}, r.get("margin") or {}, r.get("problem_summary") or {}, r.get("witness")
+#: float64[] fields, which rosbags' message classes hold as numpy arrays
+_ARRAYS = frozenset({"param_values", "input_lower", "input_upper", "times", "states", "inputs"})
+
+
+def status_fields(row: Row) -> StatusFields:
+    """The VerificationStatus fields the node would have published for ``row`` (the one mapping, ``status_fields``)."""
     params, names, lower, upper = effective(row.config, row.inputs)
+    run = row.config.run
     if row.result is not None:
-        params = {str(k): float(v) for k, v in (r.get("params") or {}).items()}
-        box = r.get("input_box") or []
-        names = [str(s) for s in summary.get("inputs", [])][: len(box)]
-        lower, upper = [to_float(b[0]) for b in box], [to_float(b[1]) for b in box]
-
-    def count(key: str) -> int:
-        v = to_float(counts.get(key))
-        return int(v) if math.isfinite(v) and v >= 0 else 0
-
-    w_cls = msg_class("rc_verifier_msgs/msg/WitnessTrajectory")
-    if witness:
-        wit = w_cls(
-            state_names=[str(s) for s in witness.get("state_names", [])],
-            input_names=[str(s) for s in witness.get("input_names", [])],
-            times=_arr(witness.get("times", [])),
-            states=_arr([v for row_ in witness.get("states", []) for v in row_]),
-            inputs=_arr([v for row_ in witness.get("inputs", []) for v in row_]),
-            g=to_float(witness.get("g")),
-            genuine=bool(witness.get("genuine", False)),
+        base = StatusFields.from_result(row.result)
+    else:  # a bad input or a failed run: no result, the configuration's words
+        base = StatusFields.blank(VERDICT_CODES["error"], run.problem.name, row.detail).replace(
+            method=run.run_method, mode=row.config.mode, eps=run.eps, robustness=row.robustness, compute_time=row.compute_time
         )
-    else:
-        wit = w_cls(state_names=[], input_names=[], times=_arr([]), states=_arr([]), inputs=_arr([]), g=0.0, genuine=False)
-    nan = math.nan
-    number = (lambda key: to_float(r.get(key))) if row.result is not None else (lambda key: nan)
-    verdict = VERDICT_CODES.get(row.verdict.lower(), VERDICT_CODES["error"])
-    return msg_class(STATUS_TYPE)(
-        header=header_msg(stamp_ns),
-        verdict=verdict,
-        verdict_label=LABELS[verdict],
-        problem=row.config.problem.name,
-        run_id=row.run_id,
-        params_seq=row.params_seq,
-        params_stamp=time_msg(row.inputs.params_stamp),
-        bounds_seq=row.bounds_seq,
-        bounds_stamp=time_msg(row.inputs.bounds_stamp),
-        mode=str(r.get("mode", row.config.mode)),
-        eps=to_float(r.get("eps")) if row.result is not None else row.config.eps,
-        margin=to_float(margin.get("total")) if row.result is not None else nan,
-        alpha_x=number("alpha_x"),
-        alpha_u=number("alpha_u"),
-        rc_lambda=number("lambda"),
-        rc_gamma=number("gamma"),
-        rc_sigma=number("sigma"),
-        rc_lhs=number("rc_lhs"),
-        l_x=number("L_x"),
-        l_u=number("L_u"),
-        lipschitz_source=str(r.get("lipschitz_source", "")),
-        robustness=row.robustness,
-        nodes=count("nodes"),
-        segments=count("segments"),
-        cells=count("cells"),
-        compute_time=row.compute_time,
-        detail=row.detail,
-        param_names=list(params),
-        param_values=_arr(list(params.values())),
-        input_names=list(names),
-        input_lower=_arr(lower),
-        input_upper=_arr(upper),
-        has_witness=bool(witness),
-        witness=wit,
-    )
+    return base.for_run(row.run_id, row.inputs, params=params, input_names=names, lower=lower, upper=upper)
+
+
+def _message(msgtype: str, values: Mapping[str, Any]) -> Any:
+    """A rosbags message of our typestore from field values (fields its definition does not have are left out)."""
+    cls = msg_class(msgtype)
+    known = {f.name for f in dataclasses.fields(cls)}
+    return cls(**{k: _arr(v) if k in _ARRAYS else v for k, v in values.items() if k in known})
+
+
+def status_msg(row: Row, stamp_ns: int) -> Any:
+    """The VerificationStatus the node would have published for ``row``: a rosbags adapter over :func:`status_fields`."""
+    fields = status_fields(row)
+    witness = fields.witness.message_fields() if fields.witness is not None else {
+        "state_names": [], "input_names": [], "times": [], "states": [], "inputs": [], "g": 0.0, "genuine": False,  # rclpy's defaults
+    }
+    return _message(STATUS_TYPE, {
+        **fields.message_fields(),
+        "header": header_msg(stamp_ns),
+        "params_stamp": time_msg(fields.params_stamp_ns),
+        "bounds_stamp": time_msg(fields.bounds_stamp_ns),
+        "witness": _message(WITNESS_TYPE, witness),
+    })
 
 
 def write_replay(out: Path, reader: BagReader, topics: Mapping[str, str | None], configs: Sequence[Config], rows: Sequence[Row],
@@ -121,7 +94,7 @@ def write_replay(out: Path, reader: BagReader, topics: Mapping[str, str | None],
         items: list[tuple[int, int, str, Any, bool]] = []
         for role in ("params", "bounds"):
             items += [(r.time_ns, 1, r.topic, r.raw, True) for r in by_role.get(role, [])]
-        items += [(c.time_ns, 0, config_topic, string_msg(c.text), False) for c in configs]
+        items += [(c.time_ns, 0, config_topic, string_msg(c.json()), False) for c in configs]
         for row in rows:
             done_at = row.time_ns + (int(row.compute_time * 1e9) if math.isfinite(row.compute_time) else 0)
             items.append((done_at, 2, status_topic, status_msg(row, done_at), False))

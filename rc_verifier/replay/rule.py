@@ -7,7 +7,7 @@
 * ``all_runs``: every run.
 
 A recorded final verdict that no replayed run answers is a difference (with why), and a matched run
-must be that run: its problem, ε, mode, parameters and input box are compared with the recorded ones.
+must be that run: its problem, ε, method (or old mode), parameters and input box are compared with the recorded ones.
 """
 
 from __future__ import annotations
@@ -43,11 +43,19 @@ def _changes(before: tuple[Config, dict[str, float], dict[str, tuple[float, floa
     for label, a, b in (("eps", old.eps, config.eps), ("budget", old.budget, config.budget)):
         if a != b:
             parts.append(f"{label}={_fmt(b)}")
-    if old.mode != config.mode:
-        parts.append(f"mode={config.mode}")
+    if old.run.run_method != config.run.run_method:
+        parts.append(f"method={config.run.run_method}")
+    if old.run.run_search != config.run.run_search and config.run.run_search:
+        parts.append(f"search={config.run.run_search}")
     parts += [f"{k}={_fmt(v)}" for k, v in params.items() if old_params.get(k) != v]
     parts += [f"{k}=[{_fmt(lo)}, {_fmt(hi)}]" for k, (lo, hi) in box.items() if old_box.get(k) != (lo, hi)]
     return " ".join(parts)
+
+
+def _method_options(run: Any) -> dict[str, Any]:
+    """``verify``'s method keywords for ``run``, as the node's worker passes them (RunConfig says which)."""
+    make = getattr(run, "method_object", None)  # the method object (Uniform(search=, budget=), ...); older: verify_options()
+    return {"method": make()} if make is not None else dict(run.verify_options())
 
 
 def _run_engine(row: Row, cancel_after: float | None) -> None:
@@ -63,8 +71,8 @@ def _run_engine(row: Row, cancel_after: float | None) -> None:
 
     try:
         problem = c.problem.with_params(params).with_input_box(lower, upper, names)
-        time_limit = ANYTIME_LIMIT_S if c.mode in ANYTIME_MODES else None  # what the node's worker gives such runs
-        result = verify(problem, c.eps, mode=c.mode or None, budget=c.budget, cancel=cancel, time_limit=time_limit).to_dict()
+        time_limit = ANYTIME_LIMIT_S if c.run.run_method in ANYTIME_MODES else None  # what the node's worker gives such runs
+        result = verify(problem, c.eps, cancel=cancel, time_limit=time_limit, **_method_options(c.run)).to_dict()
     except Cancelled:
         assert cancel_after is not None
         row.skipped = (
@@ -159,7 +167,7 @@ def _same(a: Sequence[Any], b: Sequence[Any]) -> bool:
 
 
 def _mismatch(row: Row, recorded: Any, *, same_problem: bool, same_eps: bool) -> str:
-    """What of the recorded run's problem, ε, mode and effective inputs differs from the replayed run's ('' if nothing).
+    """What of the recorded run's problem, ε, method (or old mode) and effective inputs differs from the replayed run's ('' if nothing).
 
     Why: matching by (configuration, params_seq, bounds_seq) alone would let a bag that lost a
     configuration message (or reordered inputs) pass with verdicts that happen to agree: the replayed
@@ -173,7 +181,11 @@ def _mismatch(row: Row, recorded: Any, *, same_problem: bool, same_eps: bool) ->
     eps = float(recorded.eps)
     if same_eps and math.isfinite(eps) and eps != float(mine.eps):
         parts.append(f"eps {_fmt(float(mine.eps))} (recorded {_fmt(eps)})")
-    if same_problem and str(recorded.mode) and str(recorded.mode) != str(mine.mode):
+    # statuses recorded before VerificationStatus.method have none (nor has a typestore older than it)
+    recorded_method, mine_method = str(getattr(recorded, "method", "")), str(getattr(mine, "method", ""))
+    if same_problem and recorded_method and recorded_method != mine_method:
+        parts.append(f"method {mine_method} (recorded {recorded_method})")
+    elif same_problem and str(recorded.mode) and str(recorded.mode) != str(mine.mode):
         parts.append(f"mode {mine.mode} (recorded {recorded.mode})")
     if same_problem:
         for label, a, b in (

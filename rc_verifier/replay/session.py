@@ -10,7 +10,7 @@ from rc_verifier.bagio import BagReader, Record, is_replay_output, prepare_out
 from rc_verifier.status_codes import is_final
 
 from .configs import configurations
-from .events import accept, order_events
+from .events import candidate_rows, order_events
 from .model import DEFAULT_TOPICS, Replay, ReplayError
 from .output import default_out, write_replay
 from .rule import judge
@@ -52,7 +52,7 @@ def replay(
         raise ReplayError(f"--check: {path} has no final VerificationStatus on {where} to compare with")
 
     configs, source = configurations(reader, chosen, by_role, statuses, final, problem, eps, warnings)
-    rows = accept(reader, order_events(configs, by_role, statuses))
+    rows = candidate_rows(reader, order_events(configs, by_role, statuses))
     verdicts = judge(rows, final, configs, chosen, by_role, start=start, all_runs=all_runs,
                      same_problem=problem is None, same_eps=problem is None and eps is None)
     result = Replay(
