@@ -475,7 +475,24 @@ def _args(
 
 
 def coefficients(h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The Butcher coefficients with h folded in, computed as the numpy path does (h * a)."""
+    """The Butcher coefficients with h folded in, computed as the numpy path does (h * a); memoised by h.
+
+    Shared arrays, never written (kept writable: numba would compile a second specialisation for read-only ones).
+    """
+    known = _COEFFICIENTS.get(h)
+    if known is None:
+        known = _coefficients(h)
+        if len(_COEFFICIENTS) >= 256:
+            _COEFFICIENTS.pop(next(iter(_COEFFICIENTS)))
+        _COEFFICIENTS[h] = known
+    return known
+
+
+#: coefficients by step size: a search calls the kernel with a handful of step sizes, many times each
+_COEFFICIENTS: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
+def _coefficients(h: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     ha = np.zeros((6, 6))
     for i, row in enumerate(_A):
         for j, a in enumerate(row):

@@ -329,7 +329,7 @@ def _disk_path(key: tuple) -> Path | None:
     stamp = _code_stamp()
     if stamp is None:
         return None
-    digest = hashlib.sha256(repr(key).encode() + stamp).hexdigest()[:32]
+    digest = hashlib.sha256(repr(key).encode() + stamp).hexdigest()[:32]  # stamp: a digest, hashed once
     return cache_dir() / "transforms" / f"{digest}.json"
 
 
@@ -338,7 +338,9 @@ def _code_stamp() -> bytes | None:
     if not _STAMP:
         here = Path(__file__).resolve().parent
         try:
-            _STAMP.append(b"".join((here / name).read_bytes() for name in ("dispersion.py", "lipschitz.py", "rc.py", "problem.py")))
+            source = b"".join((here / name).read_bytes() for name in ("dispersion.py", "lipschitz.py", "rc.py", "problem.py"))
+            # its digest, not the ≈100 kB source: every lookup (one per new gain) hashed the source again (≈2 ms)
+            _STAMP.append(hashlib.sha256(source).digest())
         except OSError:
             _STAMP.append(None)
     return _STAMP[0]
