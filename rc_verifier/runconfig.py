@@ -169,12 +169,17 @@ class RunConfig:
     def replace(self, **changes: Any) -> RunConfig:
         return replace(self, **changes)
 
-    def verify_options(self) -> dict[str, Any]:
-        """Keyword arguments of ``verify`` for this configuration's method (and search), budget included."""
-        options: dict[str, Any] = {"method": self.run_method, "budget": self.budget}
+    def method_object(self) -> Any:
+        """The ``verify(method=...)`` object of this configuration: its method with its search and budget."""
+        from rc_verifier.core import methods
+
         if self.run_method == "uniform":
-            options["search"] = self.run_search
-        return options
+            return methods.Uniform(search=self.run_search, budget=self.budget)
+        if self.run_method == "adaptive":
+            return methods.Adaptive(budget=self.budget)
+        if self.run_method == "auto":
+            return methods.Auto(budget=self.budget)
+        return methods.Reach()  # reach has no segment budget (its own step limits bound it)
 
     # ------------------------------------------------------------------------------- ~/config
 

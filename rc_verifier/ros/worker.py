@@ -21,8 +21,6 @@ first input pays no warm-up (and its run, whose preparation was not cancellable,
 from __future__ import annotations
 
 import contextlib
-import functools
-import inspect
 import json
 import multiprocessing as mp
 import os
@@ -150,14 +148,6 @@ def config_of(text: str) -> RunConfig:
     return config
 
 
-@functools.cache
-def _search_keyword() -> str:
-    """``verify``'s keyword for the uniform search: ``search`` (the vocabulary), else the older ``mode``."""
-    from rc_verifier.core.verify import verify
-
-    return "search" if "search" in inspect.signature(verify).parameters else "mode"
-
-
 def run_job(job: RunJob, cancel: Callable[[], bool], progress: Callable[[float, int], None]) -> VerificationResult:
     """Build the run of ``job`` and verify it; engine errors propagate (the caller words them)."""
     from rc_verifier.core.auto import ANYTIME_LIMIT_S, ANYTIME_MODES
@@ -169,11 +159,8 @@ def run_job(job: RunJob, cancel: Callable[[], bool], progress: Callable[[float, 
     problem = config.problem.with_params(params)
     if names:
         problem = problem.with_input_box(lower, upper, names)
-    options: dict[str, Any] = {"method": config.run_method, "budget": config.budget}
-    if config.run_method == "uniform":
-        options[_search_keyword()] = config.run_search
     time_limit = ANYTIME_LIMIT_S if config.run_method in ANYTIME_MODES else None
-    return verify(problem, config.eps, cancel=cancel, progress=progress, time_limit=time_limit, **options)
+    return verify(problem, config.eps, config.method_object(), cancel=cancel, progress=progress, time_limit=time_limit)
 
 
 def warm_up(warm: str) -> dict[str, Any]:
