@@ -22,6 +22,7 @@ from test_reliability_soundness import TOL, exact_final_worst, exact_state, lane
 from rc_verifier.core import adaptive, reference
 from rc_verifier.core import metric as metrics
 from rc_verifier.core.errors import InputError
+from rc_verifier.core.methods import Adaptive, Uniform
 from rc_verifier.core.problem_file import problem_from_config
 from rc_verifier.core.registry import get_problem
 from rc_verifier.core.result import Verdict
@@ -166,7 +167,7 @@ def test_family_linear_members(name: str, margin: float) -> None:
     sys_ = family.SYSTEMS[name]
     worst, _, _, _ = family.worst_case(sys_)
     problem = sys_.problem(worst * (1 + margin))
-    paper = verify(problem, bound="paper")
+    paper = verify(problem, method=Uniform(bound="norm"))
     assert paper.verdict is Verdict.OVER_BUDGET and max(paper.alpha_x, paper.alpha_u) < 1e-9
     result = verify(problem, method="adaptive", time_limit=60.0 if margin > 0 else 10.0)
     if margin > 0:
@@ -178,16 +179,16 @@ def test_family_linear_members(name: str, margin: float) -> None:
         w = result.witness
         assert w is not None and w.genuine and w.g < 0
         i = list(sys_.states).index(sys_.output)
-        # the exact state at the witness's worst instant leaves the box
-        ts = np.linspace(0, family.SEGMENTS * family.DT, 2001)
-        xs = [exact_state(sys_.a, sys_.b, family.DT, w.initial_state, w.input_sequence, float(t))[i] for t in ts]
-        assert np.max(np.abs(xs)) > worst * (1 + margin)
+        # the exact state at the witness's worst sampled instant leaves the box (one matrix exponential, not a dense grid)
+        t_worst = float(w.times[int(np.argmax(np.abs(w.states[:, i])))])
+        x_exact = exact_state(sys_.a, sys_.b, family.DT, w.initial_state, w.input_sequence, t_worst)[i]
+        assert abs(x_exact) > worst * (1 + margin)
 
 
 def test_family_nonlinear_member_at_twenty_percent() -> None:
     sys_ = family.SYSTEMS["pend2"]
     worst, _x0, _u, _ = family.worst_case(sys_)
-    paper = verify(sys_.problem(worst * 1.2), bound="paper")
+    paper = verify(sys_.problem(worst * 1.2), method=Uniform(bound="norm"))
     assert paper.verdict is Verdict.OVER_BUDGET and max(paper.alpha_x, paper.alpha_u) < 1e-9
     safe = verify(sys_.problem(worst * 1.2), method="adaptive", time_limit=60.0)
     assert safe.verdict is Verdict.VERIFIED, safe.message
@@ -201,7 +202,7 @@ def test_family_nonlinear_member_at_twenty_percent() -> None:
 @pytest.mark.parametrize("name", ["paper-3", "paper-4"])
 def test_paper_problems_need_far_fewer_segments_than_the_uniform_rc_grid(name: str) -> None:
     problem = get_problem(name)
-    uniform = verify(problem, bound="paper", transform="identity", mode="grid")
+    uniform = verify(problem, method=Uniform(search="grid", bound="norm", transform="identity"))
     result = verify(problem, method="adaptive")
     assert result.verdict is Verdict.VERIFIED, result.message
     assert result.counts["segments"] * 10 <= uniform.counts["predicted_segments"]
@@ -231,6 +232,10 @@ def test_bad_arguments_are_refused() -> None:
         verify(problem, method="fast")
     with pytest.raises(InputError, match="metric"):
         verify(problem, method="adaptive", metric="euclid")
+    with pytest.raises(InputError, match="metric"):
+        verify(problem, method=Adaptive(metric="euclid"))
+    with pytest.raises(InputError, match="metric"):
+        adaptive.verify_adaptive(problem, 0.1, metric="euclid")
 
 
 def test_cli_adaptive() -> None:
@@ -273,7 +278,12 @@ def _scalar_worst() -> float:
 def test_nonlinear_with_inputs_against_the_comparison_principle(offset: float) -> None:
     """A nonlinear system with disturbances and an exactly known worst case: verdicts on both sides of it."""
     worst = _scalar_worst()
-    result = verify(problem_from_config(_scalar(worst + offset), "test"), method="adaptive", time_limit=30.0)
+    problem = problem_from_config(_scalar(worst + offset), "test")
+    if offset >= 0.06 or offset <= -0.03:
+        # a definite verdict is asserted: a budget (≈3× what it takes), not a wall-clock limit that load can cut short
+        result = verify(problem, method=Adaptive(budget=2e4))
+    else:
+        result = verify(problem, method="adaptive", time_limit=30.0)
     if offset > 0:
         assert result.verdict in (Verdict.VERIFIED, Verdict.INCONCLUSIVE), result.message
         if offset >= 0.06:

@@ -16,11 +16,14 @@ import sympy
 
 from ..metric import Metric
 from ..problem import Box, Problem
-from ..result import Margin, Verdict, VerificationResult, Witness
+from ..result import AdaptiveCertificate, Margin, Verdict, VerificationResult, Witness
 from ..spec_bounds import round_down
 from .bounds import Bounds, LocalBound
 from .cells import Cells
 from .enclosure import Jacobians
+
+#: the name of the adaptive search's bound (result JSON: certificate.bound)
+BOUND = "local-lognorm2"
 
 
 @dataclass
@@ -120,28 +123,7 @@ def adaptive_result(out: Outcome, facts: RunFacts) -> VerificationResult:
             }
         )
 
-    result = VerificationResult(
-        verdict=Verdict.INCONCLUSIVE,
-        message="",
-        problem=p.name,
-        mode="adaptive",
-        eps=facts.eps,
-        l_x=out.mu_max if math.isfinite(out.mu_max) else math.nan,
-        l_u=math.nan,
-        l_b=facts.l_b,
-        lipschitz_source=(
-            "sound, local: per cell and segment, μ₂(R ∂f/∂x R⁻¹) and the second derivatives of f by interval arithmetic over "
-            "the cell's proven tube bound the nonlinear remainder; the linear part is |S| h with S the centre's sensitivity"
-        ),
-        lipschitz_sound=True,
-        bound="local-lognorm2",
-        params=dict(p.params),
-        input_box=p.input_box.to_list(),
-        problem_summary=p.summary(),
-        budget=facts.budget,
-        wall_time=out.wall,
-    )
-    result.margin = Margin(
+    margin = Margin(
         integration=out.numeric_max,
         time_sampling=0.0,
         err_end=0.0,
@@ -154,9 +136,21 @@ def adaptive_result(out: Outcome, facts: RunFacts) -> VerificationResult:
             "'integration' holds the largest numerical share (integration + time sampling) of a certified cell's bound"
         ),
     )
-    result.transform = {"metric_R": facts.metric.r.tolist()}
-    result.transform_source = facts.metric.label
-    result.counts = {
+    cert = AdaptiveCertificate(
+        metric=facts.metric.label,
+        transform={"metric_R": facts.metric.r.tolist()},
+        mu_max=out.mu_max if math.isfinite(out.mu_max) else math.nan,
+        l_b=facts.l_b,
+        lipschitz_source=(
+            "sound, local: per cell and segment, μ₂(R ∂f/∂x R⁻¹) and the second derivatives of f by interval arithmetic over "
+            "the cell's proven tube bound the nonlinear remainder; the linear part is |S| h with S the centre's sensitivity"
+        ),
+        lipschitz_sound=True,
+        bound=BOUND,
+        margin=margin,
+        **cov.to_dict(),
+    )
+    counts = {
         "segments": facts.segments,
         "rk_steps": facts.segments * facts.steps,
         "rounds": facts.rounds,
@@ -166,12 +160,25 @@ def adaptive_result(out: Outcome, facts: RunFacts) -> VerificationResult:
         "cells_open": cov.cells_open,
         "max_depth": max(cov.by_depth, default=0),
     }
-    result.coverage = cov.to_dict()
+    result = VerificationResult(
+        verdict=Verdict.INCONCLUSIVE,
+        message="",
+        problem=p.name,
+        eps=facts.eps,
+        method="adaptive",
+        params=dict(p.params),
+        input_box=p.input_box.to_list(),
+        problem_summary=p.summary(),
+        budget=facts.budget,
+        counts=counts,
+        wall_time=out.wall,
+        certificate=cert,
+    )
     result.checks = list(facts.checks)
     if np.all(np.isfinite(out.tube_lo)) and not Box(facts.outer.lower, facts.outer.upper).contains(Box(out.tube_lo, out.tube_hi)):
         result.checks.append("a proven tube left the outer box (cells with such tubes were not certified)")
     if falsifier is not None:
-        result.coverage["g_lower_bound"] = None  # a violation is known: nothing more to prove
+        cert.g_lower_bound = None  # a violation is known: nothing more to prove
         result.verdict = Verdict.FALSIFIED
         result.witness = falsifier
         result.robustness = falsifier.g
@@ -180,7 +187,7 @@ def adaptive_result(out: Outcome, facts: RunFacts) -> VerificationResult:
     if not out.open_parts and not out.floor_cells and not out.stopped and not out.unbounded_root:
         result.verdict = Verdict.VERIFIED
         result.robustness = cov.g_lower  # the proven lower bound of g (≥ 0), as in coverage.g_lower_bound
-        result.rc_holds = True
+        result.rc_holds = True  # schema 1's flat rc_holds (kept for one release): true for every verified run
         result.message = (
             f"verified: X_init × U split into {cov.cells_certified} cells (deepest {result.counts['max_depth']} splits); on every "
             "cell its bound (sensitivities for the linear part, local constants for the remainder) proves g ≥ 0 "
@@ -191,7 +198,7 @@ def adaptive_result(out: Outcome, facts: RunFacts) -> VerificationResult:
     if w is not None:
         result.witness = w
         if w.genuine:
-            result.coverage["g_lower_bound"] = None
+            cert.g_lower_bound = None
             result.verdict = Verdict.FALSIFIED
             result.robustness = w.g
             result.message = f"falsified: a disturbance sequence drives g to {w.g:.6g} < 0 (confirmed by reference re-simulation)."
@@ -219,23 +226,21 @@ def adaptive_result(out: Outcome, facts: RunFacts) -> VerificationResult:
 
 def stopped_result(problem: Problem, eps: float, verdict: Verdict, message: str, budget: float, segments: int, started: float) -> VerificationResult:
     """A run stopped before its first cell was bounded: nothing proven (robustness and g_lower_bound −inf)."""
-    cov = Coverage()
+    cert = AdaptiveCertificate(metric="none (stopped before the set-up chose a metric)", bound=BOUND, **Coverage().to_dict())
     return VerificationResult(
         verdict=verdict,
         message=message,
         problem=problem.name,
-        mode="adaptive",
         eps=eps,
-        bound="local-lognorm2",
-        transform_source="none (stopped before the set-up chose a metric)",
+        method="adaptive",
         robustness=-math.inf,
         params=dict(problem.params),
         input_box=problem.input_box.to_list(),
         problem_summary=problem.summary(),
         budget=budget,
         counts={"segments": segments, "cells_certified": 0, "cells_open": 1},
-        coverage=cov.to_dict(),
         wall_time=time.perf_counter() - started,
+        certificate=cert,
     )
 
 
