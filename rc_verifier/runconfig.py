@@ -24,8 +24,8 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from rc_verifier.core.errors import RCVerifierError
+from rc_verifier.core.methods import DEFAULT_BUDGET, METHODS
 from rc_verifier.core.problem import MODES, Problem
-from rc_verifier.core.verify import DEFAULT_BUDGET, METHODS
 from rc_verifier.inputs import InputFieldError, Inputs, bounds_from_msg, effective, params_from_msg
 
 __all__ = [
