@@ -33,7 +33,7 @@ sys.path.insert(0, str(ROOT))
 from rc_verifier.core.region import RegionRequest, RegionSettings, deterministic_part, pave  # noqa: E402
 from rc_verifier.core.registry import get_problem  # noqa: E402
 
-#: depth 10: ≈ 300 tasks, about a minute serially on one quiet core of this machine (depth 9: ≈ 40 s)
+#: depth 10: an estimated 300–400 tasks, about a minute serially on one core (depth 8: 131 tasks, 30 s CPU)
 DEFAULT_DEPTH = 10
 
 
