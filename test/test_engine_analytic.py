@@ -525,3 +525,18 @@ def test_adaptive_and_reach_certificates_are_typed() -> None:
 
 def test_the_engine_verdicts_have_no_error() -> None:
     assert [v.value for v in Verdict] == ["verified", "falsified", "inconclusive", "over_budget"]
+
+
+def test_the_api_names_are_exported_from_the_package_and_core() -> None:
+    import rc_verifier
+    import rc_verifier.core as core
+    from rc_verifier.core import methods
+
+    for name in ("Uniform", "Adaptive", "Reach", "Auto"):
+        assert getattr(rc_verifier, name) is getattr(core, name) is getattr(methods, name)
+    assert rc_verifier.verify is engine_verify and core.VerificationResult is VerificationResult
+    import rc_verifier.core.verify as module  # the submodule keeps its name (core does not export the function)
+
+    assert module.verify is engine_verify
+    with pytest.raises(AttributeError):
+        _ = core.no_such_name  # type: ignore[attr-defined]
