@@ -11,8 +11,6 @@ parameter file and a namespace, which must answer on its namespaced topics with 
 
 from __future__ import annotations
 
-import contextlib
-import glob
 import os
 import re
 import shutil
@@ -198,16 +196,14 @@ def test_rc_verifier_installed(colcon_install: Path) -> None:
     assert not (prefix / "bin").exists(), "scripts must go to lib/rc_verifier, not bin"
 
 
-def _shm() -> set[str]:
-    return set(glob.glob("/dev/shm/fastrtps_*") + glob.glob("/dev/shm/sem.fastrtps_*"))
-
-
 def test_installed_node_with_params_file_and_namespace(clone: Path, tmp_path: Path) -> None:
     """``install/rc_verifier/lib/rc_verifier/node -r __ns:=/ns --params-file F``: its statuses come on
     /ns/rc_verifier/status and carry F's ε (not the default); SIGINT ends it with status 0."""
+    from node_process_helpers import node_process, stop
+    from node_published import FIRST_RUN_S
     from rc_verifier_msgs.msg import VerificationStatus
 
-    from rc_verifier.ros.harness import Session, VerifierClient, lease_domain
+    from rc_verifier.ros.harness import VerifierClient
 
     source = (clone / "install" / "rc_verifier" / "share" / "rc_verifier" / "config" / "rc_verifier.params.yaml").read_text()
     params_text, n = re.subn(r"(?m)^(\s+eps:\s*)[0-9.eE+-]+", rf"\g<1>{FILE_EPS}", source)
@@ -216,79 +212,35 @@ def test_installed_node_with_params_file_and_namespace(clone: Path, tmp_path: Pa
     params = tmp_path / "params.yaml"
     params.write_text(params_text)
 
-    lease = lease_domain()  # the node process and the session share it; released by session.close()
-    shm_before = _shm()
-    out = (tmp_path / "node.log").open("w")
     exe = "install/rc_verifier/lib/rc_verifier/node"
     cmd = sourced(clone, f"exec {exe} --ros-args -r __ns:={NAMESPACE} --params-file {params}")
-    proc = subprocess.Popen(cmd, cwd=clone, env=fresh_shell_env(lease.domain_id), stdout=out, stderr=subprocess.STDOUT)
-    killed = False
-    session = Session(lease, discovery="LOCALHOST")
-    try:
-        client = VerifierClient(session, target=f"{NAMESPACE}/rc_verifier")
+    with node_process(cmd, tmp_path / "node.log", cwd=clone, env=fresh_shell_env()) as node:
+        client = VerifierClient(node.session, target=f"{NAMESPACE}/rc_verifier")
         client.wait_connected(timeout=30.0)
-        first = client.wait_final(run_id=1, timeout=30.0)
+        first = client.wait_final(run_id=1, timeout=FIRST_RUN_S)
         assert first.eps == pytest.approx(FILE_EPS), (first.eps, first.detail)
         assert first.problem == "lane-keeping" and list(first.input_upper) == [0.3]
         assert first.verdict != VerificationStatus.ERROR, first.detail
-        proc.send_signal(signal.SIGINT)
-        try:
-            code = proc.wait(timeout=10.0)
-        except subprocess.TimeoutExpired:
-            pytest.fail("the installed node did not exit within 10 s of SIGINT")
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            killed = True
-            proc.wait()
-        session.close()
-        out.close()
-        if killed:  # a SIGKILLed participant cannot remove its shared-memory files
-            for path in _shm() - shm_before:
-                with contextlib.suppress(OSError):
-                    os.unlink(path)
-    assert code == 0, (tmp_path / "node.log").read_text()
+        code = stop(node.proc, signal.SIGINT)
+    assert code == 0, node.text()
 
 
 def test_installed_example_controller_under_a_namespace(clone: Path, tmp_path: Path) -> None:
     """``install/rc_verifier/lib/rc_verifier/example_controller -r __ns:=/ns`` joins the graph as
     /ns/lane_controller with its gains as parameters; SIGINT ends it with status 0."""
-    import time
-
+    from node_process_helpers import node_process, stop, wait_for
     from rclpy.node import Node
-
-    from rc_verifier.ros.harness import Session, lease_domain
 
     if not (clone / "rc_verifier" / "ros" / "example_controller.py").is_file():
         pytest.skip("rc_verifier/ros/example_controller.py is not in this tree yet")
-    lease = lease_domain()
-    shm_before = _shm()
-    out = (tmp_path / "controller.log").open("w")
     cmd = sourced(clone, f"exec install/rc_verifier/lib/rc_verifier/example_controller --ros-args -r __ns:={NAMESPACE} -p kp:=0.5")
-    proc = subprocess.Popen(cmd, cwd=clone, env=fresh_shell_env(lease.domain_id), stdout=out, stderr=subprocess.STDOUT)
-    killed = False
-    session = Session(lease, discovery="LOCALHOST")
-    try:
-        probe = session.add(Node("graph_probe", context=session.context))
-        deadline = time.monotonic() + 30.0
-        while ("lane_controller", NAMESPACE) not in probe.get_node_names_and_namespaces():
-            assert proc.poll() is None, f"example_controller exited with {proc.returncode}"
-            assert time.monotonic() < deadline, f"no {NAMESPACE}/lane_controller in {probe.get_node_names_and_namespaces()}"
-            time.sleep(0.2)
-        while "kp=0.5" not in (tmp_path / "controller.log").read_text():  # its start-up line names the gains it holds
-            assert time.monotonic() < deadline, (tmp_path / "controller.log").read_text()
-            time.sleep(0.2)
-        proc.send_signal(signal.SIGINT)
-        code = proc.wait(timeout=10.0)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            killed = True
-            proc.wait()
-        session.close()
-        out.close()
-        if killed:
-            for path in _shm() - shm_before:
-                with contextlib.suppress(OSError):
-                    os.unlink(path)
-    assert code == 0, (tmp_path / "controller.log").read_text()
+    with node_process(cmd, tmp_path / "controller.log", cwd=clone, env=fresh_shell_env()) as node:
+        probe = node.session.add(Node("graph_probe", context=node.session.context))
+
+        def in_graph() -> bool:
+            return ("lane_controller", NAMESPACE) in probe.get_node_names_and_namespaces()
+
+        wait_for(in_graph, 30.0, f"{NAMESPACE}/lane_controller in the graph", node.proc)
+        wait_for(lambda: "kp=0.5" in node.text(), 30.0, "the start-up line naming kp=0.5", node.proc)  # the gains it holds
+        code = stop(node.proc, signal.SIGINT)
+    assert code == 0, node.text()

@@ -20,6 +20,7 @@ import pytest
 import yaml
 from mcap.reader import make_reader
 from node_process_helpers import node_process, stop
+from node_published import FIRST_RUN_S
 from rc_verifier_msgs.msg import VerificationStatus
 from rosbags.highlevel import AnyReader
 
@@ -36,7 +37,7 @@ def test_executable_over_dds_and_sigint(tmp_path: Path) -> None:
     with node_process(cmd, tmp_path / "node.log", cwd=tmp_path) as node:
         client = VerifierClient(node.session)
         client.wait_connected(timeout=20.0)
-        first = client.wait_final(run_id=1, timeout=20.0)  # the YAML defaults: w in [-0.3, 0.3]
+        first = client.wait_final(run_id=1, timeout=FIRST_RUN_S)  # the YAML defaults: w in [-0.3, 0.3]
         assert first.verdict == VerificationStatus.VERIFIED, first.detail
         assert list(first.input_upper) == [0.3]
         seq = client.send_bounds(["w"], [-1.0], [1.0])
@@ -75,7 +76,7 @@ def test_params_file_applies_under_a_namespace(tmp_path: Path) -> None:
     with node_process(cmd, tmp_path / "node.log", cwd=tmp_path) as node:
         client = VerifierClient(node.session, target="/ns/rc_verifier")
         client.wait_connected(timeout=20.0)
-        first = client.wait_final(run_id=1, timeout=20.0)
+        first = client.wait_final(run_id=1, timeout=FIRST_RUN_S)
         assert first.eps == pytest.approx(eps), (first.eps, first.detail)
         assert first.verdict != VerificationStatus.ERROR, first.detail
         seq = client.send_bounds(["w"], [-1.0], [1.0])  # and it takes inputs on its namespaced topics

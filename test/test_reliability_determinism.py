@@ -14,10 +14,12 @@ import time
 from functools import partial
 from typing import Any
 
+from node_published import count, published_after
 from rc_verifier_msgs.msg import VerificationStatus
 from rclpy.parameter import Parameter
 
 from rc_verifier.core.registry import get_problem
+from rc_verifier.core.result import VerificationResult
 from rc_verifier.core.verify import verify
 from rc_verifier.inputs import to_float
 from rc_verifier.ros.harness import FINAL, Session, VerifierClient, stamp
@@ -38,8 +40,10 @@ SEQUENCE = [
 TIMING = ("wall_time",)
 
 
-def comparable(result: dict[str, Any]) -> dict[str, Any]:
-    return {k: v for k, v in result.items() if k not in TIMING}
+def comparable(result: dict[str, Any] | VerificationResult) -> dict[str, Any]:
+    """The result's fields but its timings (a worker reply holds the typed result, verify() gives it too)."""
+    fields = result if isinstance(result, dict) else result.to_dict()
+    return {k: v for k, v in fields.items() if k not in TIMING}
 
 
 def run(kp: float, kd: float, lower: float, upper: float) -> dict[str, Any]:
@@ -131,7 +135,7 @@ def test_burst_and_spaced_inputs_end_in_the_same_verdict(session: Session) -> No
     assert status_key(burst) == status_key(spaced[-1])
     finals = [m for m in client.statuses[mark:] if m.verdict in FINAL]
     assert len(finals) < len(inputs), "the burst was not coalesced"  # the point: fewer runs, same answer
-    assert node._counts["cancelled"] >= 1
+    assert count(published_after(client, burst), "cancelled") >= 1
 
 
 def _answer(client: VerifierClient, sec: int) -> VerificationStatus | None:

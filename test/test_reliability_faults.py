@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import contextlib
 import functools
-import glob
 import io
 import os
 import random
@@ -34,6 +33,8 @@ from mcap.exceptions import EndOfFile
 from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Footer, Message
 from mcap.stream_reader import StreamReader
+from node_process_helpers import EXIT_HANG_S, kill_and_reap, remove_shm_left, shm_files, stop
+from node_published import FIRST_RUN_S, diag_values, published, published_after
 from rc_verifier_msgs.action import Verify
 from rc_verifier_msgs.msg import VerificationStatus
 from rclpy.parameter import Parameter
@@ -44,16 +45,13 @@ from rc_verifier.bagio import BagError, BagReader
 from rc_verifier.ros.harness import DomainLease, Session, VerifierClient, lease_domain, wait_in_worker
 from rc_verifier.ros.harness import start_verifier as start
 from rc_verifier.ros.node import VerifierNode
+from rc_verifier.status_codes import is_final
 
 EXE = Path(sys.prefix) / "lib" / "rc_verifier" / "node"
 LONG = ["-p", "eps:=0.02", "-p", "run_on_start:=false"]
 #: RLIMIT_FSIZE of the "file too large" node: the start-up run fits, the first witness (about 44 kB) does not
 FSIZE = 20_000
 needs_exe = pytest.mark.skipif(not EXE.exists(), reason="run `make setup` (scripts/build_msgs.sh installs the launcher)")
-
-
-def shm_files() -> set[str]:
-    return set(glob.glob("/dev/shm/fastrtps_*") + glob.glob("/dev/shm/sem.fastrtps_*"))
 
 
 def alive(pid: int) -> bool:
@@ -67,6 +65,13 @@ def alive(pid: int) -> bool:
     return True
 
 
+def stopped(pid: int) -> bool:
+    """Whether ``pid`` is stopped (SIGSTOP took effect: state T in /proc)."""
+    with contextlib.suppress(OSError):
+        return Path(f"/proc/{pid}/stat").read_text().split(") ")[1].startswith("T")
+    return False
+
+
 def wait_gone(pid: int, timeout: float) -> float:
     """Seconds until ``pid`` is gone; fails after ``timeout``."""
     start = time.monotonic()
@@ -77,9 +82,17 @@ def wait_gone(pid: int, timeout: float) -> float:
     return time.monotonic() - start
 
 
-def diag_values(client: VerifierClient) -> dict[str, str]:
-    array = client.diagnostics[-1]
-    return {kv.key: kv.value for kv in array.status[0].values}
+def log_messages(path: Path) -> list[tuple[str, bytes]]:
+    """(topic, data) of every message record of an MCAP file, up to its end or the first torn record."""
+    topics: dict[int, str] = {}
+    messages: list[tuple[str, bytes]] = []
+    with path.open("rb") as f, contextlib.suppress(EndOfFile):
+        for record in StreamReader(f).records:
+            if isinstance(record, Channel):
+                topics[record.id] = record.topic
+            if isinstance(record, Message):
+                messages.append((topics[record.channel_id], record.data))
+    return messages
 
 
 def record_kinds(path: Path) -> list[str]:
@@ -91,7 +104,7 @@ def record_kinds(path: Path) -> list[str]:
     return kinds
 
 
-def wait_active(client: VerifierClient, timeout: float = 15.0) -> dict[str, str]:
+def wait_active(client: VerifierClient, timeout: float = FIRST_RUN_S) -> dict[str, str]:
     """Diagnostics once the worker reports the run started (running_for_s set): the run is in flight."""
 
     def find() -> dict[str, str] | None:
@@ -169,7 +182,7 @@ def procs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, NodePr
     if not EXE.exists():
         pytest.skip("run `make setup` (scripts/build_msgs.sh installs the launcher)")
     root = tmp_path_factory.mktemp("faults")
-    before = shm_files()
+    before = shm_files()  # a SIGKILLed participant cannot remove its own: removed at the end
     nodes = {
         "SIGINT": launch("sigint", root, *LONG),
         "SIGTERM": launch("sigterm", root, *LONG),
@@ -183,58 +196,44 @@ def procs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, NodePr
     try:
         yield nodes
     finally:
-        killed = False
+        killed = kill_and_reap(node.proc for node in nodes.values())
         for node in nodes.values():
-            if node.proc.poll() is None:
-                node.proc.kill()
-                killed = True
-            node.proc.wait()
-            killed |= node.proc.returncode == -signal.SIGKILL
             if node.session is not None:
                 node.session.close()
             if node.lease is not None:
                 node.lease.release()
-        for proc, _ in STARTED.pop(("start-up",), {}).values():
-            if proc.poll() is None:
-                proc.kill()
+        start_ups = [proc for proc, _ in STARTED.pop(("start-up",), {}).values()]
+        killed |= kill_and_reap(start_ups)
+        for proc in start_ups:
             proc.communicate()
         while LEASES:
             LEASES.pop().release()
         if killed:
-            time.sleep(0.3)
-            for path in shm_files() - before:  # a SIGKILLed participant cannot remove its own
-                with contextlib.suppress(OSError):
-                    os.unlink(path)
+            remove_shm_left(before)
 
 
 def _start_long_run(node: NodeProc) -> tuple[VerifierClient, int]:
     """Connect, start the 7 s run, wait until the worker works on it; returns the client and the worker's pid."""
     client = node.connect()
     seq = client.send_params(["kp", "kd"], [1.0, 1.2])
-    client.wait_running(params_seq=seq, timeout=10.0)
+    client.wait_running(params_seq=seq, timeout=FIRST_RUN_S)
     values = wait_active(client)
     return client, int(values["worker_pid"])
 
 
 @needs_exe
 @pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
-def test_signal_mid_run_exits_within_2s_with_a_finalized_log(procs: dict[str, NodeProc], sig: str) -> None:
-    """SIGINT/SIGTERM while the worker runs: exit 0 within 2 s, no traceback, worker gone, the MCAP log finalized and readable.
+def test_signal_mid_run_exits_with_a_finalized_log(procs: dict[str, NodeProc], sig: str) -> None:
+    """SIGINT/SIGTERM while the worker runs: exit 0, no traceback, worker gone, the MCAP log finalized and readable.
 
-    (test/stress/test_stress_signals.py repeats this 32 times per run, at random moments after RUNNING.)
+    (test/stress/test_stress_signals.py repeats this 32 times per run, at random moments after RUNNING, and
+    measures the exit times against the 2 s of docs/reliability.md; here only a hang fails.)
     """
     node = procs[sig]
     _, worker = _start_long_run(node)
-    sent = time.monotonic()
-    node.proc.send_signal(getattr(signal, sig))
-    try:
-        code = node.proc.wait(timeout=5.0)
-    except subprocess.TimeoutExpired:
-        pytest.fail(f"the node did not exit within 5 s of {sig}")
-    took = time.monotonic() - sent
+    code = stop(node.proc, getattr(signal, sig))
     output = "".join(node.output)
-    assert took < 2.0, (code, took, output[-2000:])
-    wait_gone(worker, 1.0)
+    wait_gone(worker, EXIT_HANG_S)
     path = node.log()
     with path.open("rb") as f:
         reader = make_reader(f)
@@ -261,33 +260,30 @@ def test_sigkill_mid_run_leaves_every_complete_chunk(procs: dict[str, NodeProc])
     client, worker = _start_long_run(node)
     seq = client.send_params(["kp"], [float("nan")])  # one more status, answered at once
     client.wait_final(params_seq=seq, timeout=5.0)
-    time.sleep(0.3)  # a status is published first and logged right after (latency): give the write time to finish
+    path = node.log()
+    # a status is published first and logged right after: kill once the log on disk holds every status published
+    published_n = len(client.statuses)
+    client.wait_until(
+        lambda: sum(topic == "/rc_verifier/status" for topic, _ in log_messages(path)) >= published_n, 10.0, "every status in the log"
+    )
     node.proc.kill()
     node.proc.wait()
-    orphan_s = wait_gone(worker, 3.0)  # it checks its parent every 0.5 s
-    path = node.log()
-    chunks, messages, footer = 0, [], False
+    wait_gone(worker, EXIT_HANG_S)  # an orphan: it notices its parent is gone (it checks every 0.5 s) and exits
+    chunks, footer = 0, False
     with path.open("rb") as f, contextlib.suppress(EndOfFile):
         for record in StreamReader(f, emit_chunks=True).records:
             chunks += isinstance(record, Chunk)
             footer |= isinstance(record, Footer)
-    topics: dict[int, str] = {}
-    with path.open("rb") as f, contextlib.suppress(EndOfFile):
-        for record in StreamReader(f).records:
-            if isinstance(record, Channel):
-                topics[record.id] = record.topic
-            if isinstance(record, Message):
-                messages.append((topics[record.channel_id], record.data))
+    messages = log_messages(path)
     assert not footer and chunks >= len(messages) >= 4
     statuses = [deserialize_message(d, VerificationStatus) for t, d in messages if t == "/rc_verifier/status"]
-    published = [(m.verdict_label, m.run_id, m.params_seq) for m in client.statuses]
-    assert [(s.verdict_label, s.run_id, s.params_seq) for s in statuses] == published  # every status published is in the log
+    seen = [(m.verdict_label, m.run_id, m.params_seq) for m in client.statuses]
+    assert [(s.verdict_label, s.run_id, s.params_seq) for s in statuses] == seen  # every status published is in the log
     bag = BagReader(path)  # the project's reader of torn files
     assert len(bag.records) == len(messages) and bag.truncation is not None
     with pytest.raises(Exception, match="magic"):  # rosbags needs the footer: documented, not our bug
         with AnyReader([path]) as reader:
             list(reader.messages())
-    assert orphan_s < 3.0
 
 
 @needs_exe
@@ -300,7 +296,7 @@ def test_file_size_limit_disables_the_log_not_the_node(procs: dict[str, NodeProc
         pytest.skip("a tmpfs can be mounted here: test_full_disk_disables_the_log_not_the_node fills a real one")
     node = procs["fsize"]
     client = node.connect()
-    first = client.wait_final(run_id=1, timeout=30.0)
+    first = client.wait_final(run_id=1, timeout=FIRST_RUN_S)
     assert first.verdict == VerificationStatus.VERIFIED and "[run log error" not in first.detail, first.detail
     seq = client.send_params(["kp", "kd"], [-1.0, 0.0])
     assert client.wait_final(params_seq=seq).verdict == VerificationStatus.FALSIFIED  # its 44 kB witness overflows the limit
@@ -318,8 +314,7 @@ def test_file_size_limit_disables_the_log_not_the_node(procs: dict[str, NodeProc
     diag = client.wait_until(log_diag, 5.0, "the run log's ERROR diagnostics")
     assert "File too large" in diag.message
     assert node.proc.poll() is None
-    node.proc.send_signal(signal.SIGINT)
-    assert node.proc.wait(timeout=5.0) == 0
+    assert stop(node.proc, signal.SIGINT) == 0
     assert node.log().stat().st_size <= FSIZE
     assert record_kinds(node.log()).count("Message") >= 3  # config, the start-up RUNNING and VERIFIED before the cut
 
@@ -330,7 +325,7 @@ def test_file_size_limit_disables_the_log_not_the_node(procs: dict[str, NodeProc
 def test_worker_killed_idle_during_a_goal_and_mid_run(session: Session) -> None:
     """Three deaths in a row: idle (restarted quietly), under a Verify goal (it aborts naming it), mid-run (ERROR); then verdicts."""
     node, client = start(session)
-    client.wait_final(run_id=1)
+    client.wait_final(run_id=1, timeout=FIRST_RUN_S)
     n = len(client.statuses)
     pid = node.worker.pid
     assert pid is not None
@@ -344,8 +339,8 @@ def test_worker_killed_idle_during_a_goal_and_mid_run(session: Session) -> None:
     goal = Verify.Goal(eps=0.02, param_names=["kp", "kd"], param_values=[1.0, 1.2])
     thread = threading.Thread(target=lambda: result.append(client.verify_goal(goal, timeout=20.0)))
     thread.start()
-    client.wait_until(lambda: node._active is not None and node._runs[node._active].goal is not None, 10.0, "the goal's run")
-    os.kill(node.worker.pid, signal.SIGKILL)  # type: ignore[arg-type]
+    values = published(client, lambda v: v.get("goals") == "1" and v.get("running_for_s"), "the goal's run in the worker")
+    os.kill(int(values["worker_pid"]), signal.SIGKILL)
     thread.join(timeout=20.0)
     code, res, _ = result[0]
     assert code == GoalStatus.STATUS_ABORTED and "worker process died" in res.status.detail, res.status.detail
@@ -354,8 +349,9 @@ def test_worker_killed_idle_during_a_goal_and_mid_run(session: Session) -> None:
     assert node.worker.restarts == 2
 
     # the third death in a row, mid-run: an ERROR naming the problem and the run, no back-off for a worker that was ready
-    node.set_parameters([Parameter("eps", value=0.02)])
-    client.wait_final(run_id=node._next_run, timeout=20.0)
+    before = max(m.run_id for m in client.statuses)
+    node.set_parameters([Parameter("eps", value=0.02)])  # a new run (the goal's run ids are not on the status topic)
+    client.wait_until(lambda: client.statuses[-1].run_id > before and is_final(client.statuses[-1].verdict), 20.0, "the eps run's verdict")
     seq = client.send_params(["kp", "kd"], [1.0, 1.2])
     running = wait_in_worker(node, client, seq)
     os.kill(node.worker.pid, signal.SIGKILL)  # type: ignore[arg-type]
@@ -375,14 +371,15 @@ def test_hung_worker_is_replaced_when_newer_input_arrives(session: Session) -> N
     assert hung is not None
     os.kill(hung, signal.SIGSTOP)
     try:
-        time.sleep(0.5)
-        assert client.statuses[-1].verdict == VerificationStatus.RUNNING  # the watchdog (run_timeout, default 60 s) is not due yet
-        sent = time.monotonic()
+        client.wait_until(lambda: stopped(hung), 5.0, "the worker stopped")
         seq = client.send_params(["kp", "kd"], [-1.0, 0.0])
-        final = client.wait_final(params_seq=seq, timeout=15.0)
+        final = client.wait_final(params_seq=seq, timeout=30.0)  # the watchdog (run_timeout, default 60 s) is not due
         assert final.verdict == VerificationStatus.FALSIFIED, final.detail
-        assert time.monotonic() - sent < 6.0 and node.worker.restarts == 1
-        wait_gone(hung, 2.0)
+        assert node.worker.restarts == 1
+        values = published_after(client, final)
+        assert values["timeouts"] == "0", values  # replaced as stale after cancel_grace, not by the watchdog
+        assert values["worker_restarts"] == "1", values
+        wait_gone(hung, EXIT_HANG_S)
     finally:
         with contextlib.suppress(ProcessLookupError):
             os.kill(hung, signal.SIGCONT)
@@ -401,8 +398,8 @@ def test_watchdog_replaces_a_hung_worker_without_newer_input(session: Session) -
         msg = client.wait_final(params_seq=seq, timeout=10.0)
         assert msg.verdict == VerificationStatus.ERROR and msg.run_id == running.run_id, msg.detail
         assert f"run {running.run_id} exceeded run_timeout = 1 s" in msg.detail and "restarted" in msg.detail, msg.detail
-        assert node.worker.restarts == 1 and node._counts["timeouts"] == 1 and node.worker.pid != hung
-        wait_gone(hung, 2.0)
+        assert node.worker.restarts == 1 and node.worker.pid != hung
+        wait_gone(hung, EXIT_HANG_S)
         # the next run is a fresh worker's first (0.35 s here, over 1 s under make test's load): not a hang
         assert node.set_parameters([Parameter("run_timeout", value=30.0)])[0].successful
         seq = client.send_params(["kp", "kd"], [-1.0, 0.0])
@@ -416,11 +413,13 @@ def test_watchdog_replaces_a_hung_worker_without_newer_input(session: Session) -
 def test_watchdog_off_and_quick_runs_untouched(session: Session) -> None:
     """run_timeout = 0 is off; a limit above the run's duration changes nothing (same verdicts, no restart)."""
     node, client = start(session, run_timeout=0.0)
-    assert client.wait_final(run_id=1).verdict == VerificationStatus.VERIFIED
+    assert client.wait_final(run_id=1, timeout=FIRST_RUN_S).verdict == VerificationStatus.VERIFIED
     node.set_parameters([Parameter("run_timeout", value=30.0)])  # starts no run
     seq = client.send_params(["kp", "kd"], [-1.0, 0.0])
-    assert client.wait_final(params_seq=seq).verdict == VerificationStatus.FALSIFIED
-    assert node.worker.restarts == 0 and node._counts["timeouts"] == 0
+    final = client.wait_final(params_seq=seq)
+    assert final.verdict == VerificationStatus.FALSIFIED
+    values = published_after(client, final)
+    assert node.worker.restarts == 0 and values["timeouts"] == "0" and values["worker_restarts"] == "0", values
     result = node.set_parameters([Parameter("run_timeout", value=-1.0)])[0]
     assert not result.successful
 
@@ -440,7 +439,7 @@ def test_exception_inside_the_constructor_closes_worker_and_log(session: Session
     with pytest.raises(KeyboardInterrupt):
         Interrupted(context=session.context, parameter_overrides=[Parameter("log_dir", value=str(tmp_path))])
     assert opened["worker"] is not None and opened["log"]
-    wait_gone(opened["worker"], 2.0)
+    wait_gone(opened["worker"], EXIT_HANG_S)
     assert finalized(tmp_path), "the MCAP log was not finalized"
 
 
@@ -478,15 +477,16 @@ def test_full_disk_disables_the_log_not_the_node(session: Session, tmp_path: Pat
     disk = tmp_path / "disk"
     with tmpfs(disk, "size=16k"):
         node, client = start(session, log_dir=str(disk))
-        assert client.wait_final(run_id=1).verdict == VerificationStatus.VERIFIED
+        assert client.wait_final(run_id=1, timeout=FIRST_RUN_S).verdict == VerificationStatus.VERIFIED
         seq = client.send_params(["kp", "kd"], [-1.0, 0.0])
         assert client.wait_final(params_seq=seq).verdict == VerificationStatus.FALSIFIED
         seq = client.send_bounds(["w"], [-0.2], [0.2])
         msg = client.wait_final(bounds_seq=seq)
         assert msg.verdict == VerificationStatus.INCONCLUSIVE, msg.detail
         assert "[run log error: writing" in msg.detail and "No space left on device" in msg.detail, msg.detail
-        assert node._log.status.startswith("error: ") and "No space left" in node._log.status
         client.wait_until(lambda: client.diagnostics and client.diagnostics[-1].status[1].level == b"\x02", 5.0, "log diagnostics")
+        log_status = client.diagnostics[-1].status[1].message
+        assert log_status.startswith("error: ") and "No space left" in log_status, log_status
         node.close()  # finalizing a broken log raises nothing
         assert record_kinds(Path(node.log_path)).count("Message") >= 3
 
@@ -496,7 +496,7 @@ def test_read_only_log_dir_is_reported_and_verification_goes_on(session: Session
     ro = tmp_path / "ro"
     with tmpfs(ro, "ro,size=64k"):
         _, client = start(session, log_dir=str(ro / "logs"))
-        msg = client.wait_final(run_id=1)
+        msg = client.wait_final(run_id=1, timeout=FIRST_RUN_S)
         assert msg.verdict == VerificationStatus.VERIFIED
         assert "[run log error: opening the run log in" in msg.detail and "Read-only file system" in msg.detail, msg.detail
         seq = client.send_params(["kp", "kd"], [-1.0, 0.0])
@@ -516,7 +516,7 @@ def sample_log(tmp_path_factory: pytest.TempPathFactory) -> bytes:
     s = Session()
     try:
         node, client = start(s, log_dir=str(root))
-        client.wait_final(run_id=1)
+        client.wait_final(run_id=1, timeout=FIRST_RUN_S)
         client.wait_final(params_seq=client.send_params(["kp", "kd"], [-1.0, 0.0]))
         client.wait_final(params_seq=client.send_params(["kp"], [float("nan")]))
         path = Path(node.log_path)

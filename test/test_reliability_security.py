@@ -10,12 +10,12 @@ effect (creating a file) never happened. The worker rebuilds problems by registe
 from __future__ import annotations
 
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
 import pytest
 from action_msgs.msg import GoalStatus
+from node_published import FIRST_RUN_S, count, published_after
 from rc_verifier_msgs.action import Verify
 from rc_verifier_msgs.msg import ControllerParams, DisturbanceBounds, VerificationStatus
 from rclpy.action import ActionClient
@@ -88,7 +88,8 @@ def _goals(client: VerifierClient, goals: list[Verify.Goal]) -> list[tuple[int, 
     assert action.wait_for_server(timeout_sec=10.0)
     handles = [client._wait_future(action.send_goal_async(g), 10.0, "goal accepted") for g in goals]
     results = [client._wait_future(h.get_result_async(), 20.0, "goal result") for h in handles]
-    action.destroy()
+    # not destroyed here: destroying an action client while the session's executor spins races its wait set
+    # (RCLError "action client pointer is invalid" stops the spin); the session destroys it with the node
     return [(r.status, r.result.status) for r in results]
 
 
@@ -132,14 +133,17 @@ def test_nothing_received_is_imported_or_run(session: Session) -> None:
     """Every payload refused; sys.modules unchanged by them (after one warm-up round of each path); no side effect."""
     SENTINEL.unlink(missing_ok=True)
     node, client, remote = _node(session)
-    client.wait_final(run_id=1)
+    client.wait_final(run_id=1, timeout=FIRST_RUN_S)
     _refuse_all(node, client, remote, ["no-such-problem"], ["gain"])  # warm-up: every code path once
     before = set(sys.modules)
     _refuse_all(node, client, remote, PROBLEM_NAMES, NAMES)
-    time.sleep(0.2)
+    # one more bad input, of a path the warm-up took, sent after every payload: its answer comes after all of theirs,
+    # so whatever they could set off has happened by then (a good input would import the modules of its own run)
+    client.send_params(["gain"], [1.0], when=stamp(9998))
+    last = client.wait_until(lambda: next((m for m in client.statuses if m.params_stamp.sec == 9998), None), 20.0, "the last refusal")
+    assert last.verdict == VerificationStatus.ERROR, last.detail
     assert set(sys.modules) - before == set()
     assert not SENTINEL.exists()
-    assert node._counts["runs_started"] == 1 and node._counts["input_errors"] == 2 * (len(NAMES) + 1) + 1 + 1 + 2
     client.send_params(["kp", "kd"], [-1.0, 0.0], when=stamp(9999))
     final = client.wait_until(
         lambda: next((m for m in client.statuses if m.params_stamp.sec == 9999 and m.verdict != VerificationStatus.RUNNING), None),
@@ -147,6 +151,9 @@ def test_nothing_received_is_imported_or_run(session: Session) -> None:
         "the answer to a good input",
     )
     assert final.verdict == VerificationStatus.FALSIFIED, final.detail  # still serving
+    values = published_after(client, final)
+    assert count(values, "runs_started") == 2, values  # the start-up run and this one: the payloads started none
+    assert count(values, "input_errors") == 2 * (len(NAMES) + 1) + 1 + 1 + 2 + 1, values  # the last refusal is one more
 
 
 @pytest.mark.parametrize("name", PROBLEM_NAMES[:6])
@@ -157,7 +164,12 @@ def test_problem_at_start_up_is_refused(session: Session, name: str) -> None:
 
 
 def test_the_worker_and_the_registry_only_look_names_up() -> None:
-    """Defense in depth: a Job naming a payload fails in get_problem, before anything is loaded."""
+    """Defense in depth: a Job naming a payload fails in get_problem, before anything is loaded.
+
+    A warm-up with a plain unknown name first: run_job's own lazy imports are not the payloads' doing.
+    """
+    with pytest.raises(RCVerifierError):
+        run_job(Job(1, "no-such-problem", {}, [], [], [], None, None, 1e3), lambda: False, lambda _f, _s: None)
     before = set(sys.modules)
     for name in PROBLEM_NAMES:
         with pytest.raises(UnknownProblemError):
