@@ -149,6 +149,21 @@ def test_a_task_is_pure_in_its_box() -> None:
     assert a == b and a["verdict"] == "verified"
 
 
+def test_warming_is_timed_apart_and_changes_no_box(serial_region: dict) -> None:
+    from rc_verifier.core.region import warm
+
+    req = _request()
+    task = req.task("10", {"kp": (3.1, 6.0), "kd": (0.2, 3.1)})
+    cold = decide_box(task)
+    assert warm(task) >= 0.0
+    again = decide_box(task)
+    for r in (cold, again):
+        r.pop("wall_time"), r.pop("cpu_time")
+    assert cold == again
+    assert serial_region["timing"]["warm_time"] > 0.0  # SerialRunner.warm ran, outside the wall time
+    assert "warm_time" not in json.dumps(deterministic_part(serial_region))
+
+
 # ------------------------------------------------------------------------------------------ partial results
 
 
