@@ -153,9 +153,11 @@ def test_worker_reports_bad_input_naming_the_problem(worker: WorkerHandle) -> No
 
 def test_stale_run_cancels_itself(worker: WorkerHandle) -> None:
     worker.submit(job(3, eps=0.02))  # seconds of work
-    while not any(r.kind == "started" and r.run_id == 3 for r in worker.poll()):
+    # wait until run 3 is inside the engine (its first progress report), not merely queued
+    deadline = time.monotonic() + 30.0
+    while not any(r.kind == "progress" and r.run_id == 3 for r in worker.poll()):
+        assert time.monotonic() < deadline, "run 3 never reported progress"
         time.sleep(0.01)
-    time.sleep(0.2)
     worker.submit(job(4))
     replies = collect(worker, 4)
     ends = {r.run_id: r.kind for r in replies if r.kind in ("result", "error", "cancelled")}
