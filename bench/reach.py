@@ -4,7 +4,8 @@ robot models of bench/models/, one table, written to bench/reach.json.
 Published times are those the benchmark folder's README quotes (a secondary, unverified copy of one
 year's ARCH tables); their machines differ from ours, so the ratio is indicative only.
 The "cpu s" column is the process time: on a loaded shared machine it is closer to what the run takes
-alone than the wall time. `--quick` runs only Laub–Loomis W = 0.01 (a smoke run); `--limit S` caps each run (default 60 s).
+alone than the wall time. `--quick` runs only Laub–Loomis W = 0.01 (a smoke run); `--limit S` caps each ARCH run
+(default 60 s), `--model-limit S` each robot-model run (default 30 s).
 """
 
 from __future__ import annotations
@@ -83,7 +84,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--only", nargs="*", default=None, help="problem file stems to run (default: all)")
-    ap.add_argument("--limit", type=float, default=60.0)
+    ap.add_argument("--limit", type=float, default=60.0, help="seconds per ARCH problem")
+    ap.add_argument("--model-limit", type=float, default=30.0, help="seconds per robot model run (the issue's target)")
     ap.add_argument("--out", default=str(ROOT / "bench" / "reach.json"))
     args = ap.parse_args()
     cases = CASES[:1] if args.quick else CASES
@@ -93,7 +95,9 @@ def main() -> None:
     print(f"{'problem':18} {'n':>3} {'m':>2} {'K':>4} {'verdict':13} {'ours s':>8} {'cpu s':>7} {'published s':>11} {'ratio':>7} {'g ≥':>9}  note")
     for path, published, opts in cases:
         prob = load_problem_file(path)
-        limit = args.limit  # the same cap for all: the 10× target is judged from the times, not enforced
+        # the same cap for all ARCH problems (the 10× target is judged from the times, not enforced); the robot
+        # models' target is 30 s
+        limit = args.model_limit if path.parent == MODELS else args.limit
         t, c = time.perf_counter(), time.process_time()
         res = verify_reach(prob, prob.default_eps or 0.05, time_limit=limit, **opts)
         wall, cpu = time.perf_counter() - t, time.process_time() - c
@@ -107,10 +111,10 @@ def main() -> None:
             "tightest": cov.get("tightest"), "message": res.message,
         }
         if path.parent == MODELS:
-            best, tried = margins(path, opts, args.limit)
+            best, tried = margins(path, opts, limit)
             row["smallest_factor_verified"] = best
             row["factors_tried"] = tried
-            print(f"  {prob.name}: smallest spec factor verified in {args.limit:g} s: {best} (1.1 = 10 % margin); tried "
+            print(f"  {prob.name}: smallest spec factor verified in {limit:g} s: {best} (1.1 = 10 % margin); tried "
                   + ", ".join(f"{t['factor']}:{t['verdict']}" for t in tried), flush=True)
         rows.append(row)
         pub = f"{published:g}" if published else "—"
