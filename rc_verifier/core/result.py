@@ -19,11 +19,11 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from .methods import SEARCHES  # schema 1's result.mode held these for uniform runs
+
 #: 2: common fields plus ``certificate`` (schema 1's flat keys are still written, for one release)
 SCHEMA_VERSION = 2
 
-#: the uniform method's search names (result.mode of schema 1 held these for uniform runs)
-SEARCHES = ("tree", "grid")
 
 
 class Verdict(str, enum.Enum):
