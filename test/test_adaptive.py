@@ -238,6 +238,14 @@ def test_bad_arguments_are_refused() -> None:
         adaptive.verify_adaptive(problem, 0.1, metric="euclid")
 
 
+def test_the_adaptive_package_does_not_import_the_uniform_search() -> None:
+    """No verify <-> adaptive cycle: the spec constants come from core/spec_bounds, so a fresh import of adaptive leaves verify out."""
+    code = "import sys, rc_verifier.core.adaptive; print(sorted(m for m in sys.modules if m.startswith('rc_verifier.core.verify')))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
+
+
 def test_cli_adaptive() -> None:
     exe = [sys.executable, "-m", "rc_verifier.cli"]
     out = subprocess.run([*exe, "verify", "lane-keeping", "--method", "adaptive", "--json"], capture_output=True, text=True, timeout=120)
