@@ -360,7 +360,7 @@ def plot_result(data: dict[str, Any], out: Path, *, x: str | None, y: str | None
     notes = [f"spec: {problem.spec.describe()}"]
     if skipped:
         notes.append("not drawn in this plane: " + "; ".join(skipped))
-    if verdict == "OVER_BUDGET":
+    if verdict == VERDICT_LABELS[VERDICT_CODES["over_budget"]]:
         notes.append("over budget: the search did not run; the chains are those its sampling would start with")
     fig.text(0.01, 0.005, "\n".join(notes), fontsize=8, color="#333333", va="bottom", wrap=True)
     ax.legend(handles=legend, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=9.5, framealpha=0.95, borderaxespad=0.0)

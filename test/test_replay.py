@@ -381,3 +381,9 @@ def test_problem_change_drops_the_inputs(capsys: pytest.CaptureFixture[str], tmp
     assert rows[3]["verdict"] == "ERROR" and "ControllerParams.names[0]: unknown parameter 'kp'" in rows[3]["detail"]
     assert rows[4]["input_box"] == {"u": [6.0, 7.0]} and rows[4]["verdict"] == "VERIFIED"
     assert rows[2]["changed"].startswith("problem=paper-1")
+
+
+def test_module_entry_is_the_cli(tmp_path: Path) -> None:
+    """``python -m rc_verifier.replay BAG`` is ``rc-verifier replay BAG``: the same exit code and one error line."""
+    proc = subprocess.run([sys.executable, "-m", "rc_verifier.replay", str(tmp_path / "nope")], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "no such file" in one_error_line(proc.stderr), proc.stderr
