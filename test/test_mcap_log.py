@@ -90,7 +90,11 @@ def test_node_log_reads_back_and_matches_published(tmp_path: Path) -> None:
         client.wait_final(params_seq=client.send_params(["kp"], [float("nan")]))
         client.wait_final(params_seq=client.send_params(["kp", "kd"], [0.1, 0.1]))
         client.wait_until(lambda: len(client.paths) >= 3, 5.0, "three witness paths")
-        assert node._log.status.startswith("ok: ")
+        logs = client.wait_until(
+            lambda: [s for a in client.diagnostics for s in a.status if s.name.endswith("run log") and s.message.startswith("ok: ")],
+            10.0, "the run log's diagnostics",
+        )
+        assert logs[-1].level == b"\x00"  # what the node publishes about its log: OK
         path = Path(node.log_path)
     finally:
         session.close()
