@@ -7,13 +7,15 @@ metadata.yaml, mcap or sqlite3 storage) or a bare .mcap file such as the node's 
 The node's semantics (``rc_verifier/ros/node.py``) are reproduced event by event, in recorded
 (log-time) order:
 
-* the configuration (problem, ε, mode, budget, controller/disturbance defaults) comes from the
-  ``~/config`` messages (JSON, one per start and parameter change), else from the
-  ``rc_verifier.problem`` metadata of the node's MCAP log, else from ``--problem``/``--eps``;
-  a configuration that says ``starts_run`` starts a run; a new problem drops the inputs;
+* the configuration (a :class:`~rc_verifier.runconfig.RunConfig`: problem, ε, method and search,
+  budget, controller/disturbance defaults) comes from the ``~/config`` messages (JSON, one per start
+  and parameter change, read by ``RunConfig.from_json``), else from the ``rc_verifier.problem``
+  metadata of the node's MCAP log, else from ``--problem``/``--eps``; a configuration that says
+  ``starts_run`` starts a run; a new problem drops the inputs;
 * every ControllerParams / DisturbanceBounds message counts (params_seq / bounds_seq, 1-based,
-  bad ones too) and is complete relative to the defaults: names it omits take the defaults, then
-  the problem's values. A bad message is an ERROR row naming the field; nothing else changes.
+  bad ones too) and is accepted by the node's own rule (``runconfig.accept``): complete relative to
+  the defaults, names it omits take the defaults, then the problem's values. A bad message is an
+  ERROR row naming the field; nothing else changes.
 
 Which runs are rerun (latest input wins, at recorded time):
 
@@ -35,7 +37,7 @@ The same rule, for the other ways a bag can hold part of a session:
 * every recorded final verdict that no replayed run answers is a difference (listed as one, with
   why: its input is not in the bag, a second final status for the same inputs, ...), so ``--check``
   passes only when every recorded verdict was reproduced;
-* a replayed run matched to a recorded status must be that run: the status's problem, ε, mode,
+* a replayed run matched to a recorded status must be that run: the status's problem, ε, method (mode),
   parameters and input box are compared with the replayed ones (exactly: they are the same numbers),
   so a lost configuration message or misplaced input is a difference even where the verdicts agree
   (not compared where ``--problem`` / ``--eps`` replace the recorded configuration);
