@@ -82,6 +82,21 @@ def _mul(a: float, b: float, c: float, d: float) -> tuple[float, float]:
     return min(l1, l2, l3, l4), max(h1, h2, h3, h4)
 
 
+def _mulk(k: float, c: float, d: float) -> tuple[float, float]:
+    """_mul(k, k, c, d) for a point factor k: the same four products are two, each twice (same bits)."""
+    if k == 0 or c == 0:
+        l1 = h1 = 0.0
+    else:
+        p = k * c
+        l1, h1 = _nx(p, NINF), _nx(p, PINF)
+    if k == 0 or d == 0:
+        l2 = h2 = 0.0
+    else:
+        p = k * d
+        l2, h2 = _nx(p, NINF), _nx(p, PINF)
+    return min(l1, l2), max(h1, h2)
+
+
 def _ipow(base: float, n: int, down: bool) -> float:
     """interval._ipow_nonneg: base**n for base ≥ 0 by squaring with directed rounding."""
     to = NINF if down else PINF
@@ -246,7 +261,7 @@ _UNARY: dict[object, str] = {
     iv._sqrt: "_sqrt", iv._absf: "_abs",
 }
 _NAMESPACE = {
-    "_nx": _nx, "NINF": NINF, "PINF": PINF, "_mul": _mul, "_pow": _pow, "_sin": _sin, "_cos": _cos, "_tan": _tan,
+    "_nx": _nx, "NINF": NINF, "PINF": PINF, "_mul": _mul, "_mulk": _mulk, "_pow": _pow, "_sin": _sin, "_cos": _cos, "_tan": _tan,
     "_exp": _exp, "_log": _log, "_tanh": _tanh, "_atan": _atan, "_sinh": _sinh, "_cosh": _cosh, "_asin": _asin,
     "_acos": _acos, "_sqrt": _sqrt, "_abs": _abs,
 }
@@ -276,8 +291,14 @@ def generate(fn: IntervalFunction) -> tuple[str, dict] | None:
                 lines.append(f" s = {lo} + {a}; {lo} = s if s == 0 else _nx(s, NINF)")
                 lines.append(f" s = {hi} + {b}; {hi} = s if s == 0 else _nx(s, PINF)")
         elif handler is iv._mul:
-            lines.append(f" {lo}, {hi} = {args[0][0]}, {args[0][1]}")
-            for a, b in args[1:]:
+            first = nodes[ids[0]]
+            rest = args[1:]
+            if first[0] == "const" and first[1] == first[2] and rest:  # a point coefficient (e.g. −1, 3)
+                lines.append(f" {lo}, {hi} = _mulk({args[0][0]}, {rest[0][0]}, {rest[0][1]})")
+                rest = rest[1:]
+            else:
+                lines.append(f" {lo}, {hi} = {args[0][0]}, {args[0][1]}")
+            for a, b in rest:
                 lines.append(f" {lo}, {hi} = _mul({lo}, {hi}, {a}, {b})")
         elif base is iv._pow_int and len(handler.args) == 1:
             lines.append(f" {lo}, {hi} = _pow({int(handler.args[0])}, {args[0][0]}, {args[0][1]})")
