@@ -202,7 +202,7 @@ def _row_dict(r: Row, start: int) -> dict[str, Any]:
             "detail": r.missing, "recorded": r.recorded, "match": False, "skipped": None, "missing": r.missing,
             "mismatch": None, "verify_args": None,
         }
-    params, names, lower, upper = effective(r.config, r.inputs)
+    params, names, lower, upper = effective(r.config.run, r.inputs)
     return {
         "time": max(r.time_ns - start, 0) / 1e9,
         "time_ns": r.time_ns,
@@ -235,7 +235,7 @@ def _row_dict(r: Row, start: int) -> dict[str, Any]:
 
 def verify_args(r: Row) -> list[str]:
     """``rc-verifier verify`` arguments that rerun this row's problem alone (e.g. to ``--out`` and ``plot`` its witness)."""
-    params, names, lower, upper = effective(r.config, r.inputs)
+    params, names, lower, upper = effective(r.config.run, r.inputs)
     run = r.config.run
     args = [run.problem.name, "--eps", f"{run.eps:g}", "--method", run.run_method]
     if run.run_search:

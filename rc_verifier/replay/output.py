@@ -43,7 +43,7 @@ _ARRAYS = frozenset({"param_values", "input_lower", "input_upper", "times", "sta
 
 def status_fields(row: Row) -> StatusFields:
     """The VerificationStatus fields the node would have published for ``row`` (the one mapping, ``status_fields``)."""
-    params, names, lower, upper = effective(row.config, row.inputs)
+    params, names, lower, upper = effective(row.config.run, row.inputs)
     run = row.config.run
     if row.result is not None:
         base = StatusFields.from_result(row.result)

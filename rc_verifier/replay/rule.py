@@ -63,7 +63,7 @@ def _run_engine(row: Row, cancel_after: float | None) -> None:
     from rc_verifier.core.verify import verify
 
     c = row.config
-    params, names, lower, upper = effective(c, row.inputs)
+    params, names, lower, upper = effective(c.run, row.inputs)
     started = time.perf_counter()
 
     def cancel() -> bool:
@@ -145,7 +145,7 @@ def _decide(
                 _run_engine(row, None)
         else:
             _run_engine(row, max(gap, 0.0) if gap is not None else None)
-        params, names, lower, upper = effective(row.config, row.inputs)
+        params, names, lower, upper = effective(row.config.run, row.inputs)
         state = (row.config, params, {n: (lo, hi) for n, lo, hi in zip(names, lower, upper)})
         row.changed = _changes(previous, *state) or "(no change)"  # against the last run that was rerun
         if not row.skipped:

@@ -60,11 +60,11 @@ def _refuse_damage(reader: BagReader, chosen: Mapping[str, str | None], notes: l
             if TOPIC_TYPES[role] in types | reader.stored_types.get(t, set()):
                 role_of.setdefault(t, role)
     for topic, text in sorted(reader.damage.items()):
-        role = role_of.get(topic)
-        if role is None:
+        used_as = role_of.get(topic)
+        if used_as is None:
             notes.append(f"{text} (not a topic the replay uses)")
             continue
-        raise ReplayError(f"{reader.path}: {text}; expected {TOPIC_TYPES[role]} on {topic}, all of its messages")
+        raise ReplayError(f"{reader.path}: {text}; expected {TOPIC_TYPES[used_as]} on {topic}, all of its messages")
 
 
 def _require_cited_inputs(reader: BagReader, chosen: Mapping[str, str | None], statuses: Sequence[tuple[int, Any]]) -> None:
