@@ -156,8 +156,8 @@ class LocalBound:
         ok = np.all(np.isfinite(flat_lo), axis=1) & np.all(np.isfinite(flat_hi), axis=1)
         flat_lo = np.where(ok[:, None], flat_lo, 0.0)
         flat_hi = np.where(ok[:, None], flat_hi, 0.0)
-        msup = cells.linear_deviation_max.reshape(-1, n)
-        hu = cells.u_half.reshape(n_cells * K, m)
+        dev_max = cells.linear_deviation_max.reshape(-1, n)
+        u_half = cells.u_half.reshape(n_cells * K, m)
         g = guess.reshape(-1)
         total = flat_lo.shape[0]
         mu = np.empty(total)
@@ -168,7 +168,7 @@ class LocalBound:
         for s0 in range(0, total, step):
             self.allowance.tick()
             sl = slice(s0, s0 + step)
-            mu[sl], force[sl], rate[sl], first[sl] = self._local_chunk(flat_lo[sl], flat_hi[sl], ulo[sl], uhi[sl], msup[sl], hu[sl], g[sl])
+            mu[sl], force[sl], rate[sl], first[sl] = self._local_chunk(flat_lo[sl], flat_hi[sl], ulo[sl], uhi[sl], dev_max[sl], u_half[sl], g[sl])
         finite = ok & np.isfinite(mu) & np.isfinite(force) & np.all(np.isfinite(rate), axis=1)
         self.boxes_bounded += int(finite.sum())
         self.boxes_first_order += int((finite & first).sum())
@@ -177,7 +177,7 @@ class LocalBound:
         return mu.reshape(n_cells, K), force.reshape(n_cells, K), rate.reshape(n_cells, K, n), finite.reshape(n_cells, K)
 
     def _local_chunk(
-        self, xlo: np.ndarray, xhi: np.ndarray, ulo: np.ndarray, uhi: np.ndarray, msup: np.ndarray, hu: np.ndarray, guess: np.ndarray
+        self, xlo: np.ndarray, xhi: np.ndarray, ulo: np.ndarray, uhi: np.ndarray, dev_max: np.ndarray, u_half: np.ndarray, guess: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """:meth:`local` on (B, ·) rows: (μ, F, |f|, first-order remainder used) per box."""
         m = self.m
@@ -189,18 +189,18 @@ class LocalBound:
             # m_k: |S| h between samples may exceed its sampled max by ≤ (h/2)(|J_x| m + |J_u| h_u) (first order, inflated)
             jmag = np.maximum(np.abs(jxl), np.abs(jxh))
             umag = np.maximum(np.abs(jul), np.abs(juh))
-            drift = np.einsum("bij,bj->bi", jmag, msup) + (np.einsum("bij,bj->bi", umag, hu) if m else 0.0)
+            drift = np.einsum("bij,bj->bi", jmag, dev_max) + (np.einsum("bij,bj->bi", umag, u_half) if m else 0.0)
             grow = np.exp(np.minimum(jmag.sum(axis=2).max(axis=1) * self.h / 2, 700.0))[:, None]
-            msup = (msup + drift * (self.h / 2)) * grow
+            dev_max = (dev_max + drift * (self.h / 2)) * grow
             # |z| ≤ |S| h + ‖R⁻¹‖_row G; the remainder's forcing ≤ Σ_ab H_iab dv_a w_b with dv = (|z|, h_u), w = (|ℓ|, h_u)
-            dz = msup + self.metric.row_inv[None, :] * guess[:, None]
-            dv = np.concatenate([dz, hu], axis=1)
-            wv = np.concatenate([msup, hu], axis=1)
+            dz = dev_max + self.metric.row_inv[None, :] * guess[:, None]
+            dv = np.concatenate([dz, u_half], axis=1)
+            wv = np.concatenate([dev_max, u_half], axis=1)
             v = np.einsum("bicd,bc,bd->bi", hmag, wv, dv)
             second = np.linalg.norm(np.einsum("ij,bj->bi", absr, v), axis=1)
             # first order (no second derivatives: a kink of abs/min/max in the tube, or none enclosable): J̄ and
             # J(x̂) both lie in the tube's interval Jacobian, so |J̄ − J(x̂)| ≤ its width W and the forcing ≤ W_x |ℓ| + W_u h_u
-            v1 = np.einsum("bij,bj->bi", jxh - jxl, msup) + (np.einsum("bij,bj->bi", juh - jul, hu) if m else 0.0)
+            v1 = np.einsum("bij,bj->bi", jxh - jxl, dev_max) + (np.einsum("bij,bj->bi", juh - jul, u_half) if m else 0.0)
             first = np.linalg.norm(np.einsum("ij,bj->bi", absr, v1), axis=1)
             use_first = ~np.isfinite(second)
             force = np.where(use_first, first, second) * (1 + metrics.REL_SLACK)
