@@ -21,6 +21,7 @@ from diagnostic_msgs.msg import DiagnosticStatus
 from rc_verifier_msgs.msg import VerificationStatus
 from rclpy.parameter import Parameter
 
+from rc_verifier.ros import convert
 from rc_verifier.ros.harness import Session, VerifierClient, wait_in_worker
 from rc_verifier.ros.harness import start_verifier as start
 from rc_verifier.ros.node import VerifierNode
@@ -72,11 +73,13 @@ def test_running_then_verdict_with_witness(session: Session) -> None:
     t = len(w.times)
     assert t > 1 and len(w.states) == 2 * t and len(w.inputs) == t
     assert max(abs(e) for e in w.states[0::2]) > 0.5  # it leaves the lane (|e| <= 0.5)
-    path = client.wait_until(lambda: [p for p in client.paths if len(p.poses) == t], 5.0, "the witness path")[-1]
-    assert path.header.frame_id == "map"
-    for k in (0, t // 2, t - 1):
-        assert path.poses[k].pose.position.x == w.states[2 * k]  # plot_xy = (e, v)
-        assert path.poses[k].pose.position.y == w.states[2 * k + 1]
+    kept = convert.path_samples(t, [w.states[0::2], w.states[1::2]])  # a display path: capped, extremes kept
+    path = client.wait_until(lambda: [p for p in client.paths if len(p.poses) == len(kept)], 5.0, "the witness path")[-1]
+    assert path.header.frame_id == "map" and kept[0] == 0 and kept[-1] == t - 1
+    for j in (0, len(kept) // 2, len(kept) - 1):
+        k = kept[j]
+        assert path.poses[j].pose.position.x == w.states[2 * k]  # plot_xy = (e, v)
+        assert path.poses[j].pose.position.y == w.states[2 * k + 1]
     assert diag_for(client, 2, "FALSIFIED").level == DiagnosticStatus.ERROR
 
     seq = client.send_bounds(["w"], [-0.3], [0.3])
@@ -116,7 +119,7 @@ def test_late_subscriber_gets_latched_verdict(session: Session) -> None:
         final.params_seq,
         final.bounds_seq,
     )
-    assert len(late.paths[-1].poses) == len(final.witness.times) > 0
+    assert 0 < len(late.paths[-1].poses) <= len(final.witness.times)
 
 
 def counts_of(client: VerifierClient, minimum: dict[str, int], what: str) -> dict[str, str]:

@@ -57,7 +57,7 @@ def test_status_from_result(falsified: dict) -> None:
 def test_witness_path_uses_plot_xy(falsified: dict) -> None:
     w = falsified["witness"]
     path = convert.witness_path(w, ("v", "e"), "odom", Time(sec=10))
-    assert path.header.frame_id == "odom" and len(path.poses) == len(w["times"])
+    assert path.header.frame_id == "odom" and 0 < len(path.poses) <= min(len(w["times"]), convert.MAX_PATH_POSES + 4)
     last = path.poses[-1]
     assert last.pose.position.x == w["states"][-1][1] and last.pose.position.y == w["states"][-1][0]
     assert last.header.stamp.sec == 10 + int(w["times"][-1]) and last.pose.orientation.w == 1.0
@@ -454,3 +454,20 @@ def test_status_fields_pickle_and_give_the_same_message(falsified: dict) -> None
     assert msg == convert.status_msg(fields.replace(run_id=9, params_seq=2, params_stamp_ns=3_000_000_001))
     assert (msg.run_id, msg.params_seq, msg.params_stamp.sec, msg.params_stamp.nanosec) == (9, 2, 3, 1)
     assert msg.method == "uniform" and msg.mode == falsified["mode"] and msg.verdict_label == "FALSIFIED"
+
+
+def test_witness_path_is_capped_and_keeps_the_extremes_and_the_end() -> None:
+    """A long witness becomes a display Path of at most ~MAX_PATH_POSES poses that still reaches its peak."""
+    n = 1201
+    times = [i * 0.01 for i in range(n)]
+    states = [[math.sin(3 * t) + (5.0 if i == 777 else 0.0), t] for i, t in enumerate(times)]
+    witness = {"state_names": ["y", "x"], "times": times, "states": states}
+    path = convert.witness_path(witness, ("x", "y"), "map", Time(sec=1))
+    assert len(path.poses) <= convert.MAX_PATH_POSES + 4
+    ys = [p.pose.position.y for p in path.poses]
+    assert max(ys) == pytest.approx(states[777][0])  # the spike that one sample in a stride would drop
+    assert path.poses[-1].pose.position.x == pytest.approx(times[-1])
+    stamps = [convert.ns_from_stamp(p.header.stamp) for p in path.poses]
+    assert stamps == sorted(stamps) and stamps[0] == 1_000_000_000
+    short = {"state_names": ["y", "x"], "times": times[:10], "states": states[:10]}
+    assert len(convert.witness_path(short, ("x", "y"), "map", Time(sec=1)).poses) == 10

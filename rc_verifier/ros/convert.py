@@ -7,11 +7,13 @@ The validation of incoming messages lives in ``rc_verifier.inputs`` and is re-ex
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+import numpy as np
 from builtin_interfaces.msg import Time
-from geometry_msgs.msg import Pose, PoseStamped
+from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
 from rc_verifier_msgs.msg import VerificationStatus, WitnessTrajectory
 from std_msgs.msg import Header
@@ -92,22 +94,53 @@ def plot_columns(state_names: Sequence[str], plot_xy: tuple[str, str] | None) ->
     return None, None
 
 
+#: most poses in a witness Path: rclpy builds every pose in Python (~30 µs each), and a 1,201-sample witness
+#: blocked the node's only executor thread for 35-300 ms after its status, delaying the next input's callback
+MAX_PATH_POSES = 256
+
+
+def path_samples(count: int, columns: Sequence[Sequence[float]], limit: int = MAX_PATH_POSES) -> list[int]:
+    """Indices of the samples a display Path keeps: every stride-th, the last, and each plotted column's extremes.
+
+    The extremes are kept so that the drawn path still reaches the trajectory's farthest excursion (the point
+    that matters in a falsification); the full witness stays in VerificationStatus.witness.
+    """
+    if count <= limit:
+        return list(range(count))
+    stride = math.ceil(count / limit)
+    keep = set(range(0, count, stride))
+    keep.add(count - 1)
+    for col in columns:
+        values = np.asarray(col[:count], dtype=float)
+        if values.size and np.isfinite(values).any():
+            keep.update((int(np.nanargmin(values)), int(np.nanargmax(values))))
+    return sorted(keep)
+
+
 def witness_path(witness: Mapping[str, Any] | None, plot_xy: tuple[str, str] | None, frame_id: str, stamp: Time) -> Path:
     """The witness in the plane ``plot_xy`` as nav_msgs/Path; pose k is stamped ``stamp + times[k]``.
 
-    No witness gives an empty Path, so a latched subscriber never keeps showing an old trajectory.
+    No witness gives an empty Path, so a latched subscriber never keeps showing an old trajectory. At most
+    about MAX_PATH_POSES poses (see path_samples).
     """
     path = Path(header=Header(stamp=stamp, frame_id=frame_id))
     if not witness:
         return path
     cx, cy = plot_columns(witness.get("state_names", []), plot_xy)
+    times, states = list(witness.get("times", [])), list(witness.get("states", []))
+    count = min(len(times), len(states))
+    columns = [[row[c] for row in states[:count]] for c in (cx, cy) if c is not None]
     base = ns_from_stamp(stamp)
     poses = []
-    for t, row in zip(witness.get("times", []), witness.get("states", [])):
-        pose = Pose()
-        pose.position.x = float(t) if cx is None else float(row[cx])
-        pose.position.y = 0.0 if cy is None else float(row[cy])
-        pose.orientation.w = 1.0
-        poses.append(PoseStamped(header=Header(stamp=stamp_from_ns(base + int(float(t) * 1e9)), frame_id=frame_id), pose=pose))
+    for k in path_samples(count, columns):
+        t, row = float(times[k]), states[k]
+        pose = PoseStamped()
+        pose.header.frame_id = frame_id
+        ns = base + int(t * 1e9)
+        pose.header.stamp.sec, pose.header.stamp.nanosec = ns // 1_000_000_000, ns % 1_000_000_000
+        pose.pose.position.x = t if cx is None else float(row[cx])
+        pose.pose.position.y = 0.0 if cy is None else float(row[cy])
+        pose.pose.orientation.w = 1.0
+        poses.append(pose)
     path.poses = poses
     return path
