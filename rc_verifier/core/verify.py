@@ -164,10 +164,11 @@ def _rates(f: BatchRHS, problem: Problem) -> tuple[float, float]:
 
     Why measured: the cost of one right-hand side evaluation spans 6 orders of magnitude between
     a double integrator and a generated 200-state model. A few ms for small problems; an
-    expensive one stops after the one-column probe. Remembered per dynamics object and parameters
-    (a warm run of a small problem takes 10–50 ms; measuring again would add 1–10 ms).
+    expensive one stops after the one-column probe. Remembered per dynamics object, not per parameter
+    values: the rates only predict cost (memory and time refusals), never a bound, and a gain update
+    changes a few numbers, not the cost of an evaluation (measuring again added ~8 ms per new gain).
     """
-    key = (id(problem.dynamics), problem.n, problem.m, tuple(sorted(problem.params.items())))
+    key = (id(problem.dynamics), problem.n, problem.m)
     known = _RATES.get(key)
     if known is not None and known[0] is problem.dynamics:
         return known[1]
