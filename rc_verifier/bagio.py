@@ -29,6 +29,7 @@ was not read, and every stored topic it omits, so that a caller never works on p
 
 from __future__ import annotations
 
+import contextlib
 import heapq
 import shutil
 from collections.abc import Collection, Iterable, Iterator, Mapping, Sequence
@@ -386,6 +387,7 @@ class BagReader:
         self._records: list[Record] | None = None
         self._embedded: dict[str, Any] = {}
         self._store: Any = None
+        self._any: Any = None  # the rosbags AnyReader of the counting pass, open until the first stream
         self._open()
 
     # ------------------------------------------------------------------ opening
@@ -429,7 +431,9 @@ class BagReader:
     def _open_rosbags(self) -> None:
         from rosbags.highlevel import AnyReader
 
-        with AnyReader([self.path], default_typestore=typestore()) as reader:
+        reader = AnyReader([self.path], default_typestore=typestore())
+        reader.open()  # kept open for the first stream (opening parses every embedded definition again)
+        try:
             for conn in reader.connections:
                 fmt = {1: "ros2msg", 2: "ros2idl"}.get(conn.msgdef.format.value, "")
                 old = self.topics.get(conn.topic)
@@ -444,6 +448,10 @@ class BagReader:
                     read[conn.topic] = read.get(conn.topic, 0) + 1
                     self._note_time(int(t))
             self._check_consistency(reader, {c.topic for c in conns}, read)
+        except BaseException:
+            reader.close()
+            raise
+        self._any = reader
 
     def _check_consistency(self, reader: Any, checked: set[str], read: Mapping[str, int]) -> None:
         """Fill :attr:`damage`: listed messages that were not read, stored topics that are not listed.
@@ -542,16 +550,38 @@ class BagReader:
     def _rosbags_stream(self, topics: Collection[str] | None) -> Iterator[tuple[int, str, str, bytes]]:
         from rosbags.highlevel import AnyReader
 
+        reader, self._any = self._any, None  # the reader opened by __init__, else a new one
         try:
-            with AnyReader([self.path], default_typestore=typestore()) as reader:
-                conns = [c for c in reader.connections if self._wants(c.topic, topics)]
-                if conns:  # rosbags reads every connection when given none
-                    for conn, t, raw in reader.messages(connections=conns):
-                        yield int(t), conn.topic, conn.msgtype, bytes(raw)
+            if reader is None:
+                reader = AnyReader([self.path], default_typestore=typestore())
+                reader.open()
+            conns = [c for c in reader.connections if self._wants(c.topic, topics)]
+            if conns:  # rosbags reads every connection when given none
+                for conn, t, raw in reader.messages(connections=conns):
+                    yield int(t), conn.topic, conn.msgtype, bytes(raw)
         except BagError:
             raise
         except Exception as exc:
             raise BagError(f"{self.path}: cannot read the bag: {type(exc).__name__}: {exc}") from None
+        finally:
+            if reader is not None:
+                reader.close()
+
+    def close(self) -> None:
+        """Close the storage files kept open since opening (a later :meth:`messages` opens them again)."""
+        reader, self._any = getattr(self, "_any", None), None  # getattr: __del__ of a reader whose __init__ failed early
+        if reader is not None:
+            with contextlib.suppress(Exception):
+                reader.close()
+
+    def __enter__(self) -> BagReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        self.close()
 
     def _torn_stream(self, topics: Collection[str] | None) -> Iterator[tuple[int, str, str, bytes]]:
         """The complete messages of each torn file (file order), merged by log time across files."""
