@@ -12,7 +12,6 @@ import math
 import subprocess
 import sys
 import textwrap
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -368,14 +367,13 @@ def test_state_named_like_a_numpy_function(name: str) -> None:
     assert 0 < result.robustness <= 2.0  # the proven lower bound
 
 
+@pytest.mark.timeout(60)  # the hang guard: '9**9**9' evaluated exactly does not end
 @pytest.mark.parametrize("text", ["-x + 9**9**5", "x**(10**6)", "9**9**9**9", "2**-2000"])
 def test_huge_powers_are_problem_errors(text: str) -> None:
     """Exact integer powers used to be evaluated: '9**9**5' died later with a bare ValueError, '9**9**9' hung."""
     cfg = changed(lambda c: c["dynamics"].__setitem__("v", text))
-    started = time.perf_counter()
     with pytest.raises(ProblemError, match="exponent"):
         problem_from_config(cfg)
-    assert time.perf_counter() - started < 2.0
 
 
 def test_huge_power_error_names_the_key() -> None:

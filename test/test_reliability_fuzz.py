@@ -152,7 +152,7 @@ JUNK = st.one_of(
     st.floats(min_value=-10, max_value=10).map(repr),
     st.text(alphabet="0123456789.,=-+eE kpdw", max_size=8),
 )
-FLAGS = ["--eps", "--alpha-x", "--alpha-u", "--tx", "--tu", "--tc", "--mode", "--budget", "--param", "--input"]
+FLAGS = ["--eps", "--alpha-x", "--alpha-u", "--tx", "--tu", "--tc", "--search", "--budget", "--param", "--input"]
 #: plausible values per flag (lane-keeping has 2 states and 1 input): most runs get past parsing and decide something
 VALID = {
     "--eps": ["0.1", "0.2", "0.3", "0.5", "0.05", "1e-3"],
@@ -161,7 +161,7 @@ VALID = {
     "--tx": ["1,1", "0.5,2", "2,0.5"],
     "--tu": ["1", "0.5", "3"],
     "--tc": ["1", "0.5", "2"],
-    "--mode": ["tree", "grid"],
+    "--search": ["tree", "grid"],
     "--budget": ["1e3", "1e4", "2e4"],
     "--param": ["kp=1", "kd=1.2", "kp=-1", "kd=0", "kp=0.5", "kd=0.5", "kp=2", "kp=0.1", "kd=0.1"],
     "--input": ["w=-0.3,0.3", "w=-1,1", "w=0,0.6", "w=-0.5,0", "w=-3,3", "w=0.2,0.2"],

@@ -9,7 +9,6 @@ traceback and its log finalized; the counts and exit times go to ``out/stress/si
 
 from __future__ import annotations
 
-import contextlib
 import glob
 import json
 import os
@@ -25,6 +24,7 @@ from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
+from node_process_helpers import kill_and_reap, loopback_env, remove_shm_left, shm_files
 
 from rc_verifier.ros.harness import Session, VerifierClient, lease_domain
 
@@ -46,16 +46,12 @@ def _finalized(log_dir: str) -> bool:
             return False
 
 
-def _shm() -> set[str]:
-    return set(glob.glob("/dev/shm/fastrtps_*") + glob.glob("/dev/shm/sem.fastrtps_*"))
-
-
 def test_repeated_signals_mid_run_exit_cleanly() -> None:
     rng = random.Random(int(time.time()))
     outcomes: Counter[str] = Counter()
     failures: list[str] = []
     exit_s: list[float] = []
-    before = _shm()
+    before = shm_files()
     tmp = tempfile.mkdtemp(prefix="rc_verifier_signals_")
     for r in range(ROUNDS):
         nodes = []
@@ -66,7 +62,7 @@ def test_repeated_signals_mid_run_exit_cleanly() -> None:
             leases.append(lease)
             log_dir = f"{tmp}/r{r}n{k}"
             os.makedirs(log_dir)
-            env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_DOMAIN_ID=str(domain), PYTHONFAULTHANDLER="1")
+            env = loopback_env(domain, dict(os.environ, PYTHONFAULTHANDLER="1"))
             cmd = [str(EXE), "--ros-args", "-p", f"log_dir:={log_dir}", "-p", "eps:=0.02", "-p", "run_on_start:=false"]
             proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
             nodes.append((domain, log_dir, proc, rng.choice(["SIGINT", "SIGTERM"])))
@@ -105,15 +101,10 @@ def test_repeated_signals_mid_run_exit_cleanly() -> None:
         finally:
             for session in sessions:
                 session.close()
-            for _, _, proc, _ in nodes:
-                if proc.poll() is None:
-                    proc.kill()
-                    proc.wait()
+            kill_and_reap(proc for _, _, proc, _ in nodes)
             for lease in leases:
                 lease.release()
-    for path in _shm() - before:  # crashed or killed participants leave theirs
-        with contextlib.suppress(OSError):
-            os.unlink(path)
+    remove_shm_left(before)  # crashed or killed participants leave theirs
     out_dir = REPO / "out" / "stress"
     out_dir.mkdir(parents=True, exist_ok=True)
     timing = {"shutdowns": len(exit_s), "max_exit_s": max(exit_s, default=None), "mean_exit_s": sum(exit_s) / max(1, len(exit_s))}
