@@ -52,12 +52,6 @@ def _changes(before: tuple[Config, dict[str, float], dict[str, tuple[float, floa
     return " ".join(parts)
 
 
-def _method_options(run: Any) -> dict[str, Any]:
-    """``verify``'s method keywords for ``run``, as the node's worker passes them (RunConfig says which)."""
-    make = getattr(run, "method_object", None)  # the method object (Uniform(search=, budget=), ...); older: verify_options()
-    return {"method": make()} if make is not None else dict(run.verify_options())
-
-
 def _run_engine(row: Row, cancel_after: float | None) -> None:
     """Verify ``row``'s problem as the node's worker does; a cancelled run leaves ``row.skipped`` set."""
     from rc_verifier.core.verify import verify
@@ -72,7 +66,7 @@ def _run_engine(row: Row, cancel_after: float | None) -> None:
     try:
         problem = c.problem.with_params(params).with_input_box(lower, upper, names)
         time_limit = ANYTIME_LIMIT_S if c.run.run_method in ANYTIME_MODES else None  # what the node's worker gives such runs
-        result = verify(problem, c.eps, cancel=cancel, time_limit=time_limit, **_method_options(c.run)).to_dict()
+        result = verify(problem, c.eps, c.run.method_object(), cancel=cancel, time_limit=time_limit).to_dict()  # as the worker
     except Cancelled:
         assert cancel_after is not None
         row.skipped = (
