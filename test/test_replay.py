@@ -387,3 +387,21 @@ def test_module_entry_is_the_cli(tmp_path: Path) -> None:
     """``python -m rc_verifier.replay BAG`` is ``rc-verifier replay BAG``: the same exit code and one error line."""
     proc = subprocess.run([sys.executable, "-m", "rc_verifier.replay", str(tmp_path / "nope")], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2 and "no such file" in one_error_line(proc.stderr), proc.stderr
+
+
+def test_reader_streams_in_order_and_inputs_keep_their_definitions(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    """BagReader streams every message in log-time order (a topic filter keeps the same messages), metadata comes from
+    the summary, and the replay's output bag carries the recorded inputs with the definitions they were recorded with."""
+    params_topic = DEFAULT_TOPICS["params"]
+    reader = BagReader(NODE_LOG)
+    every = list(reader.messages())
+    assert len(every) == sum(t.count for t in reader.topics.values()) and [r.index for r in every] == list(range(len(every)))
+    assert [r.time_ns for r in every] == sorted(r.time_ns for r in every)
+    assert (reader.start_ns, reader.end_ns) == (every[0].time_ns, every[-1].time_ns)
+    assert [r.raw for r in reader.messages({params_topic})] == [r.raw for r in every if r.topic == params_topic]
+    assert [name for name, _ in reader.metadata].count("rc_verifier.problem") == 2
+    code, _, err = run(capsys, "replay", str(NODE_LOG), "--out", str(tmp_path / "out"))
+    assert code == 0, err
+    written = BagReader(tmp_path / "out")
+    assert written.topics[params_topic].msgdef == reader.topics[params_topic].msgdef != ""
+    assert [r.raw for r in written.messages({params_topic})] == [r.raw for r in every if r.topic == params_topic]
