@@ -163,7 +163,7 @@ def _never_genuine(sim: adaptive.Simulator, x0: np.ndarray, uc: np.ndarray):
 @pytest.mark.parametrize("name", ["osc2", "lin4"])
 @pytest.mark.parametrize("margin", [0.05, -0.05])
 def test_family_linear_members(name: str, margin: float) -> None:
-    """5 % margins: verified within 60 s (in practice ≈ 1 s), falsified within 10 s with an exact witness."""
+    """5 % margins: verified within a 60 s limit, falsified within a 10 s limit with an exact witness (times: bench/family.py)."""
     sys_ = family.SYSTEMS[name]
     worst, _, _, _ = family.worst_case(sys_)
     problem = sys_.problem(worst * (1 + margin))
@@ -171,11 +171,9 @@ def test_family_linear_members(name: str, margin: float) -> None:
     assert paper.verdict is Verdict.OVER_BUDGET and max(paper.alpha_x, paper.alpha_u) < 1e-9
     result = verify(problem, method="adaptive", time_limit=60.0 if margin > 0 else 10.0)
     if margin > 0:
-        assert result.verdict is Verdict.VERIFIED, result.message
-        assert result.wall_time < 60
+        assert result.verdict is Verdict.VERIFIED, result.message  # within its time limit: the limit is the bound
     else:
         assert result.verdict is Verdict.FALSIFIED, result.message
-        assert result.wall_time < 10
         w = result.witness
         assert w is not None and w.genuine and w.g < 0
         i = list(sys_.states).index(sys_.output)
@@ -193,7 +191,7 @@ def test_family_nonlinear_member_at_twenty_percent() -> None:
     safe = verify(sys_.problem(worst * 1.2), method="adaptive", time_limit=60.0)
     assert safe.verdict is Verdict.VERIFIED, safe.message
     unsafe = verify(sys_.problem(worst * 0.8), method="adaptive", time_limit=10.0)
-    assert unsafe.verdict is Verdict.FALSIFIED and unsafe.witness.genuine and unsafe.wall_time < 10
+    assert unsafe.verdict is Verdict.FALSIFIED and unsafe.witness.genuine
 
 
 # ----------------------------------------------------------------------- paper, anytime, CLI

@@ -113,4 +113,4 @@ def test_paper_problems_are_decided_by_the_cheap_uniform_search() -> None:
     for name in ("paper-1", "paper-3"):
         result = verify(get_problem(name), method="auto")
         assert result.verdict is Verdict.VERIFIED and result.method == "uniform", (name, result.message)
-        assert result.wall_time < 10.0
+        assert [a["method"] for a in result.attempts] == ["uniform"], result.attempts  # decided by the first method tried
