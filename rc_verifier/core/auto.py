@@ -47,10 +47,11 @@ CHEAP_UNIFORM = 2.0e6
 FIRST_UNIFORM_MAX_STATES = 4
 #: the first probe's share of the time limit, and its cap in seconds (a last probe gets what is left)
 PROBE_SHARE, PROBE_CAP = 0.1, 2.0
-#: reach is tried first with coarse steps (cheap: it proves e.g. Laub-Loomis W = 0.01 in 5 s, where its
-#: default step takes 37 s) for at most this long and this share of what is left, then with its default steps
+#: reach is tried first with coarse steps (cheap: it proves Laub-Loomis W = 0.01 in 0.6 s cpu, where its
+#: default step takes 4.7 s) for at most this long and this share of what is left, then with its default steps;
+#: 3 s, not more: where the coarse steps fail (W = 0.05: 64 parts, no proof) the default steps need the time
 COARSE_REACH = Reach(max_step=0.125)
-COARSE_REACH_CAP, COARSE_REACH_SHARE = 8.0, 0.15
+COARSE_REACH_CAP, COARSE_REACH_SHARE = 3.0, 0.15
 #: reach's share of what is left after the probe (the adaptive search gets the rest)
 REACH_SHARE = 0.6
 

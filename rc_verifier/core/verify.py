@@ -412,6 +412,8 @@ def verify(
     if time_limit is not None and not (isinstance(time_limit, (int, float)) and time_limit > 0 and math.isfinite(time_limit)):
         raise InputError(f"time limit must be a finite number of seconds > 0, got {time_limit}")
     check_horizon(problem)
+    # The other methods are imported when asked for, to keep a uniform run's cold start light (issue 16), not
+    # to hide a cycle: none of them imports this module (test_adaptive checks adaptive; auto gets ``run=verify``).
     if isinstance(spec, Auto):
         from .auto import verify_auto
 
