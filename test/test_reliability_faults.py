@@ -140,7 +140,7 @@ class NodeProc:
     def connect(self) -> VerifierClient:
         self.session = Session(self.domain, discovery="LOCALHOST")
         self.client = VerifierClient(self.session, name=f"faults_{self.name}")
-        self.client.wait_connected(timeout=30.0)
+        self.client.wait_connected(timeout=FIRST_RUN_S)  # four processes start at once
         return self.client
 
     def log(self) -> Path:
@@ -330,7 +330,7 @@ def test_worker_killed_idle_during_a_goal_and_mid_run(session: Session) -> None:
     pid = node.worker.pid
     assert pid is not None
     os.kill(pid, signal.SIGKILL)
-    client.wait_until(lambda: node.worker.pid != pid and node.worker.ready, 10.0, "a fresh worker")
+    client.wait_until(lambda: node.worker.pid != pid and node.worker.ready, FIRST_RUN_S, "a fresh worker")  # it warms up first
     assert len(client.statuses) == n  # nothing was running: no ERROR status
     seq = client.send_params(["kp", "kd"], [-1.0, 0.0])
     assert client.wait_final(params_seq=seq).verdict == VerificationStatus.FALSIFIED
@@ -345,7 +345,7 @@ def test_worker_killed_idle_during_a_goal_and_mid_run(session: Session) -> None:
     code, res, _ = result[0]
     assert code == GoalStatus.STATUS_ABORTED and "worker process died" in res.status.detail, res.status.detail
     seq = client.send_params(["kp", "kd"], [-1.0, 0.0])
-    assert client.wait_final(params_seq=seq).verdict == VerificationStatus.FALSIFIED
+    assert client.wait_final(params_seq=seq, timeout=FIRST_RUN_S).verdict == VerificationStatus.FALSIFIED  # a fresh worker
     assert node.worker.restarts == 2
 
     # the third death in a row, mid-run: an ERROR naming the problem and the run, no back-off for a worker that was ready
@@ -359,7 +359,7 @@ def test_worker_killed_idle_during_a_goal_and_mid_run(session: Session) -> None:
     assert died.verdict == VerificationStatus.ERROR and f"during run {running.run_id}" in died.detail, died.detail
     assert "problem 'lane-keeping'" in died.detail and node.worker.restarts == 3
     seq = client.send_params(["kp", "kd"], [-1.0, 0.0])
-    assert client.wait_final(params_seq=seq, timeout=10.0).verdict == VerificationStatus.FALSIFIED
+    assert client.wait_final(params_seq=seq, timeout=FIRST_RUN_S).verdict == VerificationStatus.FALSIFIED  # a fresh worker
 
 
 def test_hung_worker_is_replaced_when_newer_input_arrives(session: Session) -> None:
@@ -400,10 +400,10 @@ def test_watchdog_replaces_a_hung_worker_without_newer_input(session: Session) -
         assert f"run {running.run_id} exceeded run_timeout = 1 s" in msg.detail and "restarted" in msg.detail, msg.detail
         assert node.worker.restarts == 1 and node.worker.pid != hung
         wait_gone(hung, EXIT_HANG_S)
-        # the next run is a fresh worker's first (0.35 s here, over 1 s under make test's load): not a hang
-        assert node.set_parameters([Parameter("run_timeout", value=30.0)])[0].successful
+        # the next run is a fresh worker's first (its warm-up included): not a hang
+        assert node.set_parameters([Parameter("run_timeout", value=FIRST_RUN_S)])[0].successful
         seq = client.send_params(["kp", "kd"], [-1.0, 0.0])
-        assert client.wait_final(params_seq=seq, timeout=15.0).verdict == VerificationStatus.FALSIFIED
+        assert client.wait_final(params_seq=seq, timeout=FIRST_RUN_S).verdict == VerificationStatus.FALSIFIED
         client.wait_until(lambda: diag_values(client).get("timeouts") == "1", 5.0, "diagnostics counting the timeout")
     finally:
         with contextlib.suppress(ProcessLookupError):

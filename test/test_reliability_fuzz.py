@@ -122,7 +122,9 @@ def test_parameter_validation_only_raises_config_errors(data: st.DataObject) -> 
     values: dict[str, Any] = {
         "problem": data.draw(st.one_of(st.sampled_from(PROBLEMS), st.text(max_size=8))),
         "eps": data.draw(st.floats(allow_nan=True, allow_infinity=True)),
-        "mode": data.draw(st.sampled_from(["", "tree", "grid", "Tree", " "])),
+        "method": data.draw(st.sampled_from(["", "auto", "uniform", "adaptive", "reach", "Uniform", " "])),
+        "search": data.draw(st.sampled_from(["", "tree", "grid", "Tree", " "])),
+        "mode": data.draw(st.sampled_from(["", "tree", "grid", "adaptive", "Tree", " "])),  # the deprecated alias
         "budget": data.draw(st.floats(allow_nan=True, allow_infinity=True)),
         "controller.names": data.draw(st.lists(st.sampled_from(["kp", "kd", "x", ""]), max_size=3)),
         "controller.values": data.draw(float_lists),
