@@ -94,6 +94,7 @@ from .params import (
     settings_from,
 )
 from .process import SHUTDOWN_DEADLINE_S, SPIN_PERIOD_S, StopSignals, _exit_deadline, _serve, _shutdown, exit_now, join_callbacks, main, run
+from .region_gate import RegionGate
 from .runs import Ended, Run, RunTracker, Throttle
 from .worker import SLOT_GOAL, SLOT_TOPIC, Job, Reply, RunJob, WorkerHandle
 
@@ -212,6 +213,8 @@ class VerifierNode(LifecycleNode):
         self._anytime = Throttle(ANYTIME_PERIOD_S)
         self._activations = 0
         self._mode_warned = ""
+        self._region: RegionGate | None = None  # the region_file's map, loaded at configure
+        self._region_error = ""  # why the region_file was not loaded (diagnostics)
         try:
             self._setup()
         except BaseException:
@@ -375,6 +378,7 @@ class VerifierNode(LifecycleNode):
                     self.get_logger().error(self._log.error)
                 elif self._log.path:
                     self.get_logger().info(f"run log: {self._log.path}")
+            self._load_region_map(self._param("region_file"))
             # The topic callbacks, timers and the guard condition stay in the node's default (mutually exclusive)
             # group: under the single-threaded executor main() uses, a group of their own changed nothing.
             # The worker's reply pump wakes the executor through this guard condition: no polling delay.
@@ -691,6 +695,38 @@ class VerifierNode(LifecycleNode):
             fields = StatusFields.blank(VerificationStatus.RUNNING, run.problem, f"running ({reason}): run {run.run_id}")
             fields = fields.replace(eps=run.config.eps, method=run.config.run_method, mode=run.config.legacy_mode)
             self._publish_status(self._message(fields, run))
+            self._answer_from_region_map(run)
+
+    def _load_region_map(self, path: str) -> None:
+        """The region_file's map (once per configure); a bad file is one error line, and the node runs without it."""
+        self._region, self._region_error = None, ""
+        if not path:
+            return
+        try:
+            self._region = RegionGate(path)
+        except RCVerifierError as exc:
+            self._region_error = str(exc)
+            self.get_logger().error(f"{exc}; every input is verified by a fresh run")
+            return
+        self.get_logger().info(f"region map {path}: {self._region.verified} verified boxes of problem {self._region.problem!r}")
+
+    def _answer_from_region_map(self, run: Run) -> None:
+        """A VERIFIED status at once when a verified box of the region map covers the run's input (the run confirms it)."""
+        if self._region is None:
+            return
+        config = run.config
+        params, names, lower, upper = effective(config, run.inputs)
+        hit = self._region.lookup(
+            config.problem.name, config.problem.config, config.eps, params, {n: [a, b] for n, a, b in zip(names, lower, upper)}
+        )
+        if hit is None:
+            return
+        self._tracker.counts["region_answers"] += 1
+        detail = f"verified from the region map: {hit.detail()}; run {run.run_id} confirms it with a fresh verification"
+        fields = StatusFields.blank(VerificationStatus.VERIFIED, run.problem, detail).replace(
+            eps=config.eps, method=str(hit.box.get("method") or "region"), mode=config.legacy_mode
+        )
+        self._publish_status(self._message(fields, run))
 
     def _message(
         self,
@@ -834,6 +870,7 @@ class VerifierNode(LifecycleNode):
                 "worker_pid": str(self._worker.pid) if self._worker is not None else "",
                 "worker_restarts": str(self._worker.restarts) if self._worker is not None else "",
                 "log": self._log.status,
+                "region_map": self._region_error or (f"{self._region.file} ({self._region.verified} verified boxes)" if self._region else ""),
                 **{k: str(v) for k, v in self._tracker.counts.items()},
             }
             name = s.problem.name

@@ -238,6 +238,16 @@ def declare_parameters(node: Node, lookup: Callable[[str], Problem], file_proble
         "run_on_start", True, descriptor("verify the configured defaults at start-up (at each activation)", read_only=True)
     )
     node.declare_parameter(
+        "region_file",
+        "",
+        descriptor(
+            "region map JSON ('rc-verifier region --out', docs/region.md) read at configure: an input inside one of its "
+            "verified boxes (same problem, eps, bounds inside the map's) is answered VERIFIED at once, citing the box, and "
+            "then confirmed by the usual fresh run; '' = none",
+            read_only=True,
+        ),
+    )
+    node.declare_parameter(
         "autostart",
         True,
         descriptor(

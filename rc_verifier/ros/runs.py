@@ -26,7 +26,7 @@ from .worker import SLOT_GOAL, SLOT_TOPIC, Reply, RunJob
 #: a worker that died before it was ready is restarted after 0.5 s, 1 s, 2 s, ... at most this long
 MAX_RESTART_BACKOFF_S = 30.0
 #: counters the node reports in its diagnostics (and its log's summary)
-COUNTERS = ("runs_started", "verdicts", "cancelled", "input_errors", "run_errors", "goals", "timeouts")
+COUNTERS = ("runs_started", "verdicts", "cancelled", "input_errors", "run_errors", "goals", "timeouts", "region_answers")
 
 
 class Worker(Protocol):
