@@ -26,6 +26,7 @@
     frame_id: map                  # frame of ~/witness_path
     log_dir: ""                    # MCAP run log directory; "" = no log
     run_on_start: true             # verify the defaults above at start-up
+    region_file: ""                # region map JSON (rc-verifier region --out): inputs in its verified boxes answered at once ("" = none)
     cancel_grace: 2.0              # s a stale run may take to stop before the worker is restarted
     run_timeout: 60.0              # s a run may take before the watchdog restarts the worker (0 = off)
     controller_node: ""            # follow this node's gains through its parameters, e.g. /lane_controller ("" = off)
