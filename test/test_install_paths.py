@@ -100,6 +100,7 @@ def test_venv_prefix_has_the_launchers() -> None:
 def third_party_imports() -> dict[str, set[str]]:
     """Top-level modules imported by rc_verifier/ (runtime) and test/ (tests) that are neither stdlib nor ours."""
     found: dict[str, set[str]] = {"exec": set(), "test": set()}
+    helpers = {path.stem for path in (REPO / "test").glob("*.py")}  # the tests' own helper modules (node_process_helpers, ...)
     for kind, folder in (("exec", "rc_verifier"), ("test", "test"), ("exec", "launch_scripts")):
         for path in (REPO / folder).rglob("*.py"):
             for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
@@ -111,7 +112,7 @@ def third_party_imports() -> dict[str, set[str]]:
                     continue
                 for name in names:
                     top = name.split(".")[0]
-                    if top not in sys.stdlib_module_names and top not in OWN and not top.startswith("test_"):
+                    if top not in sys.stdlib_module_names and top not in OWN and top not in helpers and not top.startswith("test_"):
                         found[kind].add(top)
     return found
 
