@@ -1,6 +1,6 @@
 """Region pavings: serial vs a Dask LocalCluster, side by side in one run, same request, same answer.
 
-    .venv/bin/python bench/region.py                 # lane-keeping, |w| ≤ 1, depth 10, 2 workers (≈ 2–3 min)
+    .venv/bin/python bench/region.py                 # lane-keeping, |w| ≤ 1, depth 10, 2 workers (≈ 3–4 min)
     .venv/bin/python bench/region.py --depth 6       # a shorter run
     .venv/bin/python bench/region.py --repeats 3     # medians of 3 runs of each
     .venv/bin/python bench/region.py --scheduler tcp://HOST:8786   # the Dask run on an existing cluster
@@ -33,7 +33,7 @@ sys.path.insert(0, str(ROOT))
 from rc_verifier.core.region import RegionRequest, RegionSettings, deterministic_part, pave  # noqa: E402
 from rc_verifier.core.registry import get_problem  # noqa: E402
 
-#: depth 10: an estimated 300–400 tasks, about a minute serially on one core (depth 8: 131 tasks, 30 s CPU)
+#: depth 10: 387 tasks, 94 s of CPU serially (measured under load; depth 8: 131 tasks, 42 s)
 DEFAULT_DEPTH = 10
 
 
