@@ -215,6 +215,7 @@ class VerifierNode(LifecycleNode):
         self._mode_warned = ""
         self._region: RegionGate | None = None  # the region_file's map, loaded at configure
         self._region_error = ""  # why the region_file was not loaded (diagnostics)
+        self._region_answered: dict[int, str] = {}  # run id -> the map's answer, until the fresh run ends
         try:
             self._setup()
         except BaseException:
@@ -722,6 +723,8 @@ class VerifierNode(LifecycleNode):
         if hit is None:
             return
         self._tracker.counts["region_answers"] += 1
+        self._region_answered = {k: v for k, v in self._region_answered.items() if k in self._tracker.runs}
+        self._region_answered[run.run_id] = hit.detail()
         detail = f"verified from the region map: {hit.detail()}; run {run.run_id} confirms it with a fresh verification"
         fields = StatusFields.blank(VerificationStatus.VERIFIED, run.problem, detail).replace(
             eps=config.eps, method=str(hit.box.get("method") or "region"), mode=config.legacy_mode
@@ -816,6 +819,12 @@ class VerifierNode(LifecycleNode):
         if reply.kind == "result" and reply.status is not None:
             self._last_verdict = msg
             witness = reply.status.witness.as_dict() if reply.status.witness is not None else None
+        answered = self._region_answered.pop(run.run_id, None)
+        if answered is not None and msg.verdict != VerificationStatus.VERIFIED:
+            self.get_logger().error(
+                f"run {run.run_id}: the fresh run says {msg.verdict_label} where the region map answered VERIFIED ({answered}); "
+                "the map does not hold for this input"
+            )
         plot_xy, frame = self._settings.problem.plot_xy, self._param("frame_id")
         self._publish_status(msg, path=lambda: convert.witness_path(witness, plot_xy, frame, msg.header.stamp))
 
