@@ -144,11 +144,19 @@ class Inputs:
 
 
 class RunDefaults(Protocol):
-    """What a run configuration holds for :func:`effective` (the node's Settings, the replay's Config)."""
+    """What a run configuration holds for :func:`effective` (runconfig.RunConfig, and the older shapes).
 
-    problem: Problem
-    params: Mapping[str, float]
-    bounds: Mapping[str, tuple[float, float]]
+    Read-only properties: a frozen dataclass (RunConfig) satisfies them, plain attributes too.
+    """
+
+    @property
+    def problem(self) -> Problem: ...
+
+    @property
+    def params(self) -> Mapping[str, float]: ...
+
+    @property
+    def bounds(self) -> Mapping[str, tuple[float, float]]: ...
 
 
 def effective(config: RunDefaults, inputs: Inputs) -> tuple[dict[str, float], list[str], list[float], list[float]]:
