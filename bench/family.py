@@ -36,6 +36,7 @@ if str(ROOT) not in sys.path:
 
 from rc_verifier.core.dynamics import BatchRHS  # noqa: E402
 from rc_verifier.core.integrate import integrate_segments  # noqa: E402
+from rc_verifier.core.methods import DEFAULT_BUDGET, Uniform  # noqa: E402
 from rc_verifier.core.problem import Problem  # noqa: E402
 from rc_verifier.core.problem_file import problem_from_config  # noqa: E402
 from rc_verifier.core.verify import verify  # noqa: E402
@@ -312,7 +313,7 @@ def run_instance(sys_: System, worst: float, margin: float, methods: tuple[str, 
         if method == "adaptive":
             r = verify(problem, method="adaptive", time_limit=limit)
         else:
-            r = verify(problem, bound=method, budget=2e7)
+            r = verify(problem, method=Uniform(bound="norm" if method == "paper" else method, budget=DEFAULT_BUDGET))
         row[method] = {
             "verdict": r.verdict.value,
             "time_s": round(time.perf_counter() - t0, 3),

@@ -13,9 +13,8 @@ import numpy as np
 from .dynamics import Dynamics, SymbolicDynamics
 from .errors import InputError, ProblemError
 from .interval import IntervalDomainError, IntervalFunction, UnsupportedExpression
+from .methods import SEARCHES as MODES  # the uniform searches: defined once, in methods
 from .spec import TIME, Spec
-
-MODES = ("tree", "grid")
 
 #: Most states, inputs and parameters of a problem. Resolution-complete sampling needs grids
 #: over X_init and U whose size is exponential in n and m, and the sound Lipschitz bounds

@@ -11,6 +11,7 @@ from typing import Any
 
 from rc_verifier.bagio import BOUNDS_TYPE, CONFIG_TYPE, PARAMS_TYPE, STATUS_TYPE, BagError
 from rc_verifier.core.problem import Problem
+from rc_verifier.core.result import num
 from rc_verifier.inputs import Inputs, effective
 from rc_verifier.runconfig import RunConfig
 from rc_verifier.status_codes import VERDICT_CODES, VERDICT_LABELS
@@ -183,13 +184,6 @@ class Replay:
         }
 
 
-def _num(value: float) -> float | str:
-    if math.isnan(value):
-        return "nan"
-    if math.isinf(value):
-        return "inf" if value > 0 else "-inf"
-    return value
-
 
 def _row_dict(r: Row, start: int) -> dict[str, Any]:
     if r.missing:  # nothing was replayed: no inputs to show (they are not in the bag, or not known)
@@ -221,8 +215,8 @@ def _row_dict(r: Row, start: int) -> dict[str, Any]:
         "params": params,
         "input_box": {n: [lo, hi] for n, lo, hi in zip(names, lower, upper)},
         "verdict": r.verdict or None,
-        "robustness": _num(r.robustness),
-        "compute_time": _num(r.compute_time),
+        "robustness": num(r.robustness),
+        "compute_time": num(r.compute_time),
         "detail": r.detail,
         "recorded": r.recorded,
         "match": r.match,

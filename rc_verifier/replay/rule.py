@@ -21,10 +21,11 @@ from typing import Any
 from rc_verifier.bagio import Record
 from rc_verifier.core.auto import ANYTIME_LIMIT_S, ANYTIME_MODES
 from rc_verifier.core.errors import Cancelled, RCVerifierError
+from rc_verifier.core.result import num
 from rc_verifier.inputs import Inputs, effective, to_float
 from rc_verifier.status_codes import label_of
 
-from .model import DEFAULT_TOPICS, ERROR, Config, Row, _fmt, _num
+from .model import DEFAULT_TOPICS, ERROR, Config, Row, _fmt
 from .output import status_msg
 
 
@@ -92,8 +93,8 @@ def _status_summary(s: Any) -> dict[str, Any]:
     return {
         "run_id": int(s.run_id),
         "verdict": label_of(int(s.verdict), s.verdict_label),
-        "robustness": _num(float(s.robustness)),
-        "compute_time": _num(float(s.compute_time)),
+        "robustness": num(float(s.robustness)),
+        "compute_time": num(float(s.compute_time)),
         "params_seq": int(s.params_seq),
         "bounds_seq": int(s.bounds_seq),
         "detail": str(s.detail),
