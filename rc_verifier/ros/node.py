@@ -280,23 +280,6 @@ class VerifierNode(LifecycleNode):
         """The worker process handle; None while unconfigured."""
         return self._worker
 
-    # the run tracker's state under the names the node had (read by older tests and tools)
-    @property
-    def _runs(self) -> dict[int, Run]:
-        return self._tracker.runs
-
-    @property
-    def _active(self) -> int | None:
-        return self._tracker.active
-
-    @property
-    def _next_run(self) -> int:
-        return self._tracker.next_run
-
-    @property
-    def _counts(self) -> dict[str, int]:
-        return self._tracker.counts
-
     # ------------------------------------------------------------------------------- lifecycle
 
     def on_configure(self, state: LifecycleState) -> TransitionCallbackReturn:

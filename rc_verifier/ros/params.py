@@ -94,17 +94,10 @@ def settings_from(values: Mapping[str, Any], lookup: Callable[[str], Problem] | 
     return config_from_parameters(values, lookup)
 
 
-def Settings(  # the old class name, kept callable
-    problem: Problem,
-    eps: float,
-    mode: str = "",
-    budget: float = DEFAULT_BUDGET,
-    params: Mapping[str, float] | None = None,
-    bounds: Mapping[str, tuple[float, float]] | None = None,
-) -> RunConfig:
-    """Deprecated: the old run settings (problem, eps, mode, budget, params, bounds); a RunConfig now."""
+def Settings(*args: Any, **kwargs: Any) -> RunConfig:  # the old class name, kept callable
+    """Deprecated: the old run settings (problem, eps, mode, budget, params, bounds); see RunConfig.from_mode."""
     warnings.warn("rc_verifier.ros.node.Settings is deprecated; use rc_verifier.runconfig.RunConfig", DeprecationWarning, stacklevel=2)
-    return RunConfig.from_mode(problem, eps, mode, budget, params, bounds)
+    return RunConfig.from_mode(*args, **kwargs)
 
 
 def mode_warning(values: Mapping[str, Any]) -> str:
