@@ -61,11 +61,12 @@ demo: setup
 
 # numba (the limit kernel, and the engine's compiled kernel) is an engine dependency: setup installs it
 bench: setup
-	$(PY) bench/node_latency.py --updates 60
+	$(PY) bench/node_latency.py --updates 40 --blocks 3
 	$(PY) bench/run.py
+	$(PY) bench/kernel.py
 	$(PY) bench/family.py
 	$(PY) bench/reach.py
-	$(PY) bench/region.py
+	$(PY) bench/region.py --repeats 3
 
 # slow load and fault tests (flood from a second process, signals, full disk): not part of make test;
 # -s: the tests print their tables (throughput, latencies, RSS, exit times), also saved in out/stress/
