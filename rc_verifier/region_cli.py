@@ -143,7 +143,7 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"problem {problem.name!r} has no problem file: a region needs one (--problem-file with YAML)")
     if fixed:
         problem = problem.with_params(fixed)  # checks the names and values
-        cfg = dict(problem.config)
+        cfg: dict[str, Any] = dict(problem.config or {})
         cfg["params"] = {**dict(cfg.get("params") or {}), **fixed}
         problem.config = cfg
     depth = DEFAULT_DEPTH if args.depth is None else _int(args.depth, "--depth")

@@ -402,7 +402,8 @@ def preload(dyn: SymbolicDynamics, spec: Spec | None = None, parallel: bool = Tr
     """
     start = len(LOAD_LOG)
     for code in ([spec_code(spec)] if spec is not None else []) + [None]:
-        kern = load(kernel_source(dyn, code))
+        source = kernel_source(dyn, code)
+        kern = load(source) if source is not None else None
         if kern is not None and parallel and threads_for(PARALLEL_COLUMNS) > 1:
             kern.advance(True)
     return LOAD_LOG[start:]

@@ -14,6 +14,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -80,7 +81,7 @@ def _combine(out: np.ndarray, base: np.ndarray | None, terms: list[tuple[int, fl
             np.multiply(k[j], c, out=out)
         else:
             np.multiply(k[j], c, out=tmp)
-            np.add(base if first else out, tmp, out=out)
+            np.add(out if not first or base is None else base, tmp, out=out)
         first = False
     if first:
         out[...] = 0.0 if base is None else base
@@ -176,7 +177,7 @@ def integrate_segments(
     if steps > 0 and count and x0.shape[0]:
         picked = _pick_kernel(f, count * steps, kernel, expected_column_steps, sampler, done_column_steps, deadline)
         if picked is not None:
-            return _integrate_compiled(picked[0], picked[1], f, x0, u, dt, steps, growth, inv_tx, hook, sampler)
+            return _integrate_compiled(picked[0], picked[1], cast(SymbolicRHS, f), x0, u, dt, steps, growth, inv_tx, hook, sampler)
     return _integrate_numpy(f, x0, u, dt, steps, growth, inv_tx, hook)
 
 
@@ -318,9 +319,10 @@ def _integrate_compiled(
     threads = compiled.threads_for(count)
     ready = "advance_par" in kern.seconds or cold_parallel or compiled.is_cached(kern.key, "advance_par")
     parallel = threads > 1 and ready and _CHOOSER.parallel(count) and _PARALLEL_LOCK.acquire(blocking=False)  # workqueue is not re-entrant
+    numba = compiled.numba_module() if parallel else None  # a compiled kernel implies numba is there
+    saved = 0
     try:
-        if parallel:
-            numba = compiled.numba_module()
+        if numba is not None:
             saved = numba.get_num_threads()
             numba.set_num_threads(threads)
         advance = kern.advance(parallel)
@@ -340,8 +342,9 @@ def _integrate_compiled(
         if threads > 1 and ready:
             _CHOOSER.record(count, parallel, count * steps / max(time.perf_counter() - started, 1e-9))
     finally:
-        if parallel:
+        if numba is not None:
             numba.set_num_threads(saved)
+        if parallel:
             _PARALLEL_LOCK.release()
     if sampler is not None and run is not sampler.running:
         sampler.running[...] = run
@@ -402,7 +405,7 @@ def _integrate_numpy(
         x = x_end
     else:
         k1s = [f(x[:, s:e], u[:, s:e] if cols else u) for s, e in blocks]
-        spares = [np.empty_like(k) for k in k1s] if into else [None] * len(blocks)
+        spares: list[np.ndarray | None] = [np.empty_like(k) for k in k1s] if into else [None] * len(blocks)
         for step in range(steps):
             x_new = np.empty_like(x)
             for b, (s, e) in enumerate(blocks):

@@ -146,11 +146,12 @@ class ControllerFollower:
             self._read()
 
     def destroy(self) -> None:
-        for entity, destroy in (
+        owned: list[tuple[Any, Callable[[Any], Any]]] = [
             (self._timer, self.node.destroy_timer),
             (self._sub, self.node.destroy_subscription),
             (self._client, self.node.destroy_client),
-        ):
+        ]
+        for entity, destroy in owned:
             try:
                 destroy(entity)
             except Exception:  # the node is being destroyed anyway

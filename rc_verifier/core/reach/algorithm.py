@@ -358,7 +358,7 @@ def verify_reach_impl(problem: Problem, eps: float, time_limit: float | None, bu
     atom_label = ""
     if tight is not None and tight.tightest_atom >= 0:
         atom_label = problem.spec.atoms[tight.tightest_atom].describe()
-    coverage = {
+    coverage: dict[str, Any] = {
         "method": "reach: zonotopes, conservative linearisation with interval Lagrange remainder (docs/reach.md)",
         "g_lower_bound": bound,
         "tightest": {"time": tight.tightest_time if tight else math.nan, "predicate": atom_label},

@@ -270,5 +270,7 @@ def _step(model: Model, z: Zonotope, h: float, hint: tuple[np.ndarray, np.ndarra
             tlo, thi = np.maximum(tlo, dlo), np.minimum(thi, dhi)
             if np.any(tlo > thi):
                 raise StepFailure("empty intersection of valid enclosures (numerical trouble)")
+    if during is None or flow is None:  # no pass ran (passes < 0): nothing is enclosed
+        raise StepFailure("no enclosure pass ran")
     return Step(end=end, apriori_lo=tlo, apriori_hi=thi, during=during, remainder=float(lag.max()) if lag.size else 0.0, linear=flow.e,
                 growth=(blo - tlo, thi - bhi))
