@@ -59,27 +59,17 @@ def _upt(v: float) -> float:
 
 def _mul(a: float, b: float, c: float, d: float) -> tuple[float, float]:
     """interval._mul2: four endpoint products, exact when a factor is exactly 0 (no 0·inf NaN)."""
-    if a == 0 or c == 0:
-        l1 = h1 = 0.0
-    else:
-        p = a * c
-        l1, h1 = _nx(p, NINF), _nx(p, PINF)
-    if a == 0 or d == 0:
-        l2 = h2 = 0.0
-    else:
-        p = a * d
-        l2, h2 = _nx(p, NINF), _nx(p, PINF)
-    if b == 0 or c == 0:
-        l3 = h3 = 0.0
-    else:
-        p = b * c
-        l3, h3 = _nx(p, NINF), _nx(p, PINF)
-    if b == 0 or d == 0:
-        l4 = h4 = 0.0
-    else:
-        p = b * d
-        l4, h4 = _nx(p, NINF), _nx(p, PINF)
-    return min(l1, l2, l3, l4), max(h1, h2, h3, h4)
+    lows: list[float] = []
+    highs: list[float] = []
+    for x, y in ((a, c), (a, d), (b, c), (b, d)):  # the order of interval._mul2 (min/max see the same sequence)
+        if x == 0 or y == 0:
+            lows.append(0.0)
+            highs.append(0.0)
+        else:
+            p = x * y
+            lows.append(_nx(p, NINF))
+            highs.append(_nx(p, PINF))
+    return min(lows), max(highs)
 
 
 def _mulk(k: float, c: float, d: float) -> tuple[float, float]:
