@@ -351,7 +351,7 @@ def baseline_rows(cfg: dict[str, Any]) -> list[dict[str, Any]]:
     """Section 3: engine and solve_ivp loop on the same sample sets, same process, side by side."""
     kh, eps, c = cfg["eps_horizon"], cfg["baseline_eps"], cfg["baseline_quad"]
     jobs: list[tuple[str, str, dict[str, Any], str]] = [
-        ("paper-3, tree, finer α_u", "get_problem('paper-3')", {"mode": "tree", "alpha_u": cfg["paper3_alpha_u"]},
+        ("paper-3, tree, finer α_u", "get_problem('paper-3')", {"search": "tree", "alpha_u": cfg["paper3_alpha_u"]},
          "explicit finer α_u at the default ε (RC holds: a verified run)"),
         (f"lin2 K={kh}, ε={eps:g}", f"cases.lin2({kh})", {"eps": eps}, "scaling:eps row, the engine's dispersions"),
         (f"quadrotor6 {c}^6 initial samples", "cases.quadrotor()",

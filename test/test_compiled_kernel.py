@@ -373,9 +373,9 @@ def test_transform_search_finds_the_cheapest_plan_of_paper3_tree(monkeypatch: py
     assert result.counts["segments"] <= 9330, result.counts["segments"]
 
 
-@pytest.mark.parametrize("given, want", [(None, "0"), ("7", "7")])
+@pytest.mark.parametrize("given, want", [(None, "None"), ("0", "0"), ("7", "7")])
 def test_gomp_spin_default(given: str | None, want: str) -> None:
-    """numba's OpenMP workers do not spin after a parallel batch (it slowed the next serial one), unless the user says so."""
+    """libgomp's spin is left at its default (0 spins cost the quiet machine's parallel rows 10-20 %); the user's value stays."""
     env = {k: v for k, v in os.environ.items() if k != compiled.GOMP_SPIN_ENV}
     if given is not None:
         env[compiled.GOMP_SPIN_ENV] = given

@@ -101,16 +101,19 @@ _NUMBA: list[Any] = []  # [module] once imported, [None] if unavailable
 #: one ran slower: measured on quadrotor6, 12k columns after a parallel 3k batch, interleaved, median
 #: of 21, two processes each: default 4.0–6.1 Mcol-steps/s against 5.7–9.9 after a serial batch;
 #: with 0 spins 7.6–8.7 against 7.0–7.7 (no gap), parallel 12k batches 5.4–7.5 against 4.9–5.3
-#: (load average 12–14, so absolute figures are low). Set before numba loads libgomp; a value in
-#: the environment wins.
+#: (load average 12–14, so absolute figures are low). But on a quiet machine 0 spins cost the
+#: parallel throughput rows 10–20 % (lin2 K=8, interleaved with the libgomp default, median of 5 in
+#: fresh processes: 0.342/0.384 s against 0.315/0.318 s), so the default is left alone (None); set
+#: GOMP_SPINCOUNT=0 in the environment on a loaded machine. Read before numba loads libgomp.
 GOMP_SPIN_ENV = "GOMP_SPINCOUNT"
-GOMP_SPIN_DEFAULT = "0"
+GOMP_SPIN_DEFAULT: str | None = None
 
 
 def numba_module() -> Any | None:
     """numba, or None if it cannot be imported (the engine then stays on numpy)."""
     if not _NUMBA:
-        os.environ.setdefault(GOMP_SPIN_ENV, GOMP_SPIN_DEFAULT)  # before libgomp is loaded (see GOMP_SPIN_ENV)
+        if GOMP_SPIN_DEFAULT is not None:
+            os.environ.setdefault(GOMP_SPIN_ENV, GOMP_SPIN_DEFAULT)  # before libgomp is loaded (see GOMP_SPIN_ENV)
         try:
             import numba
 
