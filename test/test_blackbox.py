@@ -37,7 +37,7 @@ def _problem(limit: float, lipschitz_x: float = 0.5) -> Problem:
 
 
 def test_blackbox_verified_says_constants_are_user_given() -> None:
-    result = verify(_problem(limit=1.5), eps=0.3, mode="tree")
+    result = verify(_problem(limit=1.5), eps=0.3, search="tree")
     assert result.verdict.value == "verified"
     assert result.lipschitz_sound is False
     assert "user-given" in result.lipschitz_source
@@ -48,7 +48,7 @@ def test_blackbox_verified_says_constants_are_user_given() -> None:
 
 def test_blackbox_falsified_with_genuine_witness() -> None:
     # |x| reaches 0.1·e^{-1} + 0.4·(1 - e^{-1}) ≈ 0.29 > 0.2 with u = 0.2 throughout
-    result = verify(_problem(limit=0.2), eps=0.02, mode="tree")
+    result = verify(_problem(limit=0.2), eps=0.02, search="tree")
     assert result.verdict.value == "falsified"
     assert result.witness is not None and result.witness.genuine
     assert result.witness.g < 0

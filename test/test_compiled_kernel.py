@@ -368,7 +368,7 @@ def test_transform_search_finds_the_cheapest_plan_of_paper3_tree(monkeypatch: py
 
     monkeypatch.setenv(dispersion.DISK_CACHE_ENV, "0")
     monkeypatch.setattr(dispersion, "_TRANSFORM_CACHE", {})
-    result = verify(get_problem("paper-3"), mode="tree", alpha_u=4.5e-4)
+    result = verify(get_problem("paper-3"), search="tree", alpha_u=4.5e-4)
     assert result.verdict.value == "verified"
     assert result.counts["segments"] <= 9330, result.counts["segments"]
 

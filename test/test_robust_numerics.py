@@ -110,7 +110,7 @@ def test_minimal_case_of_issue_11_runs_in_every_method(method: str) -> None:
     if method == "adaptive":
         result = verify(problem, method="adaptive")
     else:
-        result = verify(problem, 0.5 if method == "tree" else None, mode=method)
+        result = verify(problem, 0.5 if method == "tree" else None, search=method)
     assert result.verdict in (Verdict.FALSIFIED, Verdict.INCONCLUSIVE), result.message
     assert result.witness is not None  # re-simulated by the reference integrator (where it crashed)
     assert result.witness.times[-1] == 6 * 0.3
@@ -119,7 +119,7 @@ def test_minimal_case_of_issue_11_runs_in_every_method(method: str) -> None:
 def test_safe_case_with_a_listed_dt_re_simulates_its_relaxed_witness() -> None:
     """A safe case (x ≤ 4.2 < 4.25) whose relaxed falsifier is re-simulated: it crashed there too."""
     problem = problem_from_config(_integrator(dt=0.7, horizon=6, spec="4.25 - x"))
-    result = verify(problem, 0.2, mode="grid")
+    result = verify(problem, 0.2, search="grid")
     assert result.verdict is Verdict.INCONCLUSIVE and result.witness is not None and result.witness.g > 0
     assert verify(problem, method="adaptive").verdict is Verdict.VERIFIED
 
@@ -155,7 +155,7 @@ def test_adaptive_handles_abs_min_max_soundly(term: str) -> None:
 def test_sign_is_refused_in_one_line_by_the_uniform_search(tmp_path: Path) -> None:
     problem = problem_from_config(_oscillator("sign(x)"))
     with pytest.raises(ProblemError, match=r"dynamics v: sign\(x\) is discontinuous: no Lipschitz constant"):
-        verify(problem, mode="grid")
+        verify(problem, search="grid")
     path = tmp_path / "sign.yaml"
     path.write_text(json.dumps(_oscillator("sign(x)")))  # JSON is YAML
     out = subprocess.run(

@@ -242,18 +242,19 @@ def test_a_large_problem_prints_its_predicted_cost_before_the_first_integration(
     calls = []
 
     def marked(*args, **kwargs):
-        if not calls:
-            print("rc-verifier: FIRST INTEGRATION", file=sys.stderr, flush=True)
+        if calls:  # the order is proven at the first integration: stop there, as Ctrl-C would (no time bound)
+            raise KeyboardInterrupt
+        print("rc-verifier: FIRST INTEGRATION", file=sys.stderr, flush=True)
         calls.append(1)
         return real(*args, **kwargs)
 
     monkeypatch.setattr(search_module, "integrate_segments", marked)
     started = time.perf_counter()
-    code = main(["verify", "--problem-file", chain_file(tmp_path, 24, 6), "--eps", "0.01", "--budget", "1e15", "--time-limit", "4",
+    code = main(["verify", "--problem-file", chain_file(tmp_path, 24, 6), "--eps", "0.01", "--budget", "1e15", "--time-limit", "60",
                  "--method", "uniform"])
     elapsed = time.perf_counter() - started
     err = capsys.readouterr().err
-    assert code == 0, err
+    assert code in (0, 130), err  # 130: interrupted after the first integration
     lines = err.splitlines()
     assert calls, "the search never integrated"
     plan = next(i for i, line in enumerate(lines) if line.startswith("rc-verifier: predicted "))
@@ -348,7 +349,7 @@ def test_a_cold_transformation_search_honours_the_time_limit(monkeypatch: pytest
     dispersion._TRANSFORM_CACHE.clear()
     dispersion._PLAN_CACHE.clear()
     started = time.perf_counter()
-    r = verify(problem, 0.02, mode="tree", budget=1e11, time_limit=0.05)
+    r = verify(problem, 0.02, search="tree", budget=1e11, time_limit=0.05)
     assert time.perf_counter() - started < 0.05 + LIMIT_SLACK_S
     # stopped inside the preparation (the search for T), by the deadline: the event that the limit was honoured there
     assert r.verdict.value == "inconclusive" and "while preparing" in r.message, r.message
