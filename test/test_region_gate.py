@@ -112,12 +112,16 @@ def test_a_fixed_parameter_must_be_given_and_equal(region: dict, tmp_path: Path)
 @pytest.mark.parametrize(("content", "needle"), [
     (None, "cannot read"),
     ("{not json", "not JSON"),
+    (b"\xff\xfe\x00binary", "not UTF-8"),
+    ("[" * 100_000, "nested too deeply"),
     (json.dumps([1, 2]), "not a region map"),
     (json.dumps({"kind": "rc_verifier.region", "schema_version": 99}), "schema_version 99"),
 ])
-def test_unreadable_or_foreign_files_are_one_line(tmp_path: Path, content: str | None, needle: str) -> None:
+def test_unreadable_or_foreign_files_are_one_line(tmp_path: Path, content: str | bytes | None, needle: str) -> None:
     f = tmp_path / "map.json"
-    if content is not None:
+    if isinstance(content, bytes):
+        f.write_bytes(content)
+    elif content is not None:
         f.write_text(content)
     with pytest.raises(RegionMapError) as err:
         RegionGate(f)

@@ -98,8 +98,12 @@ class RegionGate:
             text = Path(path).read_text(encoding="utf-8")
         except OSError as exc:
             raise _fail(self.file, f"cannot read it ({exc.strerror or type(exc).__name__})") from None
+        except UnicodeDecodeError:  # a binary file: not OSError, and it would have reached the node's configure
+            raise _fail(self.file, "not JSON (not UTF-8 text)") from None
         try:
             data = json.loads(text)
+        except RecursionError:
+            raise _fail(self.file, "not JSON (nested too deeply)") from None
         except ValueError as exc:
             raise _fail(self.file, f"not JSON ({str(exc).splitlines()[0]})") from None
         self.region = _check(data, self.file)
