@@ -54,7 +54,7 @@ if TYPE_CHECKING:
     from .spec import Spec
 
 #: bump when the generated code changes meaning (part of the cache key)
-CODE_VERSION = 5
+CODE_VERSION = 6
 KERNEL_ENV = "RC_VERIFIER_KERNEL"
 THREADS_ENV = "RC_VERIFIER_THREADS"
 KERNELS = ("numpy", "numba", "auto")
@@ -245,9 +245,14 @@ def generate(dyn: SymbolicDynamics, spec: SpecCode | None) -> str:
     xs = [f"x_{q}" for q in range(n)]
     tail = [f"u_{r}" for r in range(m)] + [f"p_{i}" for i in range(n_p)]
     step = dp5_step_lines(n, m, n_p, i4)
+    # the hull is loaded at the top of the column body (lo_q, hi_q, with the state) and stored after
+    # the state: a min/max whose load sits right before its store is turned by LLVM's x86 backend
+    # into a compare and a masked store (vmaskmovpd), microcoded on this AMD EPYC; that alone cost
+    # 20-25 % of the step on lane-keeping and quadrotor6 (bench/README.md, "The kernel as the search
+    # calls it"). Same operands in the same order, so the same bits.
     for q in range(n):
         step += [f"{i4}Xb[{q}, c] = y_{q}", f"{i4}Kb[{q}, c] = k6_{q}",
-                 f"{i4}Lb[{q}, c] = min(Lb[{q}, c], y_{q})", f"{i4}Hb[{q}, c] = max(Hb[{q}, c], y_{q})"]
+                 f"{i4}Lb[{q}, c] = min(lo_{q}, y_{q})", f"{i4}Hb[{q}, c] = max(hi_{q}, y_{q})"]
     step += [f"{i4}Eb[c] = err", f"{i4}Wb[c] = worst"]
     # recording and sampling are separate passes over the block (it is in L1): kept out of the
     # step loop, they would stop LLVM from vectorising it
@@ -263,12 +268,16 @@ def generate(dyn: SymbolicDynamics, spec: SpecCode | None) -> str:
             else:
                 after.append(f"{i4}    if last:\n{i4}        Rb[{k}, c] = _h{k}({xs_b}, tj)")
     load = [f"{i4}x_{q} = Xb[{q}, c]" for q in range(n)] + [f"{i4}k0_{q} = Kb[{q}, c]" for q in range(n)]
-    load += [f"{i4}u_{r} = U[{r}, s + c]" for r in range(m)] + [f"{i4}err = Eb[c]", f"{i4}worst = Wb[c]"]
+    load += [f"{i4}lo_{q} = Lb[{q}, c]\n{i4}hi_{q} = Hb[{q}, c]" for q in range(n)]
+    # the block's inputs are copied once (Ub, indexed by c alone): indexed as U[r, s + c], the serial
+    # kernel wrapped each lane's index separately (numba's negative-index check; LLVM cannot prove
+    # s + c ≥ 0) and gathered the inputs one by one, ≈8 % of the step on lane-keeping
+    load += [f"{i4}u_{r} = Ub[{r}, c]" for r in range(m)] + [f"{i4}err = Eb[c]", f"{i4}worst = Wb[c]"]
     coefs = [f"    a{i}{j} = ha[{i}, {j}]" for i, row in enumerate(_A) for j, a in enumerate(row) if a != 0.0]
     coefs += [f"    b{j} = hb[{j}]" for j, b in enumerate(_B) if b != 0.0]
     coefs += [f"    e{j} = he[{j}]" for j, e in enumerate(_E) if e != 0.0]
     coefs += [f"    p_{i} = P[{i}]" for i in range(n_p)]
-    first = [f"{i4}x_{q} = Xb[{q}, c]" for q in range(n)] + [f"{i4}u_{r} = U[{r}, s + c]" for r in range(m)]
+    first = [f"{i4}x_{q} = Xb[{q}, c]" for q in range(n)] + [f"{i4}u_{r} = Ub[{r}, c]" for r in range(m)]
     first.append(f"{i4}{', '.join(f'k0_{q}' for q in range(n))}, = _rhs({', '.join(xs + tail)})")
     first += [f"{i4}Kb[{q}, c] = k0_{q}" for q in range(n)]
     nl = "\n"
@@ -300,6 +309,7 @@ def {name}(X, K0, ERR, WORST, LO, HI, U, P, ha, hb, he, nsteps, factor, scale, R
         Wb = WORST[s : s + w].copy()
         Lb = Xb.copy()
         Hb = Xb.copy()
+        Ub = U[:, s : s + w].copy()
 {run_copy}
         if init:
             for c in range(w):
