@@ -41,6 +41,9 @@ WORKER_ENV = {"RC_VERIFIER_THREADS": "1", "NUMBA_NUM_THREADS": "1", "OMP_NUM_THR
 #: thread, made rare (defaults: a 20 ms tick, a 10 ms profiler, a 0.5 s system monitor)
 WORKER_CONFIG = {"distributed.admin.tick.interval": "1s", "distributed.worker.profile.enabled": False,
                  "distributed.admin.system-monitor.interval": "5s", "distributed.worker.memory.monitor-interval": "1s"}
+#: a LocalCluster's scheduler listens on loopback TCP (for the worker processes, first) and in-process (for
+#: the client, which lives in the scheduler's process: messages are passed, not serialised and sent)
+LOCAL_SCHEDULER = {"protocol": ["tcp://", "inproc://"], "host": ["127.0.0.1", None], "port": [0, None]}
 
 
 class SchedulerError(RCVerifierError):
@@ -89,11 +92,15 @@ class DaskRunner:
             else:
                 n = self.workers or max(1, os.cpu_count() or 1)
                 # loopback only, no dashboard: nothing leaves this machine; the settings reach the workers
+                # the scheduler also listens in-process (inproc://, no serialisation): it runs in this process,
+                # so the client talks to it there; the workers use the loopback TCP listener (the first)
                 with dask.config.set(WORKER_CONFIG):
                     self.cluster = LocalCluster(n_workers=n, threads_per_worker=self.threads_per_worker, processes=True,
                                                 host="127.0.0.1", dashboard_address=None, silence_logs=50,
-                                                env=WORKER_ENV)
-                self.client = Client(self.cluster)
+                                                env=WORKER_ENV, scheduler_kwargs=LOCAL_SCHEDULER)
+                inproc = [a for a in (lst.contact_address for lst in self.cluster.scheduler.listeners)
+                          if a.startswith("inproc://")]
+                self.client = Client(inproc[0]) if inproc else Client(self.cluster)
                 self.name = f"dask LocalCluster ({n} workers)"
         except (OSError, TimeoutError) as exc:
             self.close()
@@ -136,10 +143,11 @@ class DaskRunner:
         if self.client is None:
             raise SchedulerError("the Dask runner is not started (use it as a context manager)")
 
-        def submit(task: dict[str, Any], priority: int = 0) -> Any:
-            return self.client.submit(decide_box, task, key=_key(task), pure=False, retries=2, priority=priority)
+        def submit(batch: list[dict[str, Any]], priority: int = 0) -> list[Any]:
+            # one message to the scheduler for a box's children, not one each
+            return self.client.map(decide_box, batch, key=[_key(t) for t in batch], pure=False, retries=2, priority=priority)
 
-        pending = as_completed([submit(t) for t in tasks])
+        pending = as_completed(submit(tasks))
         live: set[Any] = set(pending.futures)
         try:
             for future in pending:
@@ -147,14 +155,15 @@ class DaskRunner:
                 result = future.result()
                 future.release()  # the result is ours now: the worker's memory is freed
                 priority = int(1000 * float(result.get("cpu_time", 0.0)))
-                for child in on_done(result):
-                    f = submit(child, priority)
-                    live.add(f)
-                    pending.add(f)
+                children = on_done(result)
+                if children:
+                    for f in submit(children, priority):
+                        live.add(f)
+                        pending.add(f)
         except KeyboardInterrupt:
             for f in live:
                 f.cancel()
             raise
 
 
-__all__ = ["CONNECT_TIMEOUT", "SCHEDULER_ENV", "WORKER_CONFIG", "WORKER_ENV", "DaskRunner", "SchedulerError", "available"]
+__all__ = ["CONNECT_TIMEOUT", "LOCAL_SCHEDULER", "SCHEDULER_ENV", "WORKER_CONFIG", "WORKER_ENV", "DaskRunner", "SchedulerError", "available"]

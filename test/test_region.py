@@ -23,6 +23,7 @@ from rc_verifier import distributed, region_cli
 from rc_verifier.core import reference
 from rc_verifier.core.errors import InputError
 from rc_verifier.core.region import (
+    TASK_TIMING_KEYS,
     RegionRequest,
     RegionSettings,
     SerialRunner,
@@ -145,7 +146,8 @@ def test_a_task_is_pure_in_its_box() -> None:
     task = req.task("11", {"kp": (3.1, 6.0), "kd": (3.1, 6.0)})
     a, b = decide_box(task), decide_box(json.loads(json.dumps(task)))
     for r in (a, b):
-        r.pop("wall_time"), r.pop("cpu_time")
+        for k in TASK_TIMING_KEYS:
+            r.pop(k)
     assert a == b and a["verdict"] == "verified"
 
 
@@ -158,7 +160,9 @@ def test_warming_is_timed_apart_and_changes_no_box(serial_region: dict) -> None:
     assert warm(task) >= 0.0
     again = decide_box(task)
     for r in (cold, again):
-        r.pop("wall_time"), r.pop("cpu_time")
+        assert set(TASK_TIMING_KEYS) <= set(r)
+        for k in TASK_TIMING_KEYS:
+            r.pop(k)
     assert cold == again
     assert serial_region["timing"]["warm_time"] > 0.0  # SerialRunner.warm ran, outside the wall time
     assert "warm_time" not in json.dumps(deterministic_part(serial_region))

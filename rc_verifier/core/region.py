@@ -22,6 +22,8 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
+import socket
 import time
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
@@ -40,6 +42,9 @@ REGION_SCHEMA_VERSION = 1
 KIND = "rc_verifier.region"
 METHODS = ("reach", "uniform")
 VERDICTS = ("verified", "falsified", "undecided")
+#: a task result's timing keys (not part of the paving): its own wall and CPU seconds, when it started (epoch
+#: seconds, comparable across the processes of one machine) and which process ran it (host:pid)
+TASK_TIMING_KEYS = ("wall_time", "cpu_time", "started_at", "worker")
 
 
 @dataclass(frozen=True)
@@ -176,7 +181,7 @@ def decide_box(task: Mapping[str, Any]) -> dict[str, Any]:
     Pure in its task: the same task gives the same answer on any process. Errors inside the engine
     make the box undecided with the one-line cause (they never end the paving).
     """
-    started, cpu = time.perf_counter(), time.process_time()
+    started, cpu, started_at = time.perf_counter(), time.process_time(), time.time()
     settings = RegionSettings(**task["settings"])
     box = {k: (float(v[0]), float(v[1])) for k, v in task["box"].items()}
     out: dict[str, Any] = {"path": task["path"], "params": {k: [lo, hi] for k, (lo, hi) in box.items()},
@@ -208,6 +213,7 @@ def decide_box(task: Mapping[str, Any]) -> dict[str, Any]:
         out.update(verdict="undecided", message=f"internal error {type(exc).__name__}: {exc}")
     out["wall_time"] = time.perf_counter() - started
     out["cpu_time"] = time.process_time() - cpu  # this process's CPU: what a task costs on an unshared core
+    out["started_at"], out["worker"] = started_at, f"{socket.gethostname()}:{os.getpid()}"
     return out
 
 
@@ -373,10 +379,11 @@ def pave(
     runner = runner or SerialRunner()
     warm_up = getattr(runner, "warm", None)  # start-up (imports, models) reported apart from the run
     warm_time = float(warm_up(request.task("", request.ranges))) if callable(warm_up) else 0.0
-    started = time.perf_counter()
+    started, started_at = time.perf_counter(), time.time()
     final: dict[str, dict[str, Any]] = {}
     inflight: dict[str, dict[str, tuple[float, float]]] = {"": dict(request.ranges)}
-    stats: dict[str, Any] = {"tasks": 0, "task_time": 0.0, "task_cpu_time": 0.0}
+    #: spans: [worker, start, end, CPU] of each task, seconds from the run's start (where workers idle: bench/region.py)
+    stats: dict[str, Any] = {"tasks": 0, "task_time": 0.0, "task_cpu_time": 0.0, "spans": []}
     state = {"partial": False, "reason": ""}
     counts = {v: 0 for v in VERDICTS}
 
@@ -392,6 +399,10 @@ def pave(
         stats["tasks"] += 1
         stats["task_time"] += float(result.get("wall_time", 0.0))
         stats["task_cpu_time"] += float(result.get("cpu_time", 0.0))
+        if "started_at" in result:
+            begin = float(result["started_at"]) - started_at
+            stats["spans"].append([str(result.get("worker", "")), round(begin, 4),
+                                   round(begin + float(result.get("wall_time", 0.0)), 4), round(float(result.get("cpu_time", 0.0)), 4)])
         counts[result["verdict"]] += 1
         children: list[dict[str, Any]] = []
         # a falsified box may hold safe values too: it is bisected like an undecided one, so the red
@@ -469,7 +480,7 @@ def region_json(request: RegionRequest, final: Mapping[str, dict[str, Any]], *, 
         ),
         "timing": {"runner": runner, "wall_time": wall, "tasks": tasks, "task_time": float(stats.get("task_time", 0.0)),
                    "task_cpu_time": float(stats.get("task_cpu_time", 0.0)), "warm_time": float(stats.get("warm_time", 0.0)),
-                   "tasks_per_second": tasks / wall if wall > 0 else None},
+                   "tasks_per_second": tasks / wall if wall > 0 else None, "spans": list(stats.get("spans", []))},
     }
 
 
@@ -569,6 +580,6 @@ def _as_input_dict(input_box: Any, names: list[str]) -> dict[str, tuple[float, f
 
 
 __all__ = [
-    "KIND", "METHODS", "REGION_SCHEMA_VERSION", "RegionRequest", "RegionSettings", "Runner", "SerialRunner", "bisect",
+    "KIND", "METHODS", "REGION_SCHEMA_VERSION", "TASK_TIMING_KEYS", "RegionRequest", "RegionSettings", "Runner", "SerialRunner", "bisect",
     "decide_box", "deterministic_part", "lookup", "pave", "problem_fingerprint", "region_json", "warm",
 ]
