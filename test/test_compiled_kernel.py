@@ -15,6 +15,7 @@ import os
 import subprocess
 import sys
 import textwrap
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -98,11 +99,35 @@ def test_segments_match_numpy(name: str) -> None:
     assert len({id(x) for x, _ in seen["numba"]}) == 12  # a fresh array for every step
 
 
+def _mixed_spec_problem() -> Problem:
+    """A damped oscillator whose spec has every atom kind, one of them time-dependent (eventually, final, always twice)."""
+    return problem_from_config({
+        "name": "mixed-spec",
+        "states": {"p": [-3, 3], "v": [-3, 3]},
+        "initial": {"p": [-0.1, 0.1], "v": 0},
+        "inputs": {"u": [-0.2, 0.2]},
+        "params": {"k": 1.0, "c": 0.5},
+        "dynamics": {"p": "v", "v": "-k*p - c*v + u"},
+        "dt": 0.5,
+        "horizon": 2,
+        "spec": {"all": [
+            {"eventually": {"expr": "0.2 - abs(p - 0.1*time)"}},
+            {"always": {"inside_box": {"coords": ["p"], "center": [0], "half_width": 1.0}}},
+            {"final": {"inside_ball": {"coords": ["p", "v"], "center": [0, 0], "radius": 1.5}}},
+            {"any": [{"always": {"outside_box": {"coords": ["p", "v"], "center": [2.5, 2.5], "half_width": 0.3}}},
+                     {"eventually": {"expr": "v - 2"}}]},
+        ]},
+        "eps": 0.3,
+    }, "test")
+
+
 @needs_numba
-@pytest.mark.parametrize("name", ["lane-keeping", "paper-4"])
-def test_sampler_sees_every_step(name: str) -> None:
-    """The spec sampled inside the kernel equals the search hook's running values (always / final, moving target)."""
-    p = get_problem(name)
+@pytest.mark.parametrize("make", [lambda: get_problem("lane-keeping"), lambda: get_problem("paper-4"), _mixed_spec_problem],
+                         ids=["lane-keeping", "paper-4", "mixed-kinds"])
+def test_sampler_sees_every_step(make: Callable[[], Problem]) -> None:
+    """The spec sampled inside the kernel equals the search hook's running values (every atom kind, moving target)."""
+    p = make()
+    assert {a.kind for a in p.spec.atoms} <= {"always", "eventually", "final"}
     f = p.dynamics.batch(p.params)
     preds = [a.predicate.compile(p.dynamics.states) for a in p.spec.atoms]
     x0, u = _frontier(p, 300, seed=1)

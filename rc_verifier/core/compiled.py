@@ -54,7 +54,7 @@ if TYPE_CHECKING:
     from .spec import Spec
 
 #: bump when the generated code changes meaning (part of the cache key)
-CODE_VERSION = 6
+CODE_VERSION = 7
 KERNEL_ENV = "RC_VERIFIER_KERNEL"
 THREADS_ENV = "RC_VERIFIER_THREADS"
 KERNELS = ("numpy", "numba", "auto")
@@ -254,25 +254,30 @@ def generate(dyn: SymbolicDynamics, spec: SpecCode | None) -> str:
         step += [f"{i4}Xb[{q}, c] = y_{q}", f"{i4}Kb[{q}, c] = k6_{q}",
                  f"{i4}Lb[{q}, c] = min(lo_{q}, y_{q})", f"{i4}Hb[{q}, c] = max(hi_{q}, y_{q})"]
     step += [f"{i4}Eb[c] = err", f"{i4}Wb[c] = worst"]
-    # recording and sampling are separate passes over the block (it is in L1): kept out of the
-    # step loop, they would stop LLVM from vectorising it
+    # the spec's running min (always) / max (eventually) is sampled inside the column body, on the
+    # new state y_q still in registers, its running value loaded at the top with the state: the same
+    # operands as a separate pass over Xb, one pass less (≈2 % on lane-keeping, where the step is
+    # cheap). ``final`` atoms need the last step only: a separate pass then. Recording stays a pass
+    # of its own (a slice copy inside the column loop would stop LLVM from vectorising it).
     after = [f"{i4[:-4]}if rec:", f"{i4}REC[j, :, s : s + w] = Xb"]
+    running: list[str] = []
     if atoms:
-        xs_b = ", ".join(f"Xb[{q}, c]" for q in range(n))
-        after += [f"{i4[:-4]}if sample:", f"{i4}for c in range(w):"]
+        ys = ", ".join(f"y_{q}" for q in range(n))
         for k, kind in enumerate(atoms):
-            if kind == "always":
-                after.append(f"{i4}    Rb[{k}, c] = _nmin(Rb[{k}, c], _h{k}({xs_b}, tj))")
-            elif kind == "eventually":
-                after.append(f"{i4}    Rb[{k}, c] = _nmax(Rb[{k}, c], _h{k}({xs_b}, tj))")
-            else:
-                after.append(f"{i4}    if last:\n{i4}        Rb[{k}, c] = _h{k}({xs_b}, tj)")
+            if kind in ("always", "eventually"):
+                running.append(f"{i4}r_{k} = Rb[{k}, c]")
+                step.append(f"{i4}Rb[{k}, c] = {'_nmin' if kind == 'always' else '_nmax'}(r_{k}, _h{k}({ys}, tj))")
+        finals = [k for k, kind in enumerate(atoms) if kind not in ("always", "eventually")]
+        if finals:
+            xs_b = ", ".join(f"Xb[{q}, c]" for q in range(n))
+            after += [f"{i4[:-4]}if sample and last:", f"{i4}for c in range(w):"]
+            after += [f"{i4}    Rb[{k}, c] = _h{k}({xs_b}, tj)" for k in finals]
     load = [f"{i4}x_{q} = Xb[{q}, c]" for q in range(n)] + [f"{i4}k0_{q} = Kb[{q}, c]" for q in range(n)]
     load += [f"{i4}lo_{q} = Lb[{q}, c]\n{i4}hi_{q} = Hb[{q}, c]" for q in range(n)]
     # the block's inputs are copied once (Ub, indexed by c alone): indexed as U[r, s + c], the serial
     # kernel wrapped each lane's index separately (numba's negative-index check; LLVM cannot prove
     # s + c ≥ 0) and gathered the inputs one by one, ≈8 % of the step on lane-keeping
-    load += [f"{i4}u_{r} = Ub[{r}, c]" for r in range(m)] + [f"{i4}err = Eb[c]", f"{i4}worst = Wb[c]"]
+    load += [f"{i4}u_{r} = Ub[{r}, c]" for r in range(m)] + [f"{i4}err = Eb[c]", f"{i4}worst = Wb[c]"] + running
     coefs = [f"    a{i}{j} = ha[{i}, {j}]" for i, row in enumerate(_A) for j, a in enumerate(row) if a != 0.0]
     coefs += [f"    b{j} = hb[{j}]" for j, b in enumerate(_B) if b != 0.0]
     coefs += [f"    e{j} = he[{j}]" for j, e in enumerate(_E) if e != 0.0]
@@ -281,7 +286,8 @@ def generate(dyn: SymbolicDynamics, spec: SpecCode | None) -> str:
     first.append(f"{i4}{', '.join(f'k0_{q}' for q in range(n))}, = _rhs({', '.join(xs + tail)})")
     first += [f"{i4}Kb[{q}, c] = k0_{q}" for q in range(n)]
     nl = "\n"
-    run_copy = "        Rb = RUN[:, s : s + w].copy()" if atoms else ""
+    # without ``sample`` (the warm-up) RUN may have no columns: the block's running values are then scratch
+    run_copy = f"        Rb = RUN[:, s : s + w].copy() if sample else np.zeros(({len(atoms)}, w))" if atoms else ""
     run_back = "        if sample:\n            RUN[:, s : s + w] = Rb" if atoms else ""
     for flag in ("parallel=True", "parallel=False"):
         name = "advance_par" if flag == "parallel=True" else "advance"
