@@ -28,7 +28,7 @@ from collections.abc import Callable
 from typing import Any
 
 from .core.errors import RCVerifierError
-from .core.region import decide_box, warm
+from .core.region import decide_box, decide_boxes, warm
 
 #: environment variable naming an existing scheduler (like --scheduler)
 SCHEDULER_ENV = "RC_VERIFIER_SCHEDULER"
@@ -41,6 +41,10 @@ WORKER_ENV = {"RC_VERIFIER_THREADS": "1", "NUMBA_NUM_THREADS": "1", "OMP_NUM_THR
 #: thread, made rare (defaults: a 20 ms tick, a 10 ms profiler, a 0.5 s system monitor)
 WORKER_CONFIG = {"distributed.admin.tick.interval": "1s", "distributed.worker.profile.enabled": False,
                  "distributed.admin.system-monitor.interval": "5s", "distributed.worker.memory.monitor-interval": "1s"}
+#: a box whose own task took less CPU than this (s) has its children shipped as one task (``decide_boxes``):
+#: a box the probe falsifies costs ≈ 0.035 s, about twice Dask's cost per task here (≈ 15 ms of client and
+#: scheduler CPU on a LocalCluster, plus the round trip); a dearer box's children go apart, to both workers
+BATCH_BELOW_S = 0.1
 #: a LocalCluster's scheduler listens on loopback TCP (for the worker processes, first) and in-process (for
 #: the client, which lives in the scheduler's process: messages are passed, not serialised and sent)
 LOCAL_SCHEDULER = {"protocol": ["tcp://", "inproc://"], "host": ["127.0.0.1", None], "port": [0, None]}
@@ -69,13 +73,14 @@ class DaskRunner:
     """Runs box tasks on Dask; a context manager that owns the LocalCluster it starts (not a remote one)."""
 
     def __init__(self, scheduler: str | None = None, workers: int | None = None, connect_timeout: float = CONNECT_TIMEOUT,
-                 threads_per_worker: int = 1) -> None:
+                 threads_per_worker: int = 1, batch_below: float = BATCH_BELOW_S) -> None:
         if not available():
             raise SchedulerError("Dask is not installed: pip install 'rc_verifier[distributed]' (or run without --scheduler)")
         self.scheduler = scheduler or os.environ.get(SCHEDULER_ENV) or None
         self.workers = workers
         self.connect_timeout = connect_timeout
         self.threads_per_worker = threads_per_worker
+        self.batch_below = batch_below
         self.cluster: Any = None
         self.client: Any = None
         self.name = "dask"
@@ -135,8 +140,9 @@ class DaskRunner:
     def run(self, tasks: list[dict[str, Any]], on_done: Callable[[dict[str, Any]], list[dict[str, Any]]]) -> None:
         """Submit the tasks; as each finishes, submit the children ``on_done`` returns, until none is left.
 
-        Children get their parent's CPU time (ms) as priority: Dask starts higher ones first. Order
-        changes no answer (each task is pure; the paving is merged by path).
+        Children get their parent's CPU time (ms) as priority: Dask starts higher ones first; the children
+        of a cheap box (under ``batch_below`` s of CPU) go as one task. Neither order nor grouping changes
+        an answer (each box is pure in its task; the paving is merged by path).
         """
         from distributed import as_completed
 
@@ -147,23 +153,30 @@ class DaskRunner:
             # one message to the scheduler for a box's children, not one each
             return self.client.map(decide_box, batch, key=[_key(t) for t in batch], pure=False, retries=2, priority=priority)
 
+        def submit_together(batch: list[dict[str, Any]], priority: int) -> list[Any]:
+            key = "rc-boxes-" + hashlib.sha1("".join(_key(t) for t in batch).encode()).hexdigest()[:16]
+            return [self.client.submit(decide_boxes, batch, key=key, pure=False, retries=2, priority=priority)]
+
         pending = as_completed(submit(tasks))
         live: set[Any] = set(pending.futures)
         try:
             for future in pending:
                 live.discard(future)
-                result = future.result()
+                outcome = future.result()
                 future.release()  # the result is ours now: the worker's memory is freed
-                priority = int(1000 * float(result.get("cpu_time", 0.0)))
-                children = on_done(result)
-                if children:
-                    for f in submit(children, priority):
-                        live.add(f)
-                        pending.add(f)
+                for result in outcome if isinstance(outcome, list) else [outcome]:
+                    cpu = float(result.get("cpu_time", 0.0))
+                    children = on_done(result)
+                    if children:
+                        cheap = cpu < self.batch_below and len(children) > 1
+                        for f in (submit_together if cheap else submit)(children, int(1000 * cpu)):
+                            live.add(f)
+                            pending.add(f)
         except KeyboardInterrupt:
             for f in live:
                 f.cancel()
             raise
 
 
-__all__ = ["CONNECT_TIMEOUT", "LOCAL_SCHEDULER", "SCHEDULER_ENV", "WORKER_CONFIG", "WORKER_ENV", "DaskRunner", "SchedulerError", "available"]
+__all__ = ["BATCH_BELOW_S", "CONNECT_TIMEOUT", "LOCAL_SCHEDULER", "SCHEDULER_ENV", "WORKER_CONFIG", "WORKER_ENV",
+           "DaskRunner", "SchedulerError", "available"]

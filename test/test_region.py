@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import math
 import os
 import signal
 import socket
@@ -304,6 +305,7 @@ def test_local_cluster_gives_the_serial_answer_even_when_a_worker_is_killed() ->
 
         pids = runner.client.run(os.getpid)
         killed: list[int] = []
+        runner.batch_below = math.inf  # now every box's children go as one task (decide_boxes): also redone whole
 
         def progress(s: dict) -> None:
             if not killed and s["done"] >= 2:  # mid-run: while other boxes are in flight

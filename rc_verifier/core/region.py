@@ -217,6 +217,14 @@ def decide_box(task: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
+def decide_boxes(tasks: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """Several boxes in one task, one after the other: cheap siblings cost one round trip, not one each.
+
+    Each result is ``decide_box``'s for its own task (with its own timings), so batching changes no box.
+    """
+    return [decide_box(t) for t in tasks]
+
+
 def warm(task: Mapping[str, Any]) -> float:
     """Build once in this process what every box of the region needs; returns the seconds it took.
 
@@ -581,5 +589,5 @@ def _as_input_dict(input_box: Any, names: list[str]) -> dict[str, tuple[float, f
 
 __all__ = [
     "KIND", "METHODS", "REGION_SCHEMA_VERSION", "TASK_TIMING_KEYS", "RegionRequest", "RegionSettings", "Runner", "SerialRunner", "bisect",
-    "decide_box", "deterministic_part", "lookup", "pave", "problem_fingerprint", "region_json", "warm",
+    "decide_box", "decide_boxes", "deterministic_part", "lookup", "pave", "problem_fingerprint", "region_json", "warm",
 ]
