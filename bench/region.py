@@ -223,8 +223,10 @@ def main(argv: list[str] | None = None) -> int:
         # machine's capacity before and after each pair
         measure_capacity()
         for _ in range(args.repeats):
+            before = runner.dask_tasks
             dask_region, cpu, load = _timed(lambda: pave(request, runner))
-            dask_rows.append(_row(dask_region["timing"]["runner"], workers, dask_region, load, cpu))
+            dask_rows.append({**_row(dask_region["timing"]["runner"], workers, dask_region, load, cpu),
+                              "dask_tasks": runner.dask_tasks - before})
             serial_region, cpu, load = _timed(lambda: pave(request))
             serial_rows.append(_row(f"serial (kernel threads {args.serial_threads})", 1, serial_region, load, cpu))
             measure_capacity()
@@ -253,6 +255,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{r['loadavg']:>5.1f} {oc:>11}")
     d = rows[1]
     total = d["workers"] * d["wall_s"]
+    print(f"tasks are boxes; the cluster ran them as {d['dask_tasks']} Dask tasks (the children of a box under "
+          f"{distributed.BATCH_BELOW_S:g} s of CPU go together)")
     print(f"the cluster's worker-seconds ({d['workers']} × {d['wall_s']:.1f} s = {total:.1f} s): in tasks on CPU "
           f"{d['in_task_cpu_s']:.1f} s, in tasks waiting for a core {d['in_task_waiting_s']:.1f} s, idle before the first task "
           f"{d['ramp_up_s']:.1f} s, between tasks {d['gaps_s']:.1f} s, after the last {d['tail_s']:.1f} s"

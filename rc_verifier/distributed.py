@@ -13,7 +13,10 @@ cost as their priority (an expensive, undecided box tends to have expensive chil
 first, so the tree's longest chain is not left for the end); a LocalCluster's workers run one
 kernel thread each (one worker per core: numba's threads would only compete), and their own
 background work (the 20 ms event-loop tick, profiling, the system monitor) is made rare, because
-it runs in the worker's main thread and takes the GIL from the task thread.
+it runs in the worker's main thread and takes the GIL from the task thread. Dask's own cost, ≈ 10–15 ms
+of client and scheduler CPU per task on the cores the workers use, is cut where it matters: the
+children of a cheap box go as one task, and a LocalCluster's client reaches its in-process scheduler
+over ``inproc://``.
 
 Dask is optional (``pip install rc_verifier[distributed]``): ``available()`` says whether it imports.
 """
@@ -81,6 +84,7 @@ class DaskRunner:
         self.connect_timeout = connect_timeout
         self.threads_per_worker = threads_per_worker
         self.batch_below = batch_below
+        self.dask_tasks = 0  # tasks submitted so far (fewer than boxes: cheap siblings go together)
         self.cluster: Any = None
         self.client: Any = None
         self.name = "dask"
@@ -151,10 +155,12 @@ class DaskRunner:
 
         def submit(batch: list[dict[str, Any]], priority: int = 0) -> list[Any]:
             # one message to the scheduler for a box's children, not one each
+            self.dask_tasks += len(batch)
             return self.client.map(decide_box, batch, key=[_key(t) for t in batch], pure=False, retries=2, priority=priority)
 
         def submit_together(batch: list[dict[str, Any]], priority: int) -> list[Any]:
             key = "rc-boxes-" + hashlib.sha1("".join(_key(t) for t in batch).encode()).hexdigest()[:16]
+            self.dask_tasks += 1
             return [self.client.submit(decide_boxes, batch, key=key, pure=False, retries=2, priority=priority)]
 
         pending = as_completed(submit(tasks))
