@@ -3,7 +3,9 @@
 The realistic example (lane-keeping, crosswind |w| <= 0.3 from launch_scripts/rc_verifier.params.yaml),
 with ~20 updates alternating between the tuned PD gains (kp=1, kd=1.2: VERIFIED) and a derivative
 gain of the wrong sign (kp=0, kd=-1: FALSIFIED), kp nudged by 0.001 per update so that every setting is
-new to the engine. Each update waits for its verdict before the next.
+new to the engine, plus an offset drawn afresh for every run (below 0.001), so that no run finds its
+transformation searches in the disk cache an earlier run of the benchmark filled: every update pays what a
+user's first tuning session pays. Each update waits for its verdict before the next.
 The node runs as its own process (the installed executable, DDS on the loopback only) unless
 ``--in-process``. Prints p50/p95 and writes bench/node_latency.json, with the engine's own compute
 time per run so that the node's overhead (latency - compute) can be read off.
@@ -37,13 +39,15 @@ from rc_verifier.ros.node import VerifierNode
 REPO = Path(__file__).resolve().parents[1]
 PARAMS = REPO / "launch_scripts" / "rc_verifier.params.yaml"
 GAINS = [((1.0, 1.2), "VERIFIED"), ((0.0, -1.0), "FALSIFIED")]
+#: this run's offset of kp (fresh per run: see the module docstring)
+OFFSET = float(np.random.default_rng().uniform(0.0, 1e-3))
 
 
 def measure(client: VerifierClient, updates: int, timeout: float, first: int = 0) -> list[dict]:
     samples = []
     for i in range(first, first + updates):
         (kp0, kd), expected = GAINS[i % 2]
-        kp = kp0 + 0.001 * i  # a fresh setting every update: no memoised transformation search is reused
+        kp = kp0 + 0.001 * i + OFFSET  # a fresh setting every update and every run: no cached transformation search is reused
         sent = time.monotonic()
         seq = client.send_params(["kp", "kd"], [kp, kd])
         msg = client.wait_final(params_seq=seq, timeout=timeout)
@@ -139,6 +143,7 @@ def main(argv: list[str] | None = None) -> int:
         "updates": len(samples),
         "kernel_cache": cache_note,
         "updates_per_block": args.updates,
+        "kp_offset": OFFSET,
         "blocks": [{"load_average": b["load_average"], **stats([s["latency_s"] for s in b["samples"]])} for b in blocks],
         "blocks_spread": blocks_spread,
         "latency": latency,

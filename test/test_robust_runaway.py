@@ -213,8 +213,8 @@ def test_a_verified_run_within_its_limit_is_unchanged() -> None:
 
 
 def test_memory_above_the_cap_is_refused(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
-    monkeypatch.setenv("RC_VERIFIER_MAX_MEMORY", "8K")  # paper-3 at ε = 0.2 plans ≈ 20 kB
-    code = main(["verify", "paper-3", "--eps", "0.2", "--budget", "1e9", "--time-limit", "5", "--method", "uniform"])
+    monkeypatch.setenv("RC_VERIFIER_MAX_MEMORY", "8K")  # paper-3 at ε = 0.1 plans ≈ 3.9 MB (9,330 segments)
+    code = main(["verify", "paper-3", "--eps", "0.1", "--budget", "1e9", "--time-limit", "5", "--method", "uniform"])
     line = one_error_line(capsys.readouterr().err, code)
     assert "at its peak" in line and "RC_VERIFIER_MAX_MEMORY" in line, line
     monkeypatch.setenv("RC_VERIFIER_MAX_MEMORY", "lots")
@@ -277,20 +277,22 @@ def test_the_heartbeat_prints_within_a_second_while_nothing_reports(capsys: pyte
 
 def test_the_transformation_search_is_capped_for_many_dimensions(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """30 states and 6 inputs: at most the capped number of objective evaluations (was 5 × 150·36 per bound)."""
-    counted = []
-    real = dispersion.best_log_work
+    from rc_verifier.core import transform_search
 
-    def counting(*args, **kwargs):
-        counted.append(1)
-        return real(*args, **kwargs)
+    counted: list[int] = []
+    real = transform_search.Objective.values
 
-    monkeypatch.setattr(dispersion, "best_log_work", counting)
+    def counting(self, z, smooth, stats=None):
+        counted.append(len(z))
+        return real(self, z, smooth, stats)
+
+    monkeypatch.setattr(transform_search.Objective, "values", counting)
     monkeypatch.setenv("RC_VERIFIER_TRANSFORM_CACHE", "0")
     dispersion._TRANSFORM_CACHE.clear()
     prepare(load_problem_file(chain_file(tmp_path, 30, 6)), 0.3, "tree", "auto", "paper")
     dims = 36
-    cap = dispersion.TRANSFORM_SEARCH_WORK / (dims * dims + dispersion._THETAS_COARSE.size * dims)
-    assert len(counted) < cap + 50, len(counted)
+    cap = transform_search.SEARCH_WORK / (dims * dims + transform_search.THETAS_COARSE.size * dims)
+    assert 0 < sum(counted) < cap + 2 * dims + 8, sum(counted)
 
 
 # --------------------------------------------------------------------------- no traceback, ever
@@ -342,10 +344,18 @@ def test_sample_grids_over_more_than_32_axes() -> None:
 
 
 def test_a_cold_transformation_search_honours_the_time_limit(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The search for T (Nelder–Mead, 0.3–3 s cold) stops at the deadline, and its cut-short T is not remembered."""
+    """The search for T stops at the deadline, and its cut-short T is not remembered.
+
+    The batched search takes 5–40 ms on paper-3; each batch is slowed to 20 ms here so that it outlasts the limit, as the
+    search of a large problem does (a second or more).
+    """
+    from rc_verifier.core import transform_search
+
     monkeypatch.setenv("RC_VERIFIER_TRANSFORM_CACHE", "0")
     problem = get_problem("paper-3")
     verify(problem, 0.5)  # warm everything else (constants, imports)
+    real = transform_search.Objective.values
+    monkeypatch.setattr(transform_search.Objective, "values", lambda self, *a, **k: (time.sleep(0.02), real(self, *a, **k))[1])
     dispersion._TRANSFORM_CACHE.clear()
     dispersion._PLAN_CACHE.clear()
     started = time.perf_counter()

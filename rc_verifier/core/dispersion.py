@@ -13,42 +13,24 @@ import hashlib
 import json
 import math
 import os
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.optimize import minimize
 
+from . import transform_search
 from .cache import cache_dir
-from .lipschitz import EntryBounds, transformed_lognorm, transformed_norms
+from .lipschitz import EntryBounds
 from .problem import Problem, Transform
 from .rc import RCCoefficients, rc_coefficients
 
-#: largest condition number of a searched T_x (and T_u): rounding errors of the integration
-#: grow with it in the transformed coordinates, and are then multiplied by λ.
-MAX_CONDITION = 1.0e4
-
-#: up to this many diagonal entries (n + m) the transformation search runs one Nelder–Mead from the
-#: best of its deterministic starts, with at most SEARCH_EVALS_PER_DIM·(n+m) evaluations (every
-#: shipped problem); beyond, its cost grew as (n+m)³ (40 states, 8 inputs: 40–80 s before the first
-#: integration), so it is capped by a work model
-FULL_SEARCH_DIMS = 16
-#: evaluations per diagonal entry of that one run. Measured on every shipped problem and the bench's
-#: ε rows: the same predicted work as the earlier five starts × 150·(n+m) iterations (≈3,000
-#: evaluations on paper-3, 0.45 s of a 0.49 s cold first run) at ≤ 50·(n+m) + 3 evaluations
-SEARCH_EVALS_PER_DIM = 50
-#: side of the Nelder–Mead run's first simplex in log T (a factor e per entry). scipy's default (5 %,
-#: 0.00025 at zero) starts so small on these floor-shaped objectives that it spent most of its
-#: evaluations growing the simplex (paper-3 in tree mode: 7× the segments after 300 evaluations)
-SIMPLEX_STEP = 1.0
-#: elementary operations a capped search may spend (≈ 1–2 s on a 2-core machine)
-TRANSFORM_SEARCH_WORK = 4.0e7
+#: the transformation search's bounds (kept here for the old spellings; the search is core/transform_search.py)
+MAX_CONDITION = transform_search.MAX_CONDITION
+#: the θ grid of the search's smooth objective
+_THETAS_COARSE = transform_search.THETAS_COARSE
 
 #: θ splits the RC budget between the state term (θ) and the input term (1 − θ).
 _THETAS = 1.0 / (1.0 + np.exp(-np.linspace(-14.0, 14.0, 1201)))
-#: a coarser split for the transformation search, whose objective only needs to be smooth
-_THETAS_COARSE = 1.0 / (1.0 + np.exp(-np.linspace(-14.0, 14.0, 121)))
 
 
 @dataclass(frozen=True)
@@ -104,18 +86,33 @@ def log_work(
 
     ``smooth`` drops the floors (for the optimiser of the transformation).
     """
-    w_init = problem.initial_box.widths / transform.tx
-    w_state = problem.state_box.widths / transform.tx
-    w_in = problem.input_box.widths / transform.tu if problem.m else np.zeros(0)
+    tu = transform.tu if problem.m else np.zeros(0)
+    return log_work_scaled(problem, list(transform.tx), list(tu), log_ax_bar, log_au_bar, mode, smooth)
+
+
+def log_work_scaled(
+    problem: Problem, tx: list, tu: list, log_ax_bar: np.ndarray, log_au_bar: np.ndarray, mode: str, smooth: bool = False,
+    closed_form: bool = False,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`log_work` for per-axis scales ``tx[i]``, ``tu[j]`` that are floats or arrays broadcasting against the dispersions.
+
+    Why: the transformation search evaluates a whole batch of candidate T at once (``tx[i]`` of shape (B, 1)
+    against dispersions (B, θ)); the one-transformation plan is the same code with float scales.
+    ``closed_form`` sums the depths in closed form whatever the horizon (the search's objective).
+    """
+    w_init = [(float(w), s) for w, s in zip(problem.initial_box.widths, tx)]
+    w_state = [(float(w), s) for w, s in zip(problem.state_box.widths, tx)]
+    w_in = [(float(w), s) for w, s in zip(problem.input_box.widths, tu)] if problem.m else []
     with np.errstate(over="ignore", divide="ignore", invalid="ignore"):
         ax = np.exp(log_ax_bar)
         au = np.exp(log_au_bar)
 
-        def axis_log_counts(widths: np.ndarray, alpha: np.ndarray, cells: bool) -> np.ndarray:
+        def axis_log_counts(widths: list, alpha: np.ndarray, cells: bool) -> np.ndarray:
             total = np.zeros_like(alpha)
-            for w in widths:
-                if w == 0 and not cells:
+            for raw, scale in widths:
+                if raw == 0 and not cells:
                     continue
+                w = raw / scale
                 ratio = w / alpha if cells else w / (2.0 * alpha)
                 count = ratio + (2.0 if cells else 1.0) if smooth else np.floor(ratio) + (2.0 if cells else 1.0)
                 total = total + np.log(count)
@@ -124,14 +121,15 @@ def log_work(
         log_sx = axis_log_counts(w_init, ax, cells=False)
         log_su = axis_log_counts(w_in, au, cells=False)
         log_c = axis_log_counts(w_state, ax, cells=True)
-        if problem.horizon > EXACT_SUM_HORIZON:
+        if closed_form or problem.horizon > EXACT_SUM_HORIZON:
             segments, nodes = _closed_form_work(log_sx, log_su, log_c if mode == "grid" else None, problem.horizon)
             return segments, nodes, log_c
-        k_seg = np.arange(problem.horizon, dtype=np.float64)[:, None]
-        k_node = np.arange(problem.horizon + 1, dtype=np.float64)[:, None]
-        per_depth_nodes = log_sx[None, :] + k_node * log_su[None, :]
+        depth_shape = (-1,) + (1,) * log_sx.ndim
+        k_seg = np.arange(problem.horizon, dtype=np.float64).reshape(depth_shape)
+        k_node = np.arange(problem.horizon + 1, dtype=np.float64).reshape(depth_shape)
+        per_depth_nodes = log_sx[None, ...] + k_node * log_su[None, ...]
         if mode == "grid":
-            per_depth_nodes = np.minimum(per_depth_nodes, log_c[None, :])
+            per_depth_nodes = np.minimum(per_depth_nodes, log_c[None, ...])
         nodes = _log_sum_exp(per_depth_nodes)
         expanded = per_depth_nodes[: len(k_seg)]
         segments = _log_sum_exp(expanded) + log_su
@@ -318,7 +316,7 @@ DISK_CACHE_ENV = "RC_VERIFIER_TRANSFORM_CACHE"
 def _disk_path(key: tuple) -> Path | None:
     """File of one search result in the cache directory (next to the compiled kernels).
 
-    Why: the Nelder–Mead search is 80–90 % of a small problem's first run (0.1–0.45 s) and gives
+    Why: the search was 80–90 % of a small problem's first run (0.1–0.45 s, Nelder–Mead; 5–40 ms batched) and gives
     the same transformation for the same inputs; a later process (a restarted node, the next CLI
     call) reads it instead. The key is every input of the search plus the source of the modules
     that compute it, so a code change never reuses an old answer. Any diagonal T is sound, so
@@ -338,7 +336,7 @@ def _code_stamp() -> bytes | None:
     if not _STAMP:
         here = Path(__file__).resolve().parent
         try:
-            source = b"".join((here / name).read_bytes() for name in ("dispersion.py", "lipschitz.py", "rc.py", "problem.py"))
+            source = b"".join((here / name).read_bytes() for name in ("dispersion.py", "transform_search.py", "lipschitz.py", "rc.py", "problem.py"))
             # its digest, not the ≈100 kB source: every lookup (one per new gain) hashed the source again (≈2 ms)
             _STAMP.append(hashlib.sha256(source).digest())
         except OSError:
@@ -378,71 +376,12 @@ def _disk_put(key: tuple, t: Transform) -> None:
         pass  # a read-only or full cache only costs the next process the search again
 
 
-class _OutOfTime(Exception):
-    """The transformation search's deadline passed."""
-
-
 def _search_transform(
     problem: Problem, bounds: EntryBounds, eps: float, l_b: float, mode: str, reserve: float, seed: int, kind: str,
     deadline: float | None = None,
 ) -> tuple[Transform, bool]:
-    n, m = problem.n, problem.m
-    target = eps / l_b * (1.0 - reserve)
-    half_range = 0.5 * math.log(MAX_CONDITION)
-
-    def transform_of(z: np.ndarray) -> Transform:
-        # every diagonal entry within [1/√C, √C]: cond(T) ≤ C keeps the transformed numerics sane
-        z = half_range * np.tanh(z / half_range)
-        return Transform(np.exp(z[:n]), np.exp(z[n:]), 1.0)
-
-    def objective(z: np.ndarray, smooth: bool = True) -> float:
-        if deadline is not None and smooth and time.perf_counter() >= deadline:
-            raise _OutOfTime
-        t = transform_of(z)
-        if kind == "lognorm":
-            lx, lu, _ = transformed_lognorm(bounds.jx, bounds.jx_diag_hi, bounds.ju, t)
-        else:
-            lx, lu, _ = transformed_norms(bounds.jx, bounds.ju, t)
-        rc = rc_coefficients(lx, lu, problem.dt, problem.horizon, t, eps, l_b, problem.m > 0, kind)
-        value, _, _ = best_log_work(problem, t, rc, target, mode, smooth=smooth)
-        return value if math.isfinite(value) else 1e6 + float(rc.log_lam)
-
-    starts = [np.zeros(n + m)]
-    starts.append(np.concatenate([np.zeros(n), np.full(m, 2.0)]))
-    # heuristic start: scale each state by the spread of its row, a Jacobi-like balancing
-    row = bounds.jx.sum(axis=1) + 1e-9
-    starts.append(np.concatenate([-0.5 * np.log(row / row.max()), np.zeros(m)]))
-    best_z, best_val = starts[0], objective(starts[0], smooth=False)
-    dims = n + m
-    # the deterministic starts, then one Nelder–Mead run from the best of them, its evaluations
-    # bounded: per entry for a small problem, by a work model for a large one (each evaluation
-    # costs ≈ dims² + |θ|·dims operations)
-    for z0 in starts[1:3]:
-        val = objective(z0, smooth=False)
-        if val < best_val - 1e-9:
-            best_z, best_val = z0, val
-    if dims <= FULL_SEARCH_DIMS:
-        evals = SEARCH_EVALS_PER_DIM * dims
-    else:
-        evals = int(TRANSFORM_SEARCH_WORK / (dims * dims + _THETAS_COARSE.size * dims))
-    runs = [(best_z, evals, evals)] if evals > 2 * (dims + 1) else []
-    complete = True
-    for z0, maxiter, maxfev in runs:
-        simplex = np.vstack([z0, z0 + SIMPLEX_STEP * np.eye(dims)])
-        options = {"maxiter": maxiter, "maxfev": maxfev, "xatol": 1e-2, "fatol": 1e-3, "initial_simplex": simplex}
-        try:
-            res = minimize(objective, z0, method="Nelder-Mead", options=options)
-        except _OutOfTime:
-            complete = False
-            break
-        val = objective(res.x, smooth=False)
-        if val < best_val - 1e-9:
-            best_z, best_val = res.x, val
-    t = transform_of(best_z)
-    # normalise: round to 4 significant digits so reports are readable (any T is sound)
-    tx = np.array([float(f"{v:.4g}") for v in t.tx / t.tx.max()])
-    tu = np.array([float(f"{v:.4g}") for v in t.tu / t.tx.max()]) if m else t.tu
-    return Transform(tx, tu, 1.0), complete
+    """The batched pattern search of :mod:`transform_search` (``seed``: part of the cache key only; it is deterministic)."""
+    return transform_search.search(problem, bounds, eps, l_b, mode, reserve, kind, deadline)
 
 
 def min_eps_for_budget(

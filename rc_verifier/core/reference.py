@@ -13,6 +13,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
+# at import, with the engine: the first run of a process would otherwise pay it (≈0.4 s, most of what scipy.optimize
+# paid here before the transformation search stopped using it); the CLI imports the engine only for a run
+from scipy.integrate import solve_ivp
+
 from .dynamics import BatchRHS
 from .errors import NumericalError
 from .result import Witness
@@ -33,8 +37,6 @@ def simulate(
     n_inputs: int,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(times, states (T, n), inputs (T, m)) of the continuous trajectory, segment by segment."""
-    from scipy.integrate import solve_ivp  # here, not at import: scipy.integrate costs ~1 s of every CLI start
-
     times, states, applied = [np.array([0.0])], [np.asarray(x0, dtype=float)[None, :]], []
     x = np.asarray(x0, dtype=float)
     first_u = np.asarray(inputs[0], dtype=float) if len(inputs) else np.zeros(n_inputs)
@@ -66,8 +68,6 @@ def segment_ends(f: BatchRHS, starts: np.ndarray, inputs: np.ndarray, dt: float)
     DOP853 call replaces K; its error norm is the RMS over all components, so the tolerances are
     divided by √K to keep each component as accurate as a separate solve.
     """
-    from scipy.integrate import solve_ivp
-
     n, count = starts.shape
     u = np.asarray(inputs, dtype=float).reshape(-1, count)
     scale = 1.0 / np.sqrt(max(count, 1))

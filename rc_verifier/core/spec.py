@@ -8,6 +8,8 @@ L_b of the spec is the largest predicate constant: min and max do not increase i
 
 from __future__ import annotations
 
+import builtins
+import keyword
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -28,6 +30,17 @@ MAX_SPEC_DEPTH = 32
 #: most temporal atoms in one spec: each is compiled and given its own sound constants
 MAX_SPEC_ATOMS = 256
 PredicateFn = Callable[[np.ndarray, float], np.ndarray]
+
+
+def needs_dummies(symbols: Sequence[sympy.Symbol]) -> bool:
+    """Whether lambdify must rename the arguments: a name that is not an identifier, or that would shadow a name the
+    generated numpy code looks up (``exp`` as a state). Why not always: renaming rebuilds the expression, and a
+    Max/Min is re-simplified on the way (40–50 ms per predicate of paper-4, a third of a cold first run)."""
+    return any(not s.name.isidentifier() or keyword.iskeyword(s.name) or s.name in _RESERVED for s in symbols)
+
+
+#: names the generated code may look up: numpy's, the builtins, and the modules lambdify imports
+_RESERVED = frozenset(dir(np)) | frozenset(dir(builtins)) | {"numpy", "math", "mpmath", "scipy", "sympy", "_lambdifygenerated"}
 
 
 @dataclass
@@ -52,7 +65,8 @@ class Predicate:
     def compile(self, states: Sequence[sympy.Symbol]) -> PredicateFn:
         """Vectorised h: x of shape (n, N) and a scalar time give shape (N,)."""
         if self._fn is None:
-            self._fn = sympy.lambdify((*states, TIME), self.expr, modules="numpy", cse=True, dummify=True)
+            args = (*states, TIME)
+            self._fn = sympy.lambdify(args, self.expr, modules="numpy", cse=True, dummify=needs_dummies(args))
         fn = self._fn
 
         def evaluate(x: np.ndarray, time: float) -> np.ndarray:
