@@ -262,6 +262,11 @@ def main(argv: list[str] | None = None) -> int:
           f"{d['ramp_up_s']:.1f} s, between tasks {d['gaps_s']:.1f} s, after the last {d['tail_s']:.1f} s"
           + (f"; the workers' own threads {d['worker_background_cpu_s']:.1f} s CPU" if "worker_background_cpu_s" in d else "")
           + f"; CPU per task {d['cpu_per_task_s'] / rows[0]['cpu_per_task_s']:.2f}× the serial run's")
+    # speed-up = workers × (serial CPU per box / workers' CPU per box) × the rest: the first two factors are the
+    # cores the machine gave (slower when both are busy), the rest is what Dask and the tree cost (idle, client CPU)
+    cores = d["workers"] * rows[0]["cpu_per_task_s"] / d["cpu_per_task_s"]
+    print(f"speed-up {speedup:.2f}x = {cores:.2f} cores' worth of this work ({d['workers']} × serial CPU per box / the workers' CPU "
+          f"per box) × {speedup / cores:.2f} (what the cluster's overhead and idle time left of them)")
     if capacities:
         cap = statistics.median(c["ratio"] for c in capacities)
         print(f"machine capacity ({args.workers} CPU-bound processes at once vs one alone, pure-Python loop, before and after "
@@ -286,6 +291,7 @@ def main(argv: list[str] | None = None) -> int:
     out.write_text(json.dumps({
         "depth": args.depth, "w": args.w, "budget": args.budget, "repeats": args.repeats, "serial_threads": args.serial_threads,
         "rows": rows, "runs": {"serial": serial_rows, "dask": dask_rows}, "speedup": speedup, "pair_speedups": pairs,
+        "cores_worth": cores, "cluster_efficiency": speedup / cores,
         "capacity": capacities, "identical": True,
         "cluster_start_s": start_s, "noop_s_per_task": noop_s, "task_bytes": task_bytes,
         "result_bytes_mean": sum(result_bytes) / len(result_bytes), "result_bytes_max": max(result_bytes),
