@@ -14,6 +14,12 @@ Two layouts are generated, and the benchmark takes the faster one:
   inner loop over columns, which LLVM vectorises when the right-hand side is polynomial.
 * ``serial``: one column runs all its steps before the next column starts. This is better
   when the right-hand side calls libm (sin, cos), which numba cannot vectorise without SVML.
+
+``build(..., spec=compiled.spec_code(problem.spec))`` gives the limit kernel the one piece of work the
+search requires and the plain limit skips: the spec's atoms sampled after every step (running min for
+``always``, max for ``eventually``, the last step's value for ``final``; the time-sampling margin
+rests on it), fused into the step as in the engine. ``search_call`` compares the engine as the
+search calls it with both limits.
 """
 
 from __future__ import annotations
@@ -58,6 +64,40 @@ def rhs_source(dyn: SymbolicDynamics) -> str:
     return "\n".join(lines) + "\n"
 
 
+def spec_source(n: int, spec: compiled.SpecCode | None) -> str:
+    """``_h<k>(s0.., t) -> float`` per atom in plain ``math``, and NaN-propagating ``_nmin``/``_nmax`` (as the engine's)."""
+    lines = ["def _nmin(a, b):", "    if a != a or b != b:", "        return a + b", "    return a if a <= b else b", "",
+             "def _nmax(a, b):", "    if a != a or b != b:", "        return a + b", "    return a if a >= b else b", ""]
+    if spec is None:
+        return "\n".join(lines) + "\n"
+    for k, expr in enumerate(spec.exprs):
+        common, reduced = sympy.cse([sympy.sympify(expr)], symbols=sympy.numbered_symbols("_d"))
+        lines.append(f"def _h{k}({', '.join(f'_s{i}' for i in range(n))}, _t):")
+        lines += [f"    {sym} = {pycode(e, fully_qualified_modules=True)}" for sym, e in common]
+        lines += [f"    return float({pycode(reduced[0], fully_qualified_modules=True)})", ""]
+    return "\n".join(lines) + "\n"
+
+
+def _spec_names(dyn: SymbolicDynamics, spec: compiled.SpecCode) -> compiled.SpecCode:
+    """The spec's predicates in the kernel's names (_s<i> for the states, _t for the time)."""
+    names: dict[sympy.Basic, sympy.Basic] = {s: sympy.Symbol(f"_s{i}") for i, s in enumerate(dyn.states)}
+    names[spec.time] = sympy.Symbol("_t")
+    return compiled.SpecCode(tuple(sympy.sympify(e).xreplace(names) for e in spec.exprs), spec.kinds, sympy.Symbol("_t"))
+
+
+def _sample_lines(n: int, kinds: tuple[str, ...], ind: str, last: str) -> tuple[list[str], list[str]]:
+    """Loads of the running values (r_k) and their update on the new state y_q after a step (``last``: the final step)."""
+    load = [f"{ind}r_{k} = R[{k}, c]" for k, kind in enumerate(kinds) if kind in ("always", "eventually")]
+    ys = ", ".join(f"y_{q}" for q in range(n))
+    update = []
+    for k, kind in enumerate(kinds):
+        if kind in ("always", "eventually"):
+            update.append(f"{ind}r_{k} = {'_nmin' if kind == 'always' else '_nmax'}(r_{k}, _h{k}({ys}, tj))")
+        else:
+            update.append(f"{ind}if {last}:\n{ind}    r_{k} = _h{k}({ys}, tj)")
+    return load, update
+
+
 def _step_body(n: int, m: int, n_params: int, ind: str) -> list[str]:
     """One DP5 step on locals x_q, k0_q, err, worst, lo_q, hi_q (inputs u_r already loaded): the engine's step lines."""
     body = compiled.dp5_step_lines(n, m, n_params, ind)
@@ -66,10 +106,14 @@ def _step_body(n: int, m: int, n_params: int, ind: str) -> list[str]:
     return body
 
 
-def kernel_source(n: int, m: int, n_params: int, layout: str = "lockstep") -> str:
-    """``_kernel(...)``, unrolled over states and stages (coefficients with h folded in)."""
+def kernel_source(n: int, m: int, n_params: int, layout: str = "lockstep", kinds: tuple[str, ...] = ()) -> str:
+    """``_kernel(...)``, unrolled over states and stages (coefficients with h folded in).
+
+    ``kinds``: the temporal kinds of the spec's atoms to sample after every step (none: the plain limit).
+    """
     if layout not in LAYOUTS:
         raise ValueError(f"layout must be one of {LAYOUTS}")
+    atoms = len(kinds)
     coefs = [f"    a{i}{j} = ha[{i}, {j}]" for i, row in enumerate(_A) for j, a in enumerate(row) if a != 0.0]
     coefs += [f"    b{j} = hb[{j}]" for j, b in enumerate(_B) if b != 0.0]
     coefs += [f"    e{j} = he[{j}]" for j, e in enumerate(_E) if e != 0.0]
@@ -83,8 +127,17 @@ def kernel_source(n: int, m: int, n_params: int, layout: str = "lockstep") -> st
         i4 = " " * 16
         load = [f"{i4}x_{q} = X[{q}, c]\n{i4}k0_{q} = K0[{q}, c]\n{i4}lo_{q} = LO[{q}, c]\n{i4}hi_{q} = HI[{q}, c]" for q in range(n)]
         load += [f"{i4}u_{r} = u[{r}, s + c]" for r in range(m)] + [f"{i4}err = ERR[c]\n{i4}worst = WORST[c]"]
+        # always/eventually fused into the step on y_q; final atoms in a pass after the last step (as the engine)
+        fused = [k for k, kind in enumerate(kinds) if kind in ("always", "eventually")]
+        r_load, r_update = _sample_lines(n, tuple(kinds[k] if k in fused else "" for k in range(atoms)), i4, "False")
+        r_update = [line for line in r_update if "if False" not in line]
+        load += r_load
         store = [f"{i4}X[{q}, c] = x_{q}\n{i4}K0[{q}, c] = k0_{q}\n{i4}LO[{q}, c] = lo_{q}\n{i4}HI[{q}, c] = hi_{q}" for q in range(n)]
         store.append(f"{i4}ERR[c] = err\n{i4}WORST[c] = worst")
+        store += [f"{i4}R[{k}, c] = r_{k}" for k in fused]
+        xs_b = ", ".join(f"X[{q}, c]" for q in range(n))
+        last_pass = [f"            if j + 1 == steps:\n                for c in range(w):\n                    R[{k}, c] = _h{k}({xs_b}, tj)"
+                     for k in range(atoms) if k not in fused]
         first = [f"            x_{q} = X[{q}, c]" for q in range(n)] + [f"            u_{r} = u[{r}, s + c]" for r in range(m)]
         first += [f"            {first_call}"] + [f"            K0[{q}, c] = k0_{q}" for q in range(n)]
         loop = f"""        X = x0[:, s : s + w].copy()
@@ -93,16 +146,20 @@ def kernel_source(n: int, m: int, n_params: int, layout: str = "lockstep") -> st
         WORST = np.zeros(w)
         LO = X.copy()
         HI = X.copy()
+        R = running[:, s : s + w].copy()
         for c in range(w):
 {nl.join(first)}
-        for _ in range(steps):
+        for j in range(steps):
+            tj = t0 + (j + 1) * h
             for c in range(w):
 {nl.join(load)}
-{nl.join(_step_body(n, m, n_params, i4))}
+{nl.join(_step_body(n, m, n_params, i4) + r_update)}
 {nl.join(store)}
+{nl.join(last_pass)}
         x_end[:, s : s + w] = X
         err_end[s : s + w] = ERR
         err_max[s : s + w] = WORST
+        running[:, s : s + w] = R
         for q in range(n):
             lo_out[b, q] = LO[q].min()
             hi_out[b, q] = HI[q].max()"""
@@ -111,8 +168,9 @@ def kernel_source(n: int, m: int, n_params: int, layout: str = "lockstep") -> st
         init = [f"        lo_{q} = math.inf\n        hi_{q} = -math.inf" for q in range(n)]
         i3 = " " * 12
         load = [f"{i3}x_{q} = x0[{q}, s + c]\n{i3}lo_{q} = min(lo_{q}, x_{q})\n{i3}hi_{q} = max(hi_{q}, x_{q})" for q in range(n)]
-        load += [f"            u_{r} = u[{r}, s + c]" for r in range(m)]
-        store = [f"            x_end[{q}, s + c] = x_{q}" for q in range(n)]
+        load += [f"            u_{r} = u[{r}, s + c]" for r in range(m)] + [f"{i3}r_{k} = running[{k}, s + c]" for k in range(atoms)]
+        _, r_update = _sample_lines(n, kinds, i4, "j + 1 == steps")
+        store = [f"            x_end[{q}, s + c] = x_{q}" for q in range(n)] + [f"{i3}running[{k}, s + c] = r_{k}" for k in range(atoms)]
         final = [f"        lo_out[b, {q}] = lo_{q}\n        hi_out[b, {q}] = hi_{q}" for q in range(n)]
         loop = f"""{nl.join(init)}
         for c in range(w):
@@ -120,14 +178,15 @@ def kernel_source(n: int, m: int, n_params: int, layout: str = "lockstep") -> st
             {first_call}
             err = 0.0
             worst = 0.0
-            for _ in range(steps):
-{nl.join(_step_body(n, m, n_params, i4))}
+            for j in range(steps):
+                tj = t0 + (j + 1) * h
+{nl.join(_step_body(n, m, n_params, i4) + r_update)}
 {nl.join(store)}
             err_end[s + c] = err
             err_max[s + c] = worst
 {nl.join(final)}"""
     return f"""
-def _kernel(x0, u, p, ha, hb, he, steps, factor, scale, x_end, err_end, err_max, lo_out, hi_out):
+def _kernel(x0, u, p, ha, hb, he, steps, factor, scale, x_end, err_end, err_max, lo_out, hi_out, running, t0, h):
     n = x0.shape[0]
     count = x0.shape[1]
     blocks = lo_out.shape[0]
@@ -154,22 +213,29 @@ class Kernel:
 LLVM_OPTIONS = compiled.LLVM_OPTIONS
 
 
-def build(dyn: SymbolicDynamics, params: dict[str, float], layout: str = "lockstep") -> Kernel:
-    """Generate, exec and njit the rhs and the kernel; a first tiny call compiles them."""
+def build(dyn: SymbolicDynamics, params: dict[str, float], layout: str = "lockstep", spec: compiled.SpecCode | None = None) -> Kernel:
+    """Generate, exec and njit the rhs (and the spec's predicates) and the kernel; a first tiny call compiles them."""
     import numba
 
     compiled.configure_llvm()
 
     n, m, n_params = len(dyn.states), len(dyn.inputs), len(dyn.params)
-    rhs_text, kernel_text = rhs_source(dyn), kernel_source(n, m, n_params, layout)
+    named = _spec_names(dyn, spec) if spec is not None else None
+    kinds = named.kinds if named is not None else ()
+    rhs_text, kernel_text = rhs_source(dyn), kernel_source(n, m, n_params, layout, kinds)
+    spec_text = spec_source(n, named)
     namespace: dict[str, Any] = {"np": np, "numba": numba, "math": math}
     exec(compile(rhs_text, "<bench rhs>", "exec"), namespace)
-    namespace["_rhs"] = numba.njit(inline="always")(namespace["_rhs"])
+    exec(compile(spec_text, "<bench spec>", "exec"), namespace)
+    for name in ["_rhs", "_nmin", "_nmax"] + [f"_h{k}" for k in range(len(kinds))]:
+        namespace[name] = numba.njit(inline="always")(namespace[name])
     exec(compile(kernel_text, f"<bench kernel {layout}>", "exec"), namespace)
     kernel = numba.njit(parallel=True)(namespace["_kernel"])
     pvals = np.array([float(params[str(s)]) for s in dyn.params] or [0.0])
 
-    def run(x0: np.ndarray, u: np.ndarray, dt: float, steps: int, growth: float, inv_tx: np.ndarray) -> SegmentResult:
+    def run(x0: np.ndarray, u: np.ndarray, dt: float, steps: int, growth: float, inv_tx: np.ndarray,
+            running: np.ndarray | None = None, t0: float = 0.0) -> SegmentResult:
+        """One batch; ``running`` (atoms, N), C-contiguous, is updated in place when the kernel samples a spec."""
         h = dt / steps
         ha = np.zeros((6, 6))
         for i, row in enumerate(_A):
@@ -184,12 +250,14 @@ def build(dyn: SymbolicDynamics, params: dict[str, float], layout: str = "lockst
         blocks = max(1, -(-count // WIDTH))
         lo, hi = np.full((blocks, n), np.inf), np.full((blocks, n), -np.inf)
         scale = np.asarray(inv_tx, dtype=np.float64)
-        kernel(x0, u, pvals, ha, hb, he, steps, float(np.exp(growth * h)), scale, x_end, err_end, err_max, lo, hi)
+        if running is None:
+            running = np.zeros((len(kinds), count))
+        kernel(x0, u, pvals, ha, hb, he, steps, float(np.exp(growth * h)), scale, x_end, err_end, err_max, lo, hi, running, t0, h)
         return SegmentResult(x_end, err_end, err_max, lo.min(axis=0), hi.max(axis=0))
 
     started = time.perf_counter()
     run(np.zeros((n, 2)), np.zeros((m, 2)), 1.0, 1, 0.0, np.ones(n))
-    return Kernel(layout, run, time.perf_counter() - started, rhs_text + kernel_text)
+    return Kernel(layout, run, time.perf_counter() - started, rhs_text + spec_text + kernel_text)
 
 
 _SPIN_PROBE = """
@@ -221,8 +289,10 @@ after_par, after_ser = [], []
 for _ in range({repeats}):
     run(small, True); after_par.append(run(big, False))
     run(small, False); after_ser.append(run(big, False))
-rate = lambda ts: 12288 * steps / st.median(ts) / 1e6
-print(f"{{rate(after_par):.1f}} {{rate(after_ser):.1f}} {{os.getloadavg()[0]:.1f}}")
+def rate(ts):
+    r = sorted(12288 * steps / t / 1e6 for t in ts)
+    return f"{{st.median(r):.1f}}[{{r[0]:.1f}}-{{r[-1]:.1f}}]"
+print(f"{{rate(after_par)}} {{rate(after_ser)}} {{os.getloadavg()[0]:.1f}}")
 """
 
 
@@ -231,7 +301,7 @@ def serial_after_parallel(repeats: int = 21, rounds: int = 2) -> list[str]:
 
     Fresh processes alternate libgomp's default spin with the engine's GOMP_SPINCOUNT=0 (compiled.py);
     each times a 12k-column serial batch right after a parallel 3k one and right after a serial 3k one,
-    interleaved, median of ``repeats`` (Mcol-steps/s).
+    interleaved, median [min-max] of ``repeats`` (Mcol-steps/s).
     """
     import os
     import subprocess
@@ -251,10 +321,195 @@ def serial_after_parallel(repeats: int = 21, rounds: int = 2) -> list[str]:
             par, ser, load = proc.stdout.split()[-3:]
             out.append(f"GOMP_SPINCOUNT={spin or '(libgomp default)'}: serial 12k after a parallel batch {par} Mcol-steps/s, "
                        f"after a serial one {ser} "
-                       f"(median of {repeats}; load average {load})")
+                       f"(median [min-max] of {repeats}; load average {load})")
     return out
 
 
+#: RK steps per segment of the rows the limit section uses (the engine's choice for these problems' default ε)
+SEARCH_STEPS = {"lane-keeping": 49, "paper-3": 8, "quadrotor6": 27}
+#: columns per integrate_segments call in the search (search.py: chunks of 32768 // M nodes × M inputs)
+SEARCH_CHUNK = 32768
+
+
+def _problem(name: str) -> Any:
+    from bench import cases
+    from rc_verifier.core.registry import get_problem
+
+    return cases.quadrotor() if name == "quadrotor6" else get_problem(name)
+
+
+def search_call(names: tuple[str, ...] = tuple(SEARCH_STEPS), columns: int = 131072, repeats: int = 7,
+                steps_of: dict[str, int] | None = None, before: str | None = None) -> list[dict[str, Any]]:
+    """The engine's kernel as the search calls it (1 thread, 32k-column chunks, spec sampled inside) against the limit.
+
+    Two references per problem, each the faster of its two layouts within a repeat: the plain limit (no spec) and
+    the limit doing the search's required work too (the spec sampled after every step, ``build(spec=...)``).
+    Everything is timed interleaved in this process, one call each per repeat; fractions are per repeat,
+    reported as median, min and max with the load average. The running values of the engine and of the
+    spec-sampling limit must agree (to 1e-9 relative; their right-hand sides are printed from different CSEs).
+    ``before``: a git revision whose ``core/compiled.py`` generates the kernel of an extra "before" column,
+    timed in the same interleaving (its results must be the same bits as today's).
+    """
+    old = _compiled_at(before) if before else None
+    return [_search_call_one(name, columns, repeats, (steps_of or {}).get(name, SEARCH_STEPS.get(name, 16)), old) for name in names]
+
+
+def _compiled_at(rev: str) -> Any:
+    """``rc_verifier/core/compiled.py`` as of a git revision, imported as a module of its own (its kernels get their own cache keys)."""
+    import importlib.util
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    text = subprocess.run(["git", "show", f"{rev}:rc_verifier/core/compiled.py"], cwd=root, capture_output=True, text=True, check=True).stdout
+    path = Path(tempfile.mkdtemp(prefix="rcv_before_")) / "compiled_before.py"
+    path.write_text(text)
+    spec = importlib.util.spec_from_file_location("rc_verifier.core.compiled_before", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    compiled.configure_llvm()
+    module._LLVM_CONFIGURED.append(True)  # LLVM refuses an option given twice: today's module has set them
+    return module
+
+
+def _search_call_one(name: str, columns: int, repeats: int, steps: int, old: Any = None) -> dict[str, Any]:
+    """search_call for one problem."""
+    import os
+    import statistics
+
+    import numba
+
+    from bench.measure import load_average
+    from rc_verifier.core import integrate
+    from rc_verifier.core.verify import prepare
+
+    problem = _problem(name)
+    prep = prepare(problem, transform="identity" if name == "quadrotor6" else "auto")
+    growth, inv_tx = prep.constants.growth, 1.0 / prep.transform.tx
+    rng = np.random.default_rng(0)
+    lo, hi = problem.state_box.lower, problem.state_box.upper
+    x0 = lo[:, None] + (hi - lo)[:, None] * (0.45 + 0.1 * rng.random((problem.n, columns)))
+    u = problem.input_box.lower[:, None] + problem.input_box.widths[:, None] * rng.random((problem.m, columns))
+    f = problem.dynamics.batch(problem.params)
+    code = compiled.spec_code(problem.spec)
+    plain = [build(problem.dynamics, problem.params, layout) for layout in LAYOUTS]
+    sampled = [build(problem.dynamics, problem.params, layout, spec=code) for layout in LAYOUTS]
+    runs: dict[str, np.ndarray] = {}
+
+    def limit(kr: Kernel, key: str) -> Callable[[], Any]:
+        def job() -> Any:
+            running = problem.spec.initial_running(columns)
+            res = kr.run(x0, u, problem.dt, steps, growth, inv_tx, running=running)
+            runs[key] = running
+            return res
+        return job
+
+    def engine_job(module: Any, key: str) -> Callable[[], None]:
+        """The search's call per 32k-column chunk, spec sampled inside: integrate_segments' compiled path with ``module``'s kernel.
+
+        Both columns go through ``integrate._integrate_compiled`` (what integrate_segments calls once it has picked
+        the kernel), so before and now differ only in the generated kernel.
+        """
+        kern = module.load(module.kernel_source(problem.dynamics, module.spec_code(problem.spec)))
+        assert kern is not None, module.ERRORS
+
+        def job() -> None:
+            integrate._CHOOSER.force = False
+            os.environ[compiled.THREADS_ENV] = "1"
+            try:
+                parts, ends = [], []
+                for s0 in range(0, columns, SEARCH_CHUNK):
+                    xs, us = x0[:, s0 : s0 + SEARCH_CHUNK], u[:, s0 : s0 + SEARCH_CHUNK]
+                    sampler = integrate.SpecSampler(code, problem.spec.initial_running(xs.shape[1]), 0.0, True) if code else None
+                    res = integrate._integrate_compiled(kern, False, f, xs, us, problem.dt, steps, growth, inv_tx, None, sampler)
+                    ends.append(res.x_end)
+                    if sampler is not None:
+                        parts.append(sampler.running)
+                runs[key] = np.concatenate(parts, axis=1) if parts else np.zeros((0, columns))
+                runs[key + "_x"] = np.concatenate(ends, axis=1)
+            finally:
+                integrate._CHOOSER.force = None
+                os.environ.pop(compiled.THREADS_ENV, None)
+        return job
+
+    jobs: dict[str, Callable[[], Any]] = {"engine": engine_job(compiled, "engine")}
+    if old is not None:
+        jobs["before"] = engine_job(old, "before")
+    jobs.update({f"limit_{kr.layout}": limit(kr, f"limit_{kr.layout}") for kr in plain})
+    jobs.update({f"limit_spec_{kr.layout}": limit(kr, f"limit_spec_{kr.layout}") for kr in sampled})
+    saved_threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        for job in jobs.values():
+            job()  # warm: kernels loaded, first calls out of the timing
+        times: dict[str, list[float]] = {key: [] for key in jobs}
+        for _ in range(repeats):
+            for key, job in jobs.items():
+                started = time.perf_counter()
+                job()
+                times[key].append(time.perf_counter() - started)
+    finally:
+        numba.set_num_threads(saved_threads)
+    plain_best = [min(times[f"limit_{lay}"][i] for lay in LAYOUTS) for i in range(repeats)]
+    spec_best = [min(times[f"limit_spec_{lay}"][i] for lay in LAYOUTS) for i in range(repeats)]
+    agree = bool(np.allclose(runs["engine"], runs["limit_spec_lockstep"], rtol=1e-9, atol=1e-12, equal_nan=True))
+    rate = {key: columns * steps / statistics.median(ts) for key, ts in times.items()}
+    extra: dict[str, Any] = {}
+    if old is not None:
+        extra["before_of_limit"] = _spread([b / t for b, t in zip(plain_best, times["before"])])
+        extra["before_same_bits"] = bool(np.array_equal(runs["before"], runs["engine"], equal_nan=True)
+                                         and np.array_equal(runs["before_x"], runs["engine_x"]))
+    return {"problem": name, "columns": columns, "chunk": SEARCH_CHUNK, "steps": steps, "repeats": repeats,
+            "column_steps_per_s": rate, **extra,
+            "of_limit": _spread([b / t for b, t in zip(plain_best, times["engine"])]),
+            "of_limit_with_spec": _spread([b / t for b, t in zip(spec_best, times["engine"])]),
+            "spec_cost_in_limit": _spread([s / p - 1.0 for s, p in zip(spec_best, plain_best)]),
+            "running_values_agree": agree, "load_average": load_average()}
+
+
+def _spread(values: list[float]) -> dict[str, float]:
+    from bench.measure import spread
+
+    return spread(values)
+
+
+def print_search_call(rows: list[dict[str, Any]]) -> None:
+    """The search_call table: medians [min–max] over the repeats, with the load average of each problem's block."""
+    from bench.measure import fmt_spread
+
+    for r in rows:
+        rate = r["column_steps_per_s"]
+        print(f"{r['problem']}: {r['columns']:,} cols in {r['chunk']:,}-col chunks × {r['steps']} steps, 1 thread, "
+              f"{r['repeats']} interleaved repeats [{r['load_average']}]")
+        print(f"  engine {rate['engine'] / 1e6:.1f} Mcol-steps/s; limit " +
+              ", ".join(f"{k[6:]} {v / 1e6:.1f}" for k, v in rate.items() if k.startswith("limit_")))
+        print(f"  engine / limit (no spec) {fmt_spread(r['of_limit'], 100, 3, '%')}; engine / limit sampling the spec too "
+              f"{fmt_spread(r['of_limit_with_spec'], 100, 3, '%')}; the spec costs the limit "
+              f"{fmt_spread(r['spec_cost_in_limit'], 100, 2, '%')}; running values agree: {r['running_values_agree']}")
+        if "before_of_limit" in r:
+            print(f"  before ({rate['before'] / 1e6:.1f} Mcol-steps/s) / limit (no spec) {fmt_spread(r['before_of_limit'], 100, 3, '%')}; "
+                  f"before and now the same bits: {r['before_same_bits']}")
+
+
 if __name__ == "__main__":
-    for line in serial_after_parallel():
-        print(line)
+    import argparse
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+    parser = argparse.ArgumentParser(description="The limit kernel's own measurements.")
+    parser.add_argument("--search-call", action="store_true", help="engine as the search calls it vs the limit (with and without the spec)")
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--problems", nargs="*", default=list(SEARCH_STEPS))
+    parser.add_argument("--before", help="with --search-call: also time the kernel generated by this git revision's compiled.py")
+    args = parser.parse_args()
+    if args.search_call:
+        print_search_call(search_call(tuple(args.problems), repeats=args.repeats, before=args.before))
+    else:
+        for line in serial_after_parallel():
+            print(line)
