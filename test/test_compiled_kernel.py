@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 import textwrap
@@ -407,3 +408,42 @@ def test_gomp_spin_default(given: str | None, want: str) -> None:
     code = "import os; from rc_verifier.core import compiled; compiled.numba_module(); print(os.environ.get('GOMP_SPINCOUNT'))"
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True, cwd=str(Path(__file__).parents[1]))
     assert out.stdout.strip().splitlines()[-1] == want
+
+
+def _has_avx2() -> bool:
+    try:
+        return "avx2" in Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return False
+
+
+@needs_numba
+@pytest.mark.skipif(not _has_avx2(), reason="the vectorised step loop is checked on x86-64 with AVX2 only")
+@pytest.mark.parametrize("parallel", [False, True], ids=["serial", "parallel"])
+def test_step_loop_vectorised_without_masked_stores(parallel: bool, tmp_path: Path) -> None:
+    """The column loop compiles to 4-wide AVX code with plain stores.
+
+    Why: with the hull updated as ``Lb[q, c] = min(Lb[q, c], y)`` (load right before the store) LLVM emitted
+    masked stores (vmaskmovpd), which cost 20-35 % of the step on AMD EPYC (bench/README.md, "The kernel as
+    the search calls it"). Compiled here without numba's cache, since cached code cannot be inspected.
+    """
+    import importlib.util
+
+    p = get_problem("lane-keeping")
+    path = tmp_path / "rcv_asm_probe.py"
+    path.write_text(compiled.module_source(p.dynamics, _spec_code(p)).replace(", cache=True", ""))
+    compiled.configure_llvm()
+    spec = importlib.util.spec_from_file_location("rcv_asm_probe", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    try:
+        spec.loader.exec_module(module)
+        fn = module.advance_par if parallel else module.advance
+        compiled._warm_up(module, fn)
+        asm = "\n".join(fn.inspect_asm().values())
+    finally:
+        sys.modules.pop(spec.name, None)
+    wide = len(re.findall(r"vmulpd\s[^\n]*%ymm", asm))
+    assert wide >= 67, wide  # the step loop is vectorised: 67 multiplications per 4 columns on lane-keeping
+    assert "vmaskmov" not in asm
