@@ -35,6 +35,8 @@ LAST_STEP = 1.0e-2
 #: the least improvement of the smooth objective (log segments) a move must bring: 0.1 % of the predicted work
 #: (smaller ones crawl over flat regions, one batch each)
 MIN_GAIN = 1.0e-3
+#: moves in a row without a gain in the exact objective that end a short-horizon search
+STALL_MOVES = 6
 #: step lengths polled in one batch (s, s/2, …)
 SCALES_PER_BATCH = 4
 #: up to this many diagonal entries (n + m) the pattern also moves pairs of entries together (the objective is a
@@ -148,7 +150,9 @@ def _compass(
     about as much as one step length would: the interpreter's overhead dominates at these sizes), plus the
     Hooke–Jeeves move (the last success again). The best improving candidate is taken and the step set to twice
     its length (at most FIRST_STEP); with no improvement the step drops below the smallest one polled. Where
-    ``floor`` is given (short horizons), a move that reaches it in the exact objective ends the search.
+    ``floor`` is given (short horizons, where the exact objective is cheap), each move is also scored exactly: one
+    that reaches the floor ends the search, and so do STALL_MOVES moves in a row that do not improve it (the smooth
+    objective keeps creeping down over a plateau of the floored one: paper-2 spent 23 batches there).
     """
     if dims == 0:
         return z0
@@ -162,6 +166,7 @@ def _compass(
     f = float(objective.values(z[None, :], smooth=True, stats=stats)[0])
     step = FIRST_STEP
     last_move: np.ndarray | None = None
+    best_exact, stalled = math.inf, 0
     while step >= LAST_STEP and stats.evaluations + len(poll) <= cap:
         if deadline is not None and time.perf_counter() >= deadline:
             raise OutOfTime
@@ -176,8 +181,14 @@ def _compass(
             z, f = candidates[k], float(values[k])
             if k < len(poll):
                 step = min(FIRST_STEP, 2.0 * step * lengths[k])
-            if floor is not None and objective.values(z[None, :], smooth=False, stats=stats)[0] <= floor:
-                break
+            if floor is not None:
+                exact = float(objective.values(z[None, :], smooth=False, stats=stats)[0])
+                if exact <= floor:
+                    break
+                stalled = stalled + 1 if exact > best_exact - MIN_GAIN else 0
+                best_exact = min(best_exact, exact)
+                if stalled >= STALL_MOVES:
+                    break
         else:
             last_move = None
             step *= 0.5**scales
