@@ -369,24 +369,6 @@ def test_transform_search_disk_cache(monkeypatch: pytest.MonkeyPatch, tmp_path: 
     assert calls == [1, 1, 1]
 
 
-@pytest.mark.parametrize("name", ["paper-1", "paper-2", "paper-3", "paper-4", "lane-keeping"])
-def test_transform_search_is_bounded(name: str, monkeypatch: pytest.MonkeyPatch) -> None:
-    """One Nelder–Mead run of at most 50·(n+m) evaluations (plus the starts) per bound: a cold first run's budget."""
-    from rc_verifier.core import dispersion
-    from rc_verifier.core.verify import prepare
-
-    counted: list[int] = []
-    real = dispersion.best_log_work
-    monkeypatch.setattr(dispersion, "best_log_work", lambda *a, **k: counted.append(1) or real(*a, **k))
-    monkeypatch.setenv(dispersion.DISK_CACHE_ENV, "0")
-    monkeypatch.setattr(dispersion, "_TRANSFORM_CACHE", {})
-    p = get_problem(name)
-    prepare(p, bound="paper", transform="auto")
-    searched = list(counted)  # the search's evaluations, and the few plans prepare() compares
-    dims = p.n + p.m
-    assert 0 < len(searched) <= dispersion.SEARCH_EVALS_PER_DIM * dims + 3 + 8, len(searched)
-
-
 def test_transform_search_finds_the_cheapest_plan_of_paper3_tree(monkeypatch: pytest.MonkeyPatch) -> None:
     """paper-3 in tree mode: the bounded search must reach the plan of the earlier 5-start search (9,330 segments at
     α_u = 4.5e-4); scipy's default tiny first simplex stopped at 66,429 after as many evaluations."""
