@@ -102,16 +102,6 @@ def test_search_is_deterministic_bounded_and_no_worse_than_the_identity(name: st
         ) + 1e-9
 
 
-def test_a_start_at_the_floor_ends_the_search() -> None:
-    """paper-3 reaches one sample per axis (5 segments for 5 segments of horizon): no compass batch after it."""
-    problem = get_problem("paper-3")
-    eb, eps, l_b = _inputs(problem)
-    stats = transform_search.SearchStats()
-    t, _ = transform_search.search(problem, eb, eps, l_b, "tree", DEFAULT_RESERVE, "norm", stats=stats)
-    assert _scalar(problem, eb, eps, l_b, "tree", "norm", t, False) == pytest.approx(math.log(problem.horizon))
-    assert stats.batches <= 12, stats
-
-
 def test_a_passed_deadline_returns_the_best_start_as_incomplete() -> None:
     problem = get_problem("lane-keeping")
     eb, eps, l_b = _inputs(problem)

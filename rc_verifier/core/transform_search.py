@@ -35,8 +35,6 @@ LAST_STEP = 1.0e-2
 #: the least improvement of the smooth objective (log segments) a move must bring: 0.1 % of the predicted work
 #: (smaller ones crawl over flat regions, one batch each)
 MIN_GAIN = 1.0e-3
-#: moves in a row without a gain in the exact objective that end a short-horizon search
-STALL_MOVES = 6
 #: step lengths polled in one batch (s, s/2, …)
 SCALES_PER_BATCH = 4
 #: up to this many diagonal entries (n + m) the pattern also moves pairs of entries together (the objective is a
@@ -99,12 +97,8 @@ def search(
     pick = int(np.argmin(exact))  # first minimum: ties keep the earlier start
     best_z, best_exact = starts[pick], float(exact[pick])
     complete = True
-    floor = math.log(max(problem.horizon, 1)) + 1e-12
-    if best_exact <= floor:
-        # one sample per axis at every depth: no transformation predicts fewer segments than the horizon
-        return _normalised(objective.transform_of(best_z), m), complete
     try:
-        z = _compass(objective, best_z, dims, deadline, stats, floor if problem.horizon <= CLOSED_FORM_HORIZON else None)
+        z = _compass(objective, best_z, dims, deadline, stats)
         final = float(objective.values(z[None, :], smooth=False, stats=stats)[0])
         if final < best_exact - 1e-9:
             best_z = z
@@ -141,18 +135,17 @@ def _directions(dims: int) -> np.ndarray:
     return np.vstack(moves)
 
 
-def _compass(
-    objective: Objective, z0: np.ndarray, dims: int, deadline: float | None, stats: SearchStats, floor: float | None = None
-) -> np.ndarray:
+def _compass(objective: Objective, z0: np.ndarray, dims: int, deadline: float | None, stats: SearchStats) -> np.ndarray:
     """Pattern search on the smooth objective from ``z0``, several step lengths per batch.
 
     Each batch polls the pattern at SCALES_PER_BATCH step lengths s, s/2, s/4, … (one array expression costs
     about as much as one step length would: the interpreter's overhead dominates at these sizes), plus the
     Hooke–Jeeves move (the last success again). The best improving candidate is taken and the step set to twice
-    its length (at most FIRST_STEP); with no improvement the step drops below the smallest one polled. Where
-    ``floor`` is given (short horizons, where the exact objective is cheap), each move is also scored exactly: one
-    that reaches the floor ends the search, and so do STALL_MOVES moves in a row that do not improve it (the smooth
-    objective keeps creeping down over a plateau of the floored one: paper-2 spent 23 batches there).
+    its length (at most FIRST_STEP); with no improvement the step drops below the smallest one polled.
+
+    It does not stop where the floored (exact) objective reaches its least value: among the T that tie there, the one
+    deeper in the smooth objective leaves the most room in the RC budget, which a user-given α then needs (paper-3 tree
+    at α_u = 4.5e-4: 9,330 segments; the first T at the floor gave 271,452).
     """
     if dims == 0:
         return z0
@@ -166,7 +159,6 @@ def _compass(
     f = float(objective.values(z[None, :], smooth=True, stats=stats)[0])
     step = FIRST_STEP
     last_move: np.ndarray | None = None
-    best_exact, stalled = math.inf, 0
     while step >= LAST_STEP and stats.evaluations + len(poll) <= cap:
         if deadline is not None and time.perf_counter() >= deadline:
             raise OutOfTime
@@ -181,14 +173,6 @@ def _compass(
             z, f = candidates[k], float(values[k])
             if k < len(poll):
                 step = min(FIRST_STEP, 2.0 * step * lengths[k])
-            if floor is not None:
-                exact = float(objective.values(z[None, :], smooth=False, stats=stats)[0])
-                if exact <= floor:
-                    break
-                stalled = stalled + 1 if exact > best_exact - MIN_GAIN else 0
-                best_exact = min(best_exact, exact)
-                if stalled >= STALL_MOVES:
-                    break
         else:
             last_move = None
             step *= 0.5**scales
