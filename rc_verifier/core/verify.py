@@ -504,9 +504,14 @@ def _verify(
         notice("plan", cost.describe() + (f"; time limit {time_limit:.3g} s" if time_limit is not None else ""))
     if notice is not None:
         notice("stage", "searching")
-    for _ in range(3):
+    def refines(outcome: SearchOutcome, margin: Margin) -> bool:
+        """Whether this attempt is redone with finer steps whatever the cross-check finds (it only raises the margin)."""
+        redo = not (outcome.timed_out or outcome.falsifier is not None or margin.total <= 0.9 * slack or steps >= MAX_STEPS or slack <= 0)
+        return redo and margin.integration > 0.3 * slack  # then finer = 8 × steps at least, with or without the check
+
+    for attempt in range(3):
         outcome, margin, rc_final, constants, checks, rates = _search_and_check(
-            prep, plan, steps, stop_at_first, cancel, progress, deadline
+            prep, plan, steps, stop_at_first, cancel, progress, deadline, skip_check_if=refines if attempt < 2 else None
         )
         if outcome.timed_out or outcome.falsifier is not None or margin.total <= 0.9 * slack or steps >= MAX_STEPS or slack <= 0:
             break
@@ -638,7 +643,14 @@ def _search_and_check(
     cancel: Callable[[], bool] | None,
     progress: Callable[[float, int], None] | None,
     deadline: float | None = None,
+    skip_check_if: Callable[[SearchOutcome, Margin], bool] | None = None,
 ) -> tuple[SearchOutcome, Margin, RCCoefficients, LipschitzConstants, list[str], list[float]]:
+    """One search at ``steps`` RK steps per segment, its constants over the reached box, and the integration cross-check.
+
+    ``skip_check_if(outcome, margin before the check)``: true when the caller redoes this attempt with finer steps
+    whatever the check finds, which then is skipped (its DOP853 solve was up to half of a cold paper-2 run); the
+    attempt a verdict rests on is always checked.
+    """
     p, t = prep.problem, prep.transform
     f = p.dynamics.batch(p.params)
     init_points = grid(p.initial_box, plan.init_counts)
@@ -714,6 +726,8 @@ def _search_and_check(
                     f"the explored trajectories widened by σ leave X in {names}; Lipschitz constants and rates "
                     "re-derived over that box"
                 )
+    if skip_check_if is not None and skip_check_if(outcome, _margin(prep, outcome, steps, rc, rates, scale)):
+        return outcome, _margin(prep, outcome, steps, rc, rates, scale), rc, constants, checks, rates
     validation = _validate_errors(prep, f, init_points, input_points, outcome, steps, deadline)
     if validation is not None:
         observed, note = validation
