@@ -3,7 +3,9 @@
 Node processes are the installed ``.venv/lib/rc_verifier/node`` on the loopback
 (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, a domain id each); the four of them start together in a
 module fixture, so their start-up (about 3 s each) overlaps. "Mid-run" means the worker reports the
-run started (diagnostics ``running_for_s``) on lane-keeping at ε = 0.02, kp = 1, kd = 1.2 (about 7 s).
+run started (diagnostics ``running_for_s``) on lane-keeping at ε = 0.01, kp = 1, kd = 1.2 (1.6 M segments, 9–13 s;
+ε = 0.02 took about 7 s until the kernel and the transformation search got faster, 2–4 s now, which a 1 Hz
+diagnostics topic can miss).
 Fast DDS shared-memory files left by SIGKILLed processes are removed at the end.
 """
 
@@ -48,7 +50,7 @@ from rc_verifier.ros.node import VerifierNode
 from rc_verifier.status_codes import is_final
 
 EXE = Path(sys.prefix) / "lib" / "rc_verifier" / "node"
-LONG = ["-p", "eps:=0.02", "-p", "run_on_start:=false"]
+LONG = ["-p", "eps:=0.01", "-p", "run_on_start:=false"]
 #: RLIMIT_FSIZE of the "file too large" node: the start-up run fits, the first witness (about 44 kB) does not
 FSIZE = 20_000
 needs_exe = pytest.mark.skipif(not EXE.exists(), reason="run `make setup` (scripts/build_msgs.sh installs the launcher)")
@@ -213,7 +215,7 @@ def procs(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, NodePr
 
 
 def _start_long_run(node: NodeProc) -> tuple[VerifierClient, int]:
-    """Connect, start the 7 s run, wait until the worker works on it; returns the client and the worker's pid."""
+    """Connect, start the long run (ε = 0.01), wait until the worker works on it; returns the client and the worker's pid."""
     client = node.connect()
     seq = client.send_params(["kp", "kd"], [1.0, 1.2])
     client.wait_running(params_seq=seq, timeout=FIRST_RUN_S)
@@ -336,7 +338,7 @@ def test_worker_killed_idle_during_a_goal_and_mid_run(session: Session) -> None:
     assert client.wait_final(params_seq=seq).verdict == VerificationStatus.FALSIFIED
 
     result: list[Any] = []
-    goal = Verify.Goal(eps=0.02, param_names=["kp", "kd"], param_values=[1.0, 1.2])
+    goal = Verify.Goal(eps=0.01, param_names=["kp", "kd"], param_values=[1.0, 1.2])
     thread = threading.Thread(target=lambda: result.append(client.verify_goal(goal, timeout=20.0)))
     thread.start()
     values = published(client, lambda v: v.get("goals") == "1" and v.get("running_for_s"), "the goal's run in the worker")
@@ -364,7 +366,7 @@ def test_worker_killed_idle_during_a_goal_and_mid_run(session: Session) -> None:
 
 def test_hung_worker_is_replaced_when_newer_input_arrives(session: Session) -> None:
     """SIGSTOP the worker mid-run: newer input makes the run stale; after cancel_grace the worker is replaced and the input answered."""
-    node, client = start(session, eps=0.02, run_on_start=False, cancel_grace=0.5)
+    node, client = start(session, eps=0.01, run_on_start=False, cancel_grace=0.5)
     seq = client.send_params(["kp", "kd"], [1.0, 1.2])
     wait_in_worker(node, client, seq)
     hung = node.worker.pid
@@ -388,8 +390,8 @@ def test_hung_worker_is_replaced_when_newer_input_arrives(session: Session) -> N
 def test_watchdog_replaces_a_hung_worker_without_newer_input(session: Session) -> None:
     """SIGSTOP the worker mid-run, send nothing: after run_timeout the node kills and restarts it, publishes ERROR naming
     the timeout, and answers the next input; diagnostics and the summary count the timeout."""
-    node, client = start(session, eps=0.02, run_on_start=False, run_timeout=1.0)
-    seq = client.send_params(["kp", "kd"], [1.0, 1.2])  # about 7 s of work: far beyond the 1 s allowed
+    node, client = start(session, eps=0.01, run_on_start=False, run_timeout=1.0)
+    seq = client.send_params(["kp", "kd"], [1.0, 1.2])  # 9–13 s of work: far beyond the 1 s allowed
     running = wait_in_worker(node, client, seq)
     hung = node.worker.pid
     assert hung is not None
