@@ -302,15 +302,10 @@ class Objective:
 
 
 def _log_geometric_sum(c: np.ndarray, count: int) -> np.ndarray:
-    """``rc.log_geometric_sum`` element-wise (c ≥ 0 in its use; c < 1e-12 counts as 0)."""
-    if count <= 0:
-        return np.full_like(c, -np.inf)
-    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        cn = c * count
-        direct = np.log(np.expm1(np.minimum(cn, 30.0)) / np.expm1(np.where(c < 1e-12, 1.0, c)))
-        safe = np.where(c < 1e-12, 1.0, c)
-        large = c * (count - 1) + np.log1p(-np.exp(-cn)) - np.log1p(-np.exp(-safe))
-        return np.where(c < 1e-12, math.log(count), np.where(cn < 30.0, direct, large))
+    """``rc.log_geometric_sum`` element-wise (c ≥ 0 in its use): dispersion's vectorised form of it."""
+    from .dispersion import _log_geometric
+
+    return _log_geometric(c, np.full_like(c, float(count)))
 
 
 def _log_sum_powers(c: np.ndarray, count: int) -> np.ndarray:

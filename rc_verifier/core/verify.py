@@ -726,8 +726,10 @@ def _search_and_check(
                     f"the explored trajectories widened by σ leave X in {names}; Lipschitz constants and rates "
                     "re-derived over that box"
                 )
-    if skip_check_if is not None and skip_check_if(outcome, _margin(prep, outcome, steps, rc, rates, scale)):
-        return outcome, _margin(prep, outcome, steps, rc, rates, scale), rc, constants, checks, rates
+    if skip_check_if is not None:
+        provisional = _margin(prep, outcome, steps, rc, rates, scale)
+        if skip_check_if(outcome, provisional):
+            return outcome, provisional, rc, constants, checks, rates
     validation = _validate_errors(prep, f, init_points, input_points, outcome, steps, deadline)
     if validation is not None:
         observed, note = validation
