@@ -35,6 +35,11 @@ MAX_BATCH = 4096
 MIN_STEPS = 8
 #: least robust candidates kept between rounds, and confirmed by the reference integrator
 ELITE = 16
+#: the probe re-simulates at most this many candidates per round whose sampled g is still ≥ 0 (the reference
+#: may find a peak between samples). Every candidate sampled below 0 is tried. Each try is a DOP853 solve at
+#: rtol 1e-11 (≈ 60 ms on the cart-pole's 5 s): trying the whole elite of a spec whose scale is 0.05 spent
+#: 1 s per round on candidates that could not be genuine, and the probe then ran 1 round in auto's 1 s.
+POSITIVE_TRIES = 2
 
 
 @dataclass
@@ -114,20 +119,27 @@ def confirm(
     best_g: np.ndarray,
     checked: set[bytes],
     deadline: float = math.inf,
+    positive_tries: int | None = None,
 ) -> Witness | None:
     """Re-simulate the least robust candidates (sorted, columns of ``best_z``) until one is genuine.
 
     Candidates whose sampled g is clearly positive are not tried; ``checked`` remembers those already
-    re-simulated. A genuine witness needs the reference trajectory's g (raised by the time-sampling
-    bound for ``eventually`` atoms, with sound rates) below zero.
+    re-simulated. ``positive_tries`` caps the new candidates with sampled g ≥ 0 tried in this call (None: no
+    cap; region's work-limited probe keeps that, so its pavings do not change). A genuine witness needs the
+    reference trajectory's g (raised by the time-sampling bound for ``eventually`` atoms, with sound rates) below zero.
     """
     p = problem
+    positives = 0
     for j in range(best_z.shape[1]):
         if best_g[j] >= 0.05 * (1.0 + abs(best_g[0])) and best_g[j] > 0:
             break
         key = best_z[:, j].tobytes()
         if key in checked:
             continue
+        if best_g[j] >= 0 and positive_tries is not None:
+            if positives >= positive_tries:
+                break  # sorted: every later candidate is positive too
+            positives += 1
         checked.add(key)
         x0j, uj = decode(best_z[:, j : j + 1])
         inputs = [uj[i, :, 0] for i in range(p.horizon)] if p.m else [np.zeros(0) for _ in range(p.horizon)]
@@ -238,7 +250,7 @@ def probe(
         order = np.argsort(all_g, kind="stable")[:ELITE]
         best_z, best_g = all_z[:, order], all_g[order]
         # confirm promising candidates with the reference integrator (the only judge of genuineness)
-        witness = confirm(p, scorer, decode, best_z, best_g, checked, deadline)
+        witness = confirm(p, scorer, decode, best_z, best_g, checked, deadline, POSITIVE_TRIES)
         if witness is not None:
             message = f"genuine counterexample after {trajectories} simulated chains ({rounds} rounds)"
             break
