@@ -9,17 +9,23 @@ same float results as interval.py's handler (up to libm's own last-bit differenc
 relative margin of interval.py covers). Anything this module cannot mirror (a node kind it does
 not know, a domain error, an overflow, a NaN) falls back to the numpy evaluator for the whole call,
 which also phrases the error.
+
+The same op list also runs compiled (reach/jit.py: a numba interpreter of it, the same operations and
+roundings, bit for bit), once the process has spent long enough here for that to pay (jit.Switch);
+FastIntervalFunction dispatches between the two, with the same results either way.
 """
 
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 
 import numpy as np
 
 from .. import interval as iv
 from ..interval import IntervalFunction
+from . import jit
 
 #: more columns than this: the numpy evaluator (vectorised) is the faster one
 MAX_COLUMNS = 8
@@ -320,6 +326,8 @@ class FastIntervalFunction:
             space = {**_NAMESPACE, **consts}
             exec(compile(source, "<reach interval code>", "exec"), space)  # generated from our own op list
             self._ev = space["_ev"]
+        #: the same op list as instructions for the compiled interpreter (None: never compiled)
+        self._program = jit.program(fn) if made is not None else None
 
     @property
     def generated(self) -> bool:
@@ -330,13 +338,28 @@ class FastIntervalFunction:
         lo = np.asarray(lo, dtype=np.float64)
         hi = np.asarray(hi, dtype=np.float64)
         ev = self._ev
-        if (ev is None or lo.ndim != 2 or lo.shape != hi.shape or lo.shape[0] != len(self.symbols)
-                or lo.shape[1] > MAX_COLUMNS or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)))
-                or np.any(lo > hi)):
+        if ev is None or lo.ndim != 2 or lo.shape != hi.shape or lo.shape[0] != len(self.symbols) or lo.shape[1] > MAX_COLUMNS:
             return self.base(lo, hi)  # the numpy path, which also phrases every input error
         nb = lo.shape[1]
         elo = np.empty((self._count, nb))
         ehi = np.empty((self._count, nb))
+        prog = self._program
+        if prog is not None:
+            compiled_ev = jit.SWITCH.ev or jit.SWITCH.consider()
+            if compiled_ev is not None:  # it checks the inputs as below (non-finite, reversed: FALLBACK)
+                code = compiled_ev(prog.code, prog.consts, prog.outs, _plain(lo), _plain(hi), elo, ehi)
+                return (elo, ehi) if code == jit.OK else self.base(lo, hi)
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))) or np.any(lo > hi):
+            return self.base(lo, hi)
+        started = time.perf_counter()
+        try:
+            return self._python(ev, lo, hi, elo, ehi)
+        finally:
+            jit.SWITCH.spent += time.perf_counter() - started
+
+    def _python(self, ev: Callable, lo: np.ndarray, hi: np.ndarray, elo: np.ndarray,
+                ehi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The generated float code, column by column (interval.py's evaluator where it cannot go on)."""
         try:
             for k, (col_lo, col_hi) in enumerate(zip(lo.T.tolist(), hi.T.tolist())):
                 elo[:, k], ehi[:, k] = ev(col_lo, col_hi)
@@ -345,3 +368,8 @@ class FastIntervalFunction:
         if np.isnan(elo).any() or np.isnan(ehi).any():
             return self.base(lo, hi)
         return elo, ehi
+
+
+def _plain(a: np.ndarray) -> np.ndarray:
+    """C-contiguous and writable, the one array type the interpreter is compiled for (no new specialisation)."""
+    return a if a.flags.c_contiguous and a.flags.writeable else np.array(a, order="C")
