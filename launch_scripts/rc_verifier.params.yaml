@@ -8,8 +8,8 @@
     problem: lane-keeping          # a registered problem (rc-verifier problems)
     problem_file: ""               # or a YAML problem file of your own system, read at start-up ("" = use problem)
     eps: 0.2                       # resolution ε (> 0); the problem's default is 0.2
-    method: ""                     # "" = the problem's default (uniform), or auto / uniform / adaptive / reach (docs/verdicts.md)
-    search: ""                     # uniform only: "" = the problem's default (tree), or tree / grid
+    method: ""                     # "" = auto (the default: it decides; uniform if search is set), or auto / uniform / adaptive / reach (docs/verdicts.md)
+    search: ""                     # uniform only (also inside auto): "" = the problem's default (tree), or tree / grid
     mode: ""                       # deprecated alias of method/search (tree/grid = uniform + that search); leave ""
     budget: 2.0e+7                 # work budget in simulated segments
     # Defaults a ControllerParams / DisturbanceBounds message overrides (names it omits keep these).

@@ -443,14 +443,14 @@ def _remaining(limit: float | None, start: float) -> float | None:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    """Verify every paper problem at its ε of §5 and print a table."""
+    """Verify every paper problem at its ε of §5 with the paper's (uniform) method, then adaptive, and print the tables."""
     from .core.registry import get_problem, problem_names
     from .core.verify import verify
 
     names = args.names or [n for n in problem_names()]
     print(f"{'problem':<14} {'verdict':<13} {'ε':>6} {'robust.':>9} {'α_x':>10} {'α_u':>10} {'λ':>10} {'γ':>10} {'segments':>9} {'time s':>7}")
     for name in names:
-        r = verify(get_problem(name))
+        r = verify(get_problem(name), method="uniform")  # the table's α_x, λ, γ are the uniform search's
         print(
             f"{name:<14} {r.verdict.value:<13} {r.eps:>6g} {r.robustness:>9.4g} {r.alpha_x:>10.3g} {r.alpha_u:>10.3g} "
             f"{r.rc_lambda:>10.4g} {r.rc_gamma:>10.4g} {r.counts.get('segments', 0) + r.counts.get('probe_segments', 0):>9} {r.wall_time:>7.3f}"

@@ -9,9 +9,10 @@ one reader (schema 1 logs too), :func:`config_from_parameters` the one validatio
 parameters and :func:`accept` the one acceptance of an input (topic message, followed controller,
 action goal, replayed message).
 
-Vocabulary (docs/verdicts.md): ``method`` is auto | uniform | adaptive | reach ('' = the problem's
-default: uniform); ``search`` is tree | grid, an option of the uniform method only ('' = the problem's
-``default_mode``). The old ``mode`` (tree | grid | adaptive | reach | auto) stays readable as an alias.
+Vocabulary (docs/verdicts.md): ``method`` is auto | uniform | adaptive | reach ('' = the default: uniform
+when a search is named, else the problem's own method if it names one, else auto); ``search`` is tree | grid,
+an option of the uniform method only ('' = the problem's ``default_mode``, also inside auto's uniform
+attempts). The old ``mode`` (tree | grid | adaptive | reach | auto) stays readable as an alias.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 from rc_verifier.core.errors import RCVerifierError
-from rc_verifier.core.methods import DEFAULT_BUDGET, METHODS
+from rc_verifier.core.methods import DEFAULT_BUDGET, DEFAULT_METHOD, METHODS
 from rc_verifier.core.problem import MODES, Problem
 from rc_verifier.inputs import InputFieldError, Inputs, bounds_from_msg, effective, params_from_msg
 
@@ -53,8 +54,19 @@ METHOD_CHOICES: tuple[str, ...] = tuple(METHODS)
 SEARCH_CHOICES: tuple[str, ...] = tuple(MODES)
 #: the deprecated ``mode`` values besides '': a search (then the method is uniform) or a method
 MODE_CHOICES: tuple[str, ...] = (*MODES, "adaptive", "reach", "auto")
-#: the method '' stands for
-DEFAULT_METHOD = "uniform"
+
+
+def default_method(problem: Problem, search: str = "") -> str:
+    """The method '' stands for: uniform when a search is named, else the problem's own method, else auto.
+
+    Why a problem's ``mode: tree|grid`` does not pin uniform: every built-in problem names a search (the
+    uniform search's default); auto runs that search first on them (≤ 4 states) with the same verdict,
+    and on larger models it must be free to prove with reach. A problem that names a method keeps it.
+    """
+    if search:
+        return "uniform"
+    own = getattr(problem, "default_method", "") or ""
+    return str(own) if own in METHODS else DEFAULT_METHOD
 
 
 class ConfigError(RCVerifierError):
@@ -119,7 +131,7 @@ class RunConfig:
 
     problem: Problem
     eps: float
-    method: str = ""  # '' = the problem's default (uniform)
+    method: str = ""  # '' = default_method(problem, search): uniform with a search, else the problem's, else auto
     search: str = ""  # uniform only: '' = the problem's default_mode
     budget: float = DEFAULT_BUDGET
     params: dict[str, float] = field(default_factory=dict)  # controller defaults (a subset of the problem's parameters)
@@ -147,8 +159,8 @@ class RunConfig:
 
     @property
     def run_method(self) -> str:
-        """The method the engine runs: '' resolved to the problem's default."""
-        return self.method or DEFAULT_METHOD
+        """The method the engine runs: '' resolved by :func:`default_method`."""
+        return self.method or default_method(self.problem, self.search)
 
     @property
     def run_search(self) -> str:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import time
 
 import numpy as np
@@ -11,6 +12,7 @@ import pytest
 from rc_verifier.cli import main
 from rc_verifier.core import auto as auto_module
 from rc_verifier.core.falsify import probe
+from rc_verifier.core.methods import Uniform
 from rc_verifier.core.problem_file import problem_from_config
 from rc_verifier.core.registry import get_problem
 from rc_verifier.core.result import Verdict
@@ -63,7 +65,7 @@ def test_the_old_mode_option_still_selects_the_uniform_search(capsys: pytest.Cap
 
 def test_probe_finds_a_genuine_witness_where_the_uniform_search_is_hopeless() -> None:
     problem = problem_from_config(chain5(0.3), "test")
-    uniform = verify(problem, budget=2e7)
+    uniform = verify(problem, method="uniform", budget=2e7)
     assert uniform.verdict is Verdict.OVER_BUDGET
     result = verify(problem, method="auto", time_limit=20.0)
     assert result.verdict is Verdict.FALSIFIED, result.message
@@ -114,3 +116,129 @@ def test_paper_problems_are_decided_by_the_cheap_uniform_search() -> None:
         result = verify(get_problem(name), method="auto")
         assert result.verdict is Verdict.VERIFIED and result.method == "uniform", (name, result.message)
         assert [a["method"] for a in result.attempts] == ["uniform"], result.attempts  # decided by the first method tried
+
+
+# ----------------------------------------------------------------------------- auto is the default (issue 13 §2)
+
+
+def osc10(half_width: float) -> dict:
+    """The damped oscillator of issue 13 with 10 disturbance segments of 1 s; its exact worst |x| is 0.4729."""
+    return {
+        "name": "osc10",
+        "states": {"x": [-3.0, 3.0], "v": [-4.0, 4.0]},
+        "initial": {"x": [-0.1, 0.1], "v": [-0.1, 0.1]},
+        "inputs": {"w": [-0.5, 0.5]},
+        "params": {"om2": 2.25, "c": 0.9},
+        "dynamics": {"x": "v", "v": "-om2*x - c*v + w"},
+        "dt": 1.0,
+        "horizon": 10,
+        "spec": {"always": {"inside_box": {"coords": ["x"], "center": [0.0], "half_width": half_width}}},
+        "eps": 0.05 * half_width,
+        "mode": "tree",
+    }
+
+
+def test_verify_without_a_method_is_auto_and_falsifies_what_uniform_calls_over_budget() -> None:
+    """Issue 13: the default answered over_budget on the oscillator with 10 segments; auto falsifies it (5 % violation)."""
+    problem = problem_from_config(osc10(0.45), "test")
+    assert verify(problem, method="uniform").verdict is Verdict.OVER_BUDGET  # what the old default answered
+    started = time.perf_counter()
+    result = verify(problem, time_limit=30.0)
+    assert result.verdict is Verdict.FALSIFIED, result.message
+    assert time.perf_counter() - started < 31.0
+    w = result.witness
+    assert w is not None and w.genuine and w.g < 0 and np.max(np.abs(w.states[:, 0])) > 0.45
+    assert result.method in ("probe", "adaptive", "uniform") and result.attempts
+    assert result.attempts[-1]["verdict"] == "falsified"
+
+
+def test_a_problem_file_without_method_is_decided_by_the_cli(tmp_path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The same oscillator as a problem file, `verify --problem-file` with no --method: falsified, not over_budget."""
+    import yaml
+
+    path = tmp_path / "osc.yaml"
+    path.write_text(yaml.safe_dump(osc10(0.45)), encoding="utf-8")
+    assert main(["verify", "--problem-file", str(path), "--time-limit", "30", "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["verdict"] == "falsified", data["message"]
+    assert data["attempts"] and data["attempts"][-1]["verdict"] == "falsified"
+
+
+def test_the_default_names_the_deciding_method_and_times_each_attempt() -> None:
+    """lane-keeping gains the uniform search leaves inconclusive: auto goes on, reach proves them; every attempt timed."""
+    problem = get_problem("lane-keeping").with_params({"kp": 0.5, "kd": 0.5}).with_input_box([-0.5], [0.5])
+    assert verify(problem, method="uniform").verdict is Verdict.INCONCLUSIVE
+    result = verify(problem, time_limit=30.0)
+    assert result.verdict is Verdict.VERIFIED and result.method == "reach", result.message
+    methods = [a["method"] for a in result.attempts]
+    assert methods[0] == "uniform" and methods[-1].startswith("reach"), methods
+    assert [a["verdict"] for a in result.attempts][-1] == "verified"
+    for a in result.attempts:
+        assert set(a) >= {"method", "verdict", "wall_time", "message"} and 0 <= a["wall_time"] <= result.wall_time + 1e-6
+    assert "auto: decided by reach" in result.message
+    # the proven lower bound of g is the result's robustness, and the certificate's
+    assert result.robustness > 0 and result.robustness == result.certificate.g_lower_bound
+
+
+def test_old_flat_keywords_choose_their_method_when_none_is_named() -> None:
+    from rc_verifier.core.methods import Adaptive, Auto, Reach, Uniform, resolve
+
+    assert isinstance(resolve(None), Auto) and resolve(None, budget=1e6) == Auto(budget=1e6)
+    assert resolve(None, search="tree") == Uniform(search="tree")
+    assert isinstance(resolve(None, alpha_x=0.1), Uniform) and isinstance(resolve(None, transform="identity"), Uniform)
+    assert isinstance(resolve(None, search=None), Auto)  # an unset search names nothing
+    assert isinstance(resolve(None, metric="scaled"), Adaptive) and isinstance(resolve(None, reach_options={"max_step": 0.1}), Reach)
+    with pytest.warns(DeprecationWarning, match="mode='grid'"):
+        assert resolve(None, "grid") == Uniform(search="grid")
+
+
+@pytest.mark.parametrize("method", ["auto", "uniform", "adaptive", "reach"])
+def test_the_time_limit_is_kept_within_a_second(method: str) -> None:
+    """Issue 13: --time-limit within a second, for auto and each method it runs, on problems none decides in 3 s.
+
+    The oscillator at its exact worst case (0.4729, safe by 1e-4) stalls auto, adaptive and reach; the uniform
+    search is over budget there at once, so it gets lane-keeping at ε = 0.005 (1e10 segments) instead.
+    """
+    problem = problem_from_config(osc10(0.4730), "test")
+    eps = None
+    if method == "uniform":
+        problem, eps = get_problem("lane-keeping"), 0.005
+    chosen = Uniform(search="tree", budget=1e12) if method == "uniform" else method
+    verify(problem, eps, chosen, time_limit=0.3)  # warm: imports, compiled evaluators
+    started = time.perf_counter()
+    result = verify(problem, eps, chosen, time_limit=3.0)
+    took = time.perf_counter() - started
+    assert result.verdict is Verdict.INCONCLUSIVE, result.message  # it ran into the limit (else it tests nothing)
+    assert 2.0 < took < 3.0 + 1.0, f"{method} took {took:.2f} s against a 3 s limit"
+
+
+def test_an_error_inside_a_method_is_one_line_naming_it(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A method that raises (here every reach attempt) is one attempt, one line naming the method; auto decides anyway."""
+    import rc_verifier.core.reach as reach
+
+    def broken(*_args: object, **_kwargs: object) -> None:
+        raise ValueError("bad\nthing")
+
+    monkeypatch.setattr(reach, "verify_reach", broken)
+    problem = get_problem("lane-keeping").with_params({"kp": 0.5, "kd": 0.5}).with_input_box([-0.5], [0.5])
+    result = verify(problem, time_limit=10.0)
+    errors = [a for a in result.attempts if a["verdict"] == "error"]
+    assert errors and all(a["method"].startswith("reach") for a in errors)
+    for a in errors:
+        assert a["message"].startswith(f"{a['method']}: internal error ValueError") and "\n" not in a["message"], a["message"]
+    assert result.verdict in (Verdict.VERIFIED, Verdict.INCONCLUSIVE)  # adaptive may prove it; never a traceback
+
+
+@pytest.mark.parametrize("method", ["uniform", "adaptive", "reach", "auto"])
+def test_every_verified_result_reports_its_proven_lower_bound(method: str) -> None:
+    """robustness is the proven g ≥ bound (> 0, never 0.0 when more is proved); adaptive and reach certificates agree."""
+    problem = get_problem("lane-keeping")
+    result = verify(problem, method=method, time_limit=30.0)
+    assert result.verdict is Verdict.VERIFIED, result.message
+    assert math.isfinite(result.robustness) and result.robustness > 0.01, result.robustness
+    bound = getattr(result.certificate, "g_lower_bound", None)
+    if result.method in ("adaptive", "reach"):
+        assert bound == result.robustness
+    # the bound is a lower bound: no simulated trajectory does better than the least robust the probe finds
+    found = probe(problem, time_limit=1.0, seed=5)
+    assert found.best_g >= result.robustness

@@ -102,6 +102,6 @@ def test_lognorm_falsifies_with_a_genuine_witness() -> None:
 def test_auto_takes_the_cheaper_bound() -> None:
     lane = get_problem("lane-keeping").with_params({"kp": 3.0, "kd": 2.5}).with_input_box([-0.5], [0.5])
     assert verify(lane, bound="norm", budget=1e6).verdict.value == "over_budget"
-    auto = verify(lane, budget=1e6)
+    auto = verify(lane, method="uniform", budget=1e6)  # bound "auto" of the uniform search
     assert auto.bound == "lognorm" and auto.verdict.value == "verified"
     assert auto.counts["segments"] <= auto.counts["predicted_segments"]

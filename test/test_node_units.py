@@ -223,9 +223,11 @@ def test_config_json_round_trip_and_schema_1() -> None:
     text = config.to_json(node="/n", next_run_id=4, reason="parameters eps changed", starts_run=True)
     data = json.loads(text)
     assert list(data)[:8] == ["schema_version", "node", "problem", "eps", "method", "search", "mode", "budget"]
-    assert (data["schema_version"], data["method"], data["search"], data["mode"]) == (2, "uniform", "tree", "tree")
+    assert (data["schema_version"], data["method"], data["search"], data["mode"]) == (2, "auto", "", "auto")  # '' = auto
     back, provenance = RunConfig.from_json(text)
-    assert (back.eps, back.method, back.search, back.budget, back.bounds) == (0.3, "uniform", "tree", 5e6, {"u": (6.0, 7.0)})
+    assert (back.eps, back.method, back.search, back.budget, back.bounds) == (0.3, "auto", "", 5e6, {"u": (6.0, 7.0)})
+    uniform = RunConfig(get_problem("paper-1"), 0.3, "", "tree")  # a search without a method: uniform
+    assert json.loads(uniform.to_json(node="/n", next_run_id=1, reason="", starts_run=True))["method"] == "uniform"
     assert back.problem.state_names == config.problem.state_names
     assert provenance == {"schema_version": 2, "node": "/n", "reason": "parameters eps changed", "next_run_id": 4, "starts_run": True}
     old = {k: v for k, v in data.items() if k not in ("method", "search")} | {"schema_version": 1, "mode": "adaptive"}
@@ -259,7 +261,7 @@ def test_metadata_holds_the_effective_values() -> None:
 def test_parameters_method_search_and_the_mode_alias(given: dict, method: str, search: str) -> None:
     config = config_from_parameters({**PARAMS, **given})
     assert (config.method, config.search) == (method, search)
-    assert config.run_method == (method or "uniform")
+    assert config.run_method == (method or ("uniform" if search else "auto"))
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         assert config.mode == config.legacy_mode

@@ -26,7 +26,8 @@ from rc_verifier.ros.harness import FINAL, Session, VerifierClient, stamp
 from rc_verifier.ros.node import VerifierNode
 from rc_verifier.ros.worker import SLOT_TOPIC, Job, WorkerHandle
 
-#: (kp, kd, lower, upper): verified, falsified, inconclusive and verified again, on lane-keeping
+#: (kp, kd, lower, upper) on lane-keeping: verified, falsified, and verified by reach where the uniform search
+#: is inconclusive (the node's default method, auto, goes on to reach)
 SEQUENCE = [
     (1.0, 1.2, -0.3, 0.3),
     (-1.0, 0.0, -0.3, 0.3),
@@ -41,9 +42,15 @@ TIMING = ("wall_time",)
 
 
 def comparable(result: dict[str, Any] | VerificationResult) -> dict[str, Any]:
-    """The result's fields but its timings (a worker reply holds the typed result, verify() gives it too)."""
+    """The result's fields but its timings (a worker reply holds the typed result, verify() gives it too).
+
+    Of auto's attempts, the method and verdict of each: their times, and a time-limited probe's count of
+    simulations and best g, depend on the machine's speed.
+    """
     fields = result if isinstance(result, dict) else result.to_dict()
-    return {k: v for k, v in fields.items() if k not in TIMING}
+    out = {k: v for k, v in fields.items() if k not in TIMING}
+    out["attempts"] = [(a["method"], a["verdict"]) for a in out.get("attempts") or []]
+    return out
 
 
 def run(kp: float, kd: float, lower: float, upper: float) -> dict[str, Any]:
@@ -55,14 +62,14 @@ def test_engine_results_do_not_depend_on_what_ran_before() -> None:
     """Forward, backward and alone in a fresh worker: the same result dict for every input."""
     forward = [run(*case) for case in SEQUENCE]
     backward = [run(*case) for case in reversed(SEQUENCE)][::-1]
-    assert [r["verdict"] for r in forward] == [
-        "verified",
-        "falsified",
-        "inconclusive",
-        "verified",
-        "falsified",
-        "inconclusive",
-        "verified",
+    assert [(r["verdict"], r["method"]) for r in forward] == [
+        ("verified", "uniform"),
+        ("falsified", "uniform"),
+        ("verified", "reach"),
+        ("verified", "uniform"),
+        ("falsified", "uniform"),
+        ("verified", "reach"),
+        ("verified", "uniform"),
     ]
     for case, a, b in zip(SEQUENCE, forward, backward):
         assert a == b, case
@@ -113,7 +120,7 @@ def test_burst_and_spaced_inputs_end_in_the_same_verdict(session: Session) -> No
     session.add(node)
     client = VerifierClient(session)
     client.wait_connected()
-    inputs = SEQUENCE[2:]  # inconclusive, verified, falsified, inconclusive, verified
+    inputs = SEQUENCE[2:]  # verified (reach), verified, falsified, verified (reach), verified
     engine = [run(*case) for case in inputs]
 
     spaced: list[VerificationStatus] = []

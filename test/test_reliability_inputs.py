@@ -126,8 +126,11 @@ def _over_budget_numbers(detail: str) -> tuple[float, float]:
 
 
 def test_hours_of_work_are_refused_up_front_with_the_smallest_eps(session: Session) -> None:
-    """ε = 1e-4 needs ~1e12 segments: OVER_BUDGET at once, naming the cost; the smallest ε it names then runs within budget."""
-    node, client = start(session)
+    """ε = 1e-4 needs ~1e12 segments: OVER_BUDGET at once, naming the cost; the smallest ε it names then runs within budget.
+
+    Method uniform: the refusal is the uniform search's (auto, the default, goes on to the methods that need no ε-grid).
+    """
+    node, client = start(session, method="uniform")
     client.wait_final(run_id=1, timeout=FIRST_RUN_S)
     (result,) = node.set_parameters([Parameter("eps", value=1e-4)])
     assert result.successful
@@ -226,8 +229,11 @@ def test_burst_during_a_run_is_coalesced_to_the_newest_input(session: Session) -
 
 
 def test_extreme_finite_values_get_an_answer_and_the_node_recovers(session: Session) -> None:
-    """Finite but absurd gains: OVER_BUDGET (inf segments) or an ERROR naming the problem; then a good input is answered."""
-    node, client = start(session)
+    """Finite but absurd gains: OVER_BUDGET (inf segments) or an ERROR naming the problem; then a good input is answered.
+
+    Method uniform: these are its refusals (auto records such an error as one attempt and goes on).
+    """
+    node, client = start(session, method="uniform")
     client.wait_final(run_id=1, timeout=FIRST_RUN_S)
     seq = client.send_params(["kp", "kd"], [1e100, 1.2])  # 1e308 also works, but its interval bounds take 1.6 s
     msg = client.wait_final(params_seq=seq, timeout=20.0)

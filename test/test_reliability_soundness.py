@@ -185,7 +185,7 @@ def exact_final_worst(cfg: dict) -> tuple[float, np.ndarray, np.ndarray]:
 def test_random_linear_systems_are_never_wrongly_verified(case: tuple[Problem, dict]) -> None:
     """verified ⇒ exact worst g ≥ 0; falsified ⇒ its witness has exact g < 0 (and so does the worst case)."""
     problem, cfg = case
-    result = verify(problem, budget=2e5)
+    result = verify(problem, method="uniform", budget=2e5)
     _check_against_exact(result, cfg)
 
 

@@ -200,13 +200,13 @@ def test_a_uniform_time_limit_of_2_s_stops_the_run(argv: list[str], capsys: pyte
 
 def test_a_timed_out_search_is_never_verified() -> None:
     """paper-3 at ε = 0.5 verifies in ~50 ms; stopped at once it must not claim anything."""
-    r = verify(get_problem("paper-3"), time_limit=1e-6)
+    r = verify(get_problem("paper-3"), method="uniform", time_limit=1e-6)
     assert r.verdict.value == "inconclusive"
     assert "time limit" in r.message
 
 
 def test_a_verified_run_within_its_limit_is_unchanged() -> None:
-    free, limited = verify(get_problem("paper-3")), verify(get_problem("paper-3"), time_limit=60.0)
+    free, limited = verify(get_problem("paper-3"), method="uniform"), verify(get_problem("paper-3"), method="uniform", time_limit=60.0)
     assert free.verdict.value == limited.verdict.value == "verified"
     assert free.counts["segments"] == limited.counts["segments"]
     assert free.robustness == limited.robustness
@@ -353,7 +353,7 @@ def test_a_cold_transformation_search_honours_the_time_limit(monkeypatch: pytest
 
     monkeypatch.setenv("RC_VERIFIER_TRANSFORM_CACHE", "0")
     problem = get_problem("paper-3")
-    verify(problem, 0.5)  # warm everything else (constants, imports)
+    verify(problem, 0.5, method="uniform")  # warm everything else (constants, imports)
     real = transform_search.Objective.values
     monkeypatch.setattr(transform_search.Objective, "values", lambda self, *a, **k: (time.sleep(0.02), real(self, *a, **k))[1])
     dispersion._TRANSFORM_CACHE.clear()

@@ -5,13 +5,17 @@ Order, each under what is left of one time limit:
 1. the uniform RC search (the paper's method), but only when its predicted work is small
    (it is complete on its grid, so it falsifies and verifies at once: the node's gain updates
    on the paper problems and lane-keeping stay at tens of milliseconds);
-2. the robustness-guided falsification probe (``falsify.probe``): a genuine witness ends the run;
-3. set-based reachability (``reach``, zonotopes with validated remainders): linear in the
-   number of disturbance segments, the method that proves the nonlinear 4–12 state models;
-   first with coarse steps for a few seconds, then with its default steps;
-4. the adaptive search (local bounds, refinement), which may also find a counterexample;
-5. the uniform search again at the full budget, if that budget admits it;
-6. a last, longer probe with whatever time remains.
+2. the robustness-guided falsification probe (``falsify.probe``), first for a fraction of a second
+   (its first round: centre, corners, bang-bang and constant inputs): a genuine witness ends the run;
+3. set-based reachability (``reach``, zonotopes with validated remainders) with coarse steps, for a
+   few seconds at most: linear in the number of disturbance segments, it proves most safe models in
+   well under a second (lane-keeping gains the uniform search leaves inconclusive: 0.03-0.1 s), so
+   the probe's full share, spent in vain on a safe system, comes after it;
+4. the probe for the rest of its share;
+5. reach with its default steps, then the adaptive search (local bounds, refinement), which may also
+   find a counterexample;
+6. the uniform search again at the full budget, if that budget admits it;
+7. a last, longer probe with whatever time remains.
 
 Every method that runs is listed in ``result.attempts`` (method, verdict, time, message). An error
 inside a method is one attempt with verdict "error" and its one-line cause; auto moves on.
@@ -47,6 +51,8 @@ CHEAP_UNIFORM = 2.0e6
 FIRST_UNIFORM_MAX_STATES = 4
 #: the first probe's share of the time limit, and its cap in seconds (a last probe gets what is left)
 PROBE_SHARE, PROBE_CAP = 0.1, 2.0
+#: of that share, the seconds spent before the coarse reach attempt (the probe's first round fits in it)
+PROBE_QUICK = 0.3
 #: reach is tried first with coarse steps (cheap: it proves Laub-Loomis W = 0.01 in 0.6 s cpu, where its
 #: default step takes 4.7 s) for at most this long and this share of what is left, then with its default steps;
 #: 3 s, not more: where the coarse steps fail (W = 0.05: 64 parts, no proof) the default steps need the time
@@ -54,6 +60,12 @@ COARSE_REACH = Reach(max_step=0.125)
 COARSE_REACH_CAP, COARSE_REACH_SHARE = 3.0, 0.15
 #: reach's share of what is left after the probe (the adaptive search gets the rest)
 REACH_SHARE = 0.6
+
+
+def one_line(text: object, limit: int = 400) -> str:
+    """A cause as one line (an exception's text may hold newlines): the attempt list and the CLI show it as is."""
+    line = " ".join(str(text).split())
+    return line if len(line) <= limit else line[: limit - 1] + "…"
 
 
 def _attempt(method: str, result: VerificationResult | None, started: float, message: str | None = None) -> dict[str, Any]:
@@ -132,12 +144,12 @@ def verify_auto(
         except Cancelled:
             raise
         except RCVerifierError as exc:
-            errors.append(f"{name}: {exc}")
-            attempts.append(_attempt(name, None, t0, f"{name}: {exc}"))
+            errors.append(one_line(f"{name}: {exc}"))
+            attempts.append(_attempt(name, None, t0, errors[-1]))
             return None
         except Exception as exc:  # one method's failure must not end auto: reported, not hidden
-            errors.append(f"{name}: internal error {type(exc).__name__}: {exc}")
-            attempts.append(_attempt(name, None, t0, f"{name}: internal error {type(exc).__name__}: {exc}"))
+            errors.append(one_line(f"{name}: internal error {type(exc).__name__}: {exc}"))
+            attempts.append(_attempt(name, None, t0, errors[-1]))
             return None
         result.method = result.method or method.name
         attempts.append(_attempt(name, result, t0))
@@ -161,10 +173,11 @@ def verify_auto(
             found = probe(problem, time_limit=max(0.0, seconds), seed=seed, cancel=cancel)
         except Cancelled:
             raise
-        except RCVerifierError as exc:
-            errors.append(f"probe: {exc}")
+        except Exception as exc:  # as for a method: one line naming the probe, and auto moves on
+            cause = str(exc) if isinstance(exc, RCVerifierError) else f"internal error {type(exc).__name__}: {exc}"
+            errors.append(one_line(f"probe: {cause}"))
             attempts.append({"method": "probe", "verdict": "error", "wall_time": round(time.perf_counter() - t0, 6),
-                             "robustness": None, "message": f"probe: {exc}"})
+                             "robustness": None, "message": errors[-1]})
             return None
         attempts.append({
             "method": "probe", "verdict": "falsified" if found.witness else "no counterexample",
@@ -173,34 +186,45 @@ def verify_auto(
         })
         return found
 
-    # 2. the falsification probe
+    # 2. the falsification probe, quickly; 3. reach with coarse steps; 4. the probe for the rest of its share;
+    # 5. reach with its default steps, the adaptive search
+    probe_share = min(PROBE_CAP, PROBE_SHARE * limit)
+    probe_spent = 0.0
     if left() > 0.05:
-        found = run_probe(min(PROBE_CAP, PROBE_SHARE * limit, left()), seed=0)
-        if found is not None and found.witness is not None:
-            return finish(_falsified(problem, eps, found), "probe")
-
-    # 3. set-based reachability, 4. the adaptive search
+        found = run_probe(min(PROBE_QUICK, probe_share, left()), seed=0)
+        if found is not None:
+            probe_spent = found.wall_time
+            if found.witness is not None:
+                return finish(_falsified(problem, eps, found), "probe")
+    plan: list[tuple[Method | None, str | None]] = [(None, "probe")]
     if symbolic:
-        plan: list[tuple[Method, str | None]] = [
-            (COARSE_REACH, "reach (coarse steps)"), (Reach(), None), (Adaptive(budget=budget, stop_at_first=stop_at_first), None),
+        plan = [
+            (COARSE_REACH, "reach (coarse steps)"), (None, "probe"), (Reach(), None),
+            (Adaptive(budget=budget, stop_at_first=stop_at_first), None),
         ]
-        for method, label in plan:
-            if left() <= 0.2:
-                break
-            if isinstance(method, Adaptive):
-                slice_s = left() * 0.8
-            elif method is COARSE_REACH:
-                slice_s = min(COARSE_REACH_CAP, COARSE_REACH_SHARE * left())
-            else:
-                slice_s = left() * REACH_SHARE
-            result = attempt(method, 0.75 if isinstance(method, Reach) else 0.9, max(0.2, slice_s), label)
-            if result is None:
-                continue
-            if result.verdict in (Verdict.VERIFIED, Verdict.FALSIFIED):
-                return finish(result, method.name)
-            keep(result)
+    for method, label in plan:
+        if method is None:  # the rest of the probe's share
+            if probe_share - probe_spent > 0.05 and left() > 0.05:
+                found = run_probe(min(probe_share - probe_spent, left()), seed=2)
+                if found is not None and found.witness is not None:
+                    return finish(_falsified(problem, eps, found), "probe")
+            continue
+        if left() <= 0.2:
+            break
+        if isinstance(method, Adaptive):
+            slice_s = left() * 0.8
+        elif method is COARSE_REACH:
+            slice_s = min(COARSE_REACH_CAP, COARSE_REACH_SHARE * left())
+        else:
+            slice_s = left() * REACH_SHARE
+        result = attempt(method, 0.75 if isinstance(method, Reach) else 0.9, max(0.2, slice_s), label)
+        if result is None:
+            continue
+        if result.verdict in (Verdict.VERIFIED, Verdict.FALSIFIED):
+            return finish(result, method.name)
+        keep(result)
 
-    # 5. the uniform search at the full budget, if that admits it
+    # 6. the uniform search at the full budget, if that admits it
     if (first is None or min(budget, CHEAP_UNIFORM) < uniform_predicted <= budget) and left() > 0.2:
         result = attempt(Uniform(budget=budget, stop_at_first=stop_at_first), 0.95, max(0.2, left()))
         if result is not None:
@@ -208,7 +232,7 @@ def verify_auto(
                 return finish(result, "uniform")
             keep(result)
 
-    # 6. a last probe with what is left
+    # 7. a last probe with what is left
     if left() > 0.5:
         found = run_probe(left() - 0.1, seed=1)
         if found is not None and found.witness is not None:

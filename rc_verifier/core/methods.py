@@ -1,6 +1,6 @@
 """The methods ``verify()`` can run, each a small frozen object carrying its own options (as solve_ivp's ``method=``).
 
-``verify(problem, eps, method="uniform")`` takes a name with every option at its default, or an object:
+``verify(problem, eps, method="auto")`` takes a name with every option at its default, or an object:
 ``Uniform(search="grid", bound="lognorm")``, ``Adaptive(metric="lyapunov")``, ``Reach(max_step=0.125)``,
 ``Auto(budget=1e6)``. Run controls that every method honours (time_limit, cancel, progress, notice)
 stay keyword arguments of ``verify()``. :func:`resolve` maps the flat keywords of the old API onto
@@ -40,6 +40,8 @@ BOUND_ALIASES = {"paper": "norm"}
 METRICS = ("auto", "identity", "scaled", "lyapunov")
 #: old ``mode`` values that name a method rather than a search
 MODE_METHODS = ("adaptive", "reach", "auto")
+#: the method run when none is named (verify(), the CLI, the node, the action, replay): it decides where any method can
+DEFAULT_METHOD = "auto"
 
 
 def deprecated(text: str) -> None:
@@ -188,9 +190,23 @@ _OWNER = {
 }
 
 
+def default_for(flat: Mapping[str, Any]) -> str:
+    """The method a call naming none runs: the one whose own options are given (as the CLI), else auto.
+
+    Why not always auto: ``verify(p, eps, search="tree")`` or ``alpha_x=`` asks for the uniform search
+    (those options mean nothing to the others), ``metric=`` for adaptive, ``reach_options=`` for reach.
+    """
+    given = {key for key, value in flat.items() if not (key == "search" and value in (None, ""))}
+    for key_owner in ("uniform", "adaptive", "reach"):
+        if any(_OWNER.get(key) == (key_owner,) for key in given):
+            return key_owner
+    return DEFAULT_METHOD
+
+
 def resolve(method: str | Method | None, mode: str | None = None, **flat: Any) -> Method:
     """The method object for ``verify(method=..., mode=..., **flat)``; ``flat`` holds only the old keywords given.
 
+    ``method`` None is :func:`default_for` the options given (auto when none names a method).
     ``mode`` tree/grid means Uniform with that search; adaptive/reach/auto names the method (both
     deprecated). A flat keyword of the chosen method sets that option (on a method object: only
     where it agrees, else the object's value stands, with a DeprecationWarning); one of another
@@ -212,7 +228,7 @@ def resolve(method: str | Method | None, mode: str | None = None, **flat: Any) -
         else:
             raise InputError(f"mode must be one of {SEARCHES + MODE_METHODS}, got {mode!r}")
     if method is None:
-        method = "uniform"
+        method = default_for(flat)
     if isinstance(method, str):
         if method not in _BY_NAME:
             raise InputError(f"method must be one of {METHODS}, got {method!r}")

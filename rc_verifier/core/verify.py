@@ -1,9 +1,10 @@
 """verify(problem, eps) → VerificationResult: the ε-relaxed problem of §4, decided soundly.
 
-Steps: bound the dynamics (Lipschitz constants), pick a transformation (Theorem 3) and
-dispersions (§4.2), spend a reserved part of ε on the numerics (integration error and
-checking the spec at sampled instants), search (§3), then re-check the constants over
-the box the trajectories actually reached and decide:
+With no method named, verify() runs ``auto`` (core/auto.py), which picks among the methods below; this
+module is the entry point and the uniform search (the paper's method). Its steps: bound the dynamics
+(Lipschitz constants), pick a transformation (Theorem 3) and dispersions (§4.2), spend a reserved part
+of ε on the numerics (integration error and checking the spec at sampled instants), search (§3), then
+re-check the constants over the box the trajectories actually reached and decide:
 
 * ``verified``     no chain has ĝ < ε and λα_x + γα_u + margin/L_b < σ (Theorems 1–3);
 * ``falsified``    a chain whose reference re-simulation has g < 0 (a genuine witness);
@@ -379,12 +380,15 @@ def verify(
 ) -> VerificationResult:
     """Decide the ε-relaxed problem; raise InputError/ProblemError on bad input, Cancelled if cancelled.
 
-    ``method`` is a name (``"uniform"``, the default for this release, ``"adaptive"``, ``"reach"``,
-    ``"auto"``) or an object carrying its options (core/methods.py): ``Uniform(search=, bound=,
+    ``method`` is a name (``"auto"``, the default, ``"uniform"``, ``"adaptive"``, ``"reach"``) or an object
+    carrying its options (core/methods.py). Omitted, it is auto, unless an option of one method is given
+    (``search``, ``alpha_x``, ``transform``, ``bound``, ``reserve``: uniform; ``metric``: adaptive;
+    ``reach_options``: reach; see :func:`methods.default_for`). ``Uniform(search=, bound=,
     alpha_x=, alpha_u=, transform=, budget=, reserve=, stop_at_first=)`` is the paper's search (§3)
     at the dispersions the RC inequality demands; ``Adaptive(metric=, budget=)`` refines cells where
     their own bound is too coarse (docs/adaptive.md); ``Reach(max_step=, …)`` is set-based
-    reachability (docs/reach.md); ``Auto(budget=)`` probes, then runs the method that decides.
+    reachability (docs/reach.md); ``Auto(budget=)`` runs the cheap uniform search (≤ 4 states), a
+    falsification probe, reach, adaptive, until one decides (core/auto.py; 120 s without a time limit).
 
     Run controls: every method honours ``time_limit`` (seconds; the run then says how far it got,
     an ``inconclusive`` verdict, never a proof), ``cancel()``, ``progress(fraction, count)`` and

@@ -4,9 +4,10 @@ Why apart from the node: what a parameter means, its default and what makes it i
 users (``ros2 param describe``) and by the docs; the node only wires the callbacks. Validation itself
 is ``runconfig.config_from_parameters`` (ROS-free, shared with the tests and the fuzzers).
 
-``method`` (auto | uniform | adaptive | reach, '' = the problem's default) and ``search`` (tree | grid,
-uniform only) are the vocabulary; ``mode`` is the deprecated alias (tree/grid -> uniform + that search,
-adaptive/reach/auto -> that method), accepted with one warning line.
+``method`` (auto | uniform | adaptive | reach; '' = uniform when ``search`` is set, else the problem's own
+method if it names one, else auto) and ``search`` (tree | grid, uniform only) are the vocabulary; ``mode``
+is the deprecated alias (tree/grid -> uniform + that search, adaptive/reach/auto -> that method),
+accepted with one warning line.
 """
 
 from __future__ import annotations
@@ -169,7 +170,9 @@ def declare_parameters(node: Node, lookup: Callable[[str], Problem], file_proble
         "method",
         "",
         descriptor(
-            "verification method (docs/verdicts.md); '' = the problem's default (uniform)",
+            "verification method (docs/verdicts.md): auto (cheap uniform search, falsification probe, reach, adaptive "
+            "until one decides; 30 s a run), uniform, adaptive or reach; '' = uniform if search is set, else the "
+            "problem's own method if it names one, else auto (a problem's tree/grid is only the uniform search's default)",
             constraints=f"'' or one of {', '.join(METHOD_CHOICES)}",
         ),
     )
@@ -177,7 +180,8 @@ def declare_parameters(node: Node, lookup: Callable[[str], Problem], file_proble
         "search",
         "",
         descriptor(
-            "search of the uniform method: tree or grid; '' = the problem's default", constraints=f"'' or one of {', '.join(SEARCH_CHOICES)}"
+            "search of the uniform method (also inside auto): tree or grid; set with method '', it selects uniform; "
+            "'' = the problem's default", constraints=f"'' or one of {', '.join(SEARCH_CHOICES)}"
         ),
     )
     node.declare_parameter(
