@@ -66,7 +66,7 @@ bench: setup
 	$(PY) bench/kernel.py
 	$(PY) bench/family.py
 	$(PY) bench/reach.py
-	$(PY) bench/falsify_models.py
+	$(PY) bench/plain.py
 	$(PY) bench/region.py --repeats 3
 
 # slow load and fault tests (flood from a second process, signals, full disk): not part of make test;

@@ -179,6 +179,26 @@ def _judge_eventually(problem: Problem, scorer: Scorer, w: Witness) -> Witness:
     return replace(w, g=g, genuine=bool(g_up + reference.TOLERANCE < 0))
 
 
+#: the least robust candidates whose every coordinate is also tried at both faces of its range, each round
+FACE_PARENTS = 4
+
+
+def _face_moves(parents: np.ndarray) -> np.ndarray:
+    """Each parent with one coordinate set to 0 and, separately, to 1 (2·dims children per parent).
+
+    A coordinate search over the box faces: worst cases are often bang-bang, and one segment's gust flipped
+    at the right time is a move the Gaussian perturbations (shrinking every round) rarely make late on.
+    """
+    dims, count = parents.shape
+    if count == 0:
+        return parents
+    out = np.repeat(parents, 2 * dims, axis=1).reshape(dims, count, 2, dims)
+    idx = np.arange(dims)
+    out[idx, :, 0, idx] = 0.0
+    out[idx, :, 1, idx] = 1.0
+    return out.reshape(dims, -1)
+
+
 def steps_for(problem: Problem) -> int:
     """DP5 steps per segment for scoring candidates (their reference re-simulation decides)."""
     return max(MIN_STEPS, min(64, math.ceil(problem.dt / max(problem.duration, 1e-9) * 400)))
@@ -264,7 +284,7 @@ def probe(
         # occasionally snap input coordinates to the box faces: worst cases are often bang-bang
         snap = rng.random(child.shape) < 0.2
         child = np.where(snap, np.round(child), child)
-        z = np.concatenate([child, rng.random((dims, batch // 4))], axis=1)
+        z = np.concatenate([_face_moves(best_z[:, :FACE_PARENTS]), child, rng.random((dims, batch // 4))], axis=1)
         sigma = max(0.01, sigma * 0.7)
     return ProbeOutcome(
         witness=witness,
