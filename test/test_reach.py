@@ -200,6 +200,42 @@ def test_halved_remainder_is_caught(monkeypatch: pytest.MonkeyPatch) -> None:
     assert not _worst_containment(prob), "a halved remainder went unnoticed"
 
 
+def _cube_problem() -> object:
+    """ẋ = y³, ẏ = 0 from x = 0: at y = y* + r the third-order form's bound 3y*r² + r³ of the remainder is attained
+    (the quadratic term exactly, the cubic term (1/6)·6·r³ with ∂³f = 6 constant), and it is tighter there than
+    the second-order form's (Hessian 6y over [1, 1.2]), so a halved cubic term is not hidden by the intersection."""
+    return problem_from_config({
+        "name": "cube", "states": {"x": [-10, 10], "y": [0, 3]}, "initial": {"x": 0.0, "y": [1.0, 1.2]},
+        "dynamics": {"x": "y**3", "y": "0"}, "dt": 0.5, "horizon": 2, "spec": {"always": {"expr": "5 - x"}},
+    })
+
+
+def _cube_containment(prob: object, third: int) -> bool:
+    _, rec = algorithm.trace(prob, max_step=0.25, third=third)  # type: ignore[arg-type]
+    ok = True
+    for t0, h, _during, _alo, _ahi, end in rec:
+        for y in (1.0, 1.2):
+            ok &= in_zonotope(end, np.array([(t0 + h) * y ** 3, y]), tol=1e-12)
+    return ok
+
+
+def test_halved_third_order_term_is_caught(monkeypatch: pytest.MonkeyPatch) -> None:
+    prob = _cube_problem()
+    assert _cube_containment(prob, third=1) and _cube_containment(prob, third=0)
+    monkeypatch.setattr(enclosure, "THIRD_SCALE", 0.5)
+    assert _cube_containment(prob, third=0), "the hook must touch only the third-order form"
+    assert not _cube_containment(prob, third=1), "a halved third-order term went unnoticed"
+
+
+def test_third_order_is_tighter_on_a_saturated_model() -> None:
+    """On the pendulum (tanh damping) the third-order form must pay: a smaller largest remainder."""
+    prob = problem_from_config(NONLINEAR["pendulum"][0])
+    with_third, _ = algorithm.trace(prob, max_step=0.0625, third=1)
+    without, _ = algorithm.trace(prob, max_step=0.0625, third=0)
+    assert with_third.reason == without.reason == ""
+    assert with_third.max_remainder < 0.9 * without.max_remainder
+
+
 # ------------------------------------------------------------------------------ zonotope pieces
 
 
@@ -355,8 +391,9 @@ def test_zonotope_split_covers_and_parts_cover_x_init() -> None:
     far = z.c + z.g[:, 2]
     assert in_zonotope(b, far)
     # a van der Pol whose wider initial set needs one split: both halves proven, with g's exact bound as a ceiling
+    # (second order only: the third-order form proves this set without a split)
     cfg = dict(NONLINEAR["vdp"][0], initial={"x": [1.25, 1.55], "y": [2.35, 2.45]})
-    res = verify_reach(problem_from_config(cfg), 0.05, max_step=0.0625, max_parts=8)
+    res = verify_reach(problem_from_config(cfg), 0.05, max_step=0.0625, max_parts=8, third=0)
     cov = res.coverage or {}
     assert res.verdict is Verdict.VERIFIED and cov["splits"] >= 1, res.message
     assert cov["parts_proven"] == cov["parts_total"] and abs(cov["proven_fraction"] - 1.0) < 1e-12

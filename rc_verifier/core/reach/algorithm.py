@@ -29,6 +29,7 @@ DEFAULTS: dict[str, Any] = {
     "max_parts": 64,  # most initial sub-boxes (splitting)
     "max_halvings": 6,  # a step that cannot be validated is halved at most this often
     "refine": 1,  # passes that tighten each step's box by its time-interval enclosure (0: none)
+    "third": 1,  # 1: also bound the remainder by the third-order form and intersect (docs/reach.md); 0: second order only
 }
 
 
@@ -178,7 +179,7 @@ def run_part(run: _Run, start: Start) -> PartResult:
             hh = h / 2**depth
             run.tick((t0 - 0.0) / total, weight)
             try:
-                st = enclosure.step(model, z, hh, hint, refine=int(run.opts["refine"]))
+                st = enclosure.step(model, z, hh, hint, refine=int(run.opts["refine"]), third=bool(run.opts["third"]))
             except enclosure.StepFailure as exc:
                 if depth >= int(run.opts["max_halvings"]):
                     res.reason = f"step at t = {t0:.4g} not validated with h = {hh:.3g}: {exc}"
@@ -310,7 +311,7 @@ def verify_reach_impl(problem: Problem, eps: float, time_limit: float | None, bu
     opts = {**DEFAULTS, **options}
     for key, value in opts.items():
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0 \
-                or (value == 0 and key != "refine"):
+                or (value == 0 and key not in ("refine", "third")):
             raise InputError(f"reach: option {key} must be a positive number, got {value!r}")
     if not isinstance(eps, (int, float)) or not math.isfinite(eps) or eps <= 0:
         raise InputError(f"eps must be a positive number, got {eps!r}")

@@ -13,11 +13,13 @@ import numpy as np
 
 from ..interval import IntervalDomainError
 from .linear import linear_flow
-from .model import Model
+from .model import Model, third_order
 from .zonotope import U, Zonotope, abs_rowsum, reduce_girard, safe_up
 
 #: test hook: the Lagrange remainder is multiplied by this (1.0; a test halves it to show it is caught)
 REMAINDER_SCALE = 1.0
+#: test hook: the third-order form's cubic term (1/6) Σ |∂³f| dist³ is multiplied by this (1.0; a test halves it)
+THIRD_SCALE = 1.0
 #: the box of the remainder's Hessians/Jacobian is cut in SUBDIV_PIECES along its SUBDIV_DIMS widest coordinates
 SUBDIV_DIMS = 3
 SUBDIV_PIECES = 1
@@ -165,16 +167,44 @@ def _box(model: Model, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.n
     return flo[:, 0], fhi[:, 0]
 
 
+def _cubic(model: Model, tlo: np.ndarray, thi: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """(1/6) Σ_{a,b,c} |∂³f_i/∂a∂b∂c (hull)| dist_a dist_b dist_c per row i, over the ordered triples."""
+    third = model.third
+    assert third is not None
+    i, a, b, c = third.index.T
+    mag = np.maximum(np.abs(tlo), np.abs(thi))
+    out = np.zeros(model.n)
+    np.add.at(out, i, third.weight * mag * dist[a] * dist[b] * dist[c])
+    return safe_up(out)
+
+
+def _intersect(c1: np.ndarray, r1: np.ndarray, c2: np.ndarray, r2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Centre and radius of [c1 ± r1] ∩ [c2 ± r2] (both hold the same quantity, so does the intersection)."""
+    lo = np.maximum(np.nextafter(c1 - r1, -np.inf), np.nextafter(c2 - r2, -np.inf))
+    hi = np.minimum(np.nextafter(c1 + r1, np.inf), np.nextafter(c2 + r2, np.inf))
+    if np.any(lo > hi):
+        raise StepFailure("empty intersection of valid remainder bounds (numerical trouble)")
+    return _mid_rad(lo, hi)
+
+
+def uses_third_order(model: Model) -> bool:
+    """Whether the model has non-constant Hessians (else the third-order form adds nothing)."""
+    return bool(model.hess_index.shape[0]) and third_order(model).index.shape[0] > 0 \
+        and third_order(model).hf3 is not None
+
+
 def step(model: Model, z: Zonotope, h: float, hint: tuple[np.ndarray, np.ndarray] | None = None,
-         refine: int = REFINE) -> Step:
-    """Enclose one step of size h from z (raises StepFailure); ``hint``: see :func:`apriori`."""
+         refine: int = REFINE, third: bool = False) -> Step:
+    """Enclose one step of size h from z (raises StepFailure); ``hint``: see :func:`apriori`; ``third``: also
+    bound the remainder by the third-order form (where the model has non-constant Hessians) and intersect."""
     try:
-        return _step(model, z, h, hint, refine)
+        return _step(model, z, h, hint, refine, third and uses_third_order(model))
     except (IntervalDomainError, ValueError, ZeroDivisionError, FloatingPointError, OverflowError, np.linalg.LinAlgError) as exc:
         raise StepFailure(f"enclosure failed: {exc}") from None
 
 
-def _step(model: Model, z: Zonotope, h: float, hint: tuple[np.ndarray, np.ndarray] | None, passes: int) -> Step:
+def _step(model: Model, z: Zonotope, h: float, hint: tuple[np.ndarray, np.ndarray] | None, passes: int,
+          third: bool) -> Step:
     n, big = model.n, model.dim
     c, g = z.c, z.g
     blo, bhi = z.box()
@@ -184,8 +214,16 @@ def _step(model: Model, z: Zonotope, h: float, hint: tuple[np.ndarray, np.ndarra
     if np.all(np.isfinite(fc)):
         zs[:n] = c[:n] + 0.5 * h * fc
     tlo, thi = apriori(model, blo, bhi, h, hint=hint)
-    # f(z*) and J(z*), enclosed, in one pass
-    fjlo, fjhi = _point(model.fj, zs)
+    # f(z*) and J(z*) (and H(z*) for the third-order form), enclosed, in one pass
+    nh = model.hess_index.shape[0]
+    t3 = model.third if third else None
+    if t3 is not None:
+        assert t3.fjh is not None and t3.hf3 is not None
+        fjlo, fjhi = _point(t3.fjh, zs)
+        hz_lo, hz_hi = fjlo[n + n * big:], fjhi[n + n * big:]
+        fjlo, fjhi = fjlo[:n + n * big], fjhi[:n + n * big]
+    else:
+        fjlo, fjhi = _point(model.fj, zs)
     fslo, fshi = fjlo[:n], fjhi[:n]
     vc = np.zeros(big)
     vr = np.zeros(big)
@@ -202,11 +240,10 @@ def _step(model: Model, z: Zonotope, h: float, hint: tuple[np.ndarray, np.ndarra
         hlo, hhi = np.minimum(tlo, zs), np.maximum(thi, zs)  # hull(T, z*): convex, holds every segment [z*, z]
         dist = safe_up(np.maximum(np.abs(hhi - zs), np.abs(zs - hlo)))  # |z − z*| ≤ dist on hull(T, z*)
         # Hessians and J·f over hull(T, z*) ⊇ T, in one pass
-        hl, hh = _hull_eval(model.hf2, hlo, hhi, SUBDIV_DIMS, SUBDIV_PIECES)
-        nh = model.hess_index.shape[0]
+        hl, hh = _hull_eval(model.hf2 if t3 is None else t3.hf3, hlo, hhi, SUBDIV_DIMS, SUBDIV_PIECES)
         lo2, hi2 = hl[nh:nh + n], hh[nh:nh + n]
-        jhlo = hl[nh + n:, 0].reshape(n, big)
-        jhhi = hh[nh + n:, 0].reshape(n, big)
+        jhlo = hl[nh + n:nh + n + n * big, 0].reshape(n, big)
+        jhhi = hh[nh + n:nh + n + n * big, 0].reshape(n, big)
         # f(z) = f(z*) + A (z − z*) + (J(z*) − A)(z − z*) + ½ (z − z*)ᵀ H(ξ) (z − z*)
         lag = np.zeros(n)
         if nh:
@@ -227,6 +264,17 @@ def _step(model: Model, z: Zonotope, h: float, hint: tuple[np.ndarray, np.ndarra
             better = qr < rem
             shift = np.where(better, qc, 0.0)
             rem = np.where(better, qr, rem)
+        if t3 is not None:
+            # third order: f(z) − f(z*) − A(z − z*) = (J(z*) − A) d + ½ dᵀ H(z*) d + (1/6) Σ ∂³f(ξ) d d d, with the
+            # quadratic form exact over a zonotope holding z([t, t + h]) (the previous pass's, else the box T)
+            if during is not None:
+                zq = during
+            else:
+                tc, tr = _mid_rad(tlo, thi)
+                zq = Zonotope(tc, np.diag(tr))
+            qc3, qr3 = _quadratic(model, hz_lo, hz_hi, zq, zs, dist, lin_err)
+            cubic = _cubic(model, hl[nh + n + n * big:, 0], hh[nh + n + n * big:, 0], dist) * THIRD_SCALE
+            shift, rem = _intersect(shift, rem, qc3, safe_up(qr3 + cubic))
         shift, rem = shift * REMAINDER_SCALE, rem * REMAINDER_SCALE
         lag = rem + np.abs(shift)
         vc[:n] = vc0 + shift

@@ -39,10 +39,31 @@ class Model:
     #: float f (numpy) for choosing the linearisation point (not part of any bound)
     rhs: object = None
     exprs: list[sympy.Expr] = field(repr=False, default_factory=list)
+    #: the Hessian entries as sympy expressions, in hess_index order (for the third derivatives)
+    hess_exprs: list[sympy.Expr] = field(repr=False, default_factory=list)
+    #: the third-order data, built on first use by :func:`third_order` (None: not built yet)
+    third: ThirdOrder | None = field(repr=False, default=None)
 
     @property
     def dim(self) -> int:
         return self.n + self.m
+
+
+@dataclass
+class ThirdOrder:
+    """Evaluators for the third-order remainder (docs/reach.md, "Third-order remainder").
+
+    ``index`` holds the non-zero third derivatives (i, a, b, c) with a ≤ b ≤ c; empty when every Hessian
+    is constant (then the second-order form with H(z*) is already exact and this order is not used).
+    """
+
+    index: np.ndarray
+    #: the multiplicity of each (a, b, c) among the ordered triples, over 6: the weight in (1/6) Σ ∂³f d d d
+    weight: np.ndarray
+    #: f, the Jacobian (row-major), then the Hessian entries: one pass at the linearisation point
+    fjh: FastIntervalFunction | None
+    #: the Hessian entries, J·f, the Jacobian, then the third derivatives: one pass over the step's box
+    hf3: FastIntervalFunction | None
 
 
 #: functions whose derivatives sympy gives only piecewise: Taylor's theorem with a Lagrange remainder (and
@@ -107,8 +128,40 @@ def build_model(problem: Problem) -> Model:
             hf2=_fast(hexprs + f2 + [d for row in jac for d in row], symbols),
             rhs=sympy.lambdify(symbols, exprs, modules="numpy"),
             exprs=exprs,
+            hess_exprs=hexprs,
         )
     except UnsupportedExpression as exc:
         raise ProblemError(f"problem {problem.name!r}: method reach cannot enclose the dynamics: {exc}") from None
     _CACHE[key] = (dyn, model)
     return model
+
+
+def third_order(model: Model) -> ThirdOrder:
+    """The third derivatives of f (built once per model, on first use: sympy's cost is paid only by runs
+    that use the third-order remainder)."""
+    if model.third is not None:
+        return model.third
+    n, big = model.n, model.dim
+    syms = model.symbols
+    idx: list[tuple[int, int, int, int]] = []
+    texprs: list[sympy.Expr] = []
+    for (i, a, b), he in zip(model.hess_index.tolist(), model.hess_exprs):
+        for c in range(b, big):
+            d = sympy.diff(he, syms[c])
+            if d != 0:
+                idx.append((i, a, b, c))
+                texprs.append(d)
+    index = np.array(idx, dtype=np.int64).reshape(-1, 4)
+    weight = np.array([{1: 1.0, 2: 3.0, 3: 6.0}[len({a, b, c})] / 6.0 for _i, a, b, c in idx])
+    jac = [sympy.diff(e, s) for e in model.exprs for s in syms]
+    f2 = [sum((sympy.diff(model.exprs[i], syms[j]) * model.exprs[j] for j in range(n)), sympy.Integer(0))
+          for i in range(n)]
+    try:
+        fjh = _fast(list(model.exprs) + jac + list(model.hess_exprs), syms) if texprs else None
+        hf3 = _fast(list(model.hess_exprs) + f2 + jac + texprs, syms) if texprs else None
+    except UnsupportedExpression:
+        fjh = hf3 = None
+        index = index[:0]
+        weight = weight[:0]
+    model.third = ThirdOrder(index=index, weight=weight, fjh=fjh, hf3=hf3)
+    return model.third
