@@ -340,18 +340,13 @@ def _problem(name: str) -> Any:
 
 def search_call(names: tuple[str, ...] = tuple(SEARCH_STEPS), columns: int = 131072, repeats: int = 7,
                 steps_of: dict[str, int] | None = None, before: str | None = None) -> list[dict[str, Any]]:
-    """The engine's kernel as the search calls it (1 thread, 32k-column chunks, spec sampled inside) against the limit.
+    """The engine's kernel as the search calls it against the limit, per problem (see ``measure``).
 
-    Two references per problem, each the faster of its two layouts within a repeat: the plain limit (no spec) and
-    the limit doing the search's required work too (the spec sampled after every step, ``build(spec=...)``).
-    Everything is timed interleaved in this process, one call each per repeat; fractions are per repeat,
-    reported as median, min and max with the load average. The running values of the engine and of the
-    spec-sampling limit must agree (to 1e-9 relative; their right-hand sides are printed from different CSEs).
     ``before``: a git revision whose ``core/compiled.py`` generates the kernel of an extra "before" column,
-    timed in the same interleaving (its results must be the same bits as today's).
+    timed in the same interleaving through today's call path (its results must be the same bits as today's).
     """
     old = _compiled_at(before) if before else None
-    return [_search_call_one(name, columns, repeats, (steps_of or {}).get(name, SEARCH_STEPS.get(name, 16)), old) for name in names]
+    return [measure(name, columns, repeats, (steps_of or {}).get(name, SEARCH_STEPS.get(name, 16)), old) for name in names]
 
 
 def _compiled_at(rev: str) -> Any:
@@ -376,10 +371,35 @@ def _compiled_at(rev: str) -> Any:
     return module
 
 
-def _search_call_one(name: str, columns: int, repeats: int, steps: int, old: Any = None) -> dict[str, Any]:
-    """search_call for one problem."""
+def frontier(problem: Any, columns: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """``columns`` states around the middle of the state box, inputs uniform over U (the limit rows' batch)."""
+    rng = np.random.default_rng(seed)
+    lo, hi = problem.state_box.lower, problem.state_box.upper
+    x0 = lo[:, None] + (hi - lo)[:, None] * (0.45 + 0.1 * rng.random((problem.n, columns)))
+    u = problem.input_box.lower[:, None] + problem.input_box.widths[:, None] * rng.random((problem.m, columns))
+    return x0, u
+
+
+def measure(name: str, columns: int, repeats: int, steps: int, old: Any = None,
+            layouts: tuple[str, ...] = LAYOUTS, chunk: int = SEARCH_CHUNK) -> dict[str, Any]:
+    """The one definition of "the engine against the limit" (``python bench/kernel.py --search-call`` and bench/run.py's limit rows).
+
+    On one frontier of ``columns`` columns, 1 thread, each job once per repeat, in one process:
+
+    * ``engine_search``: the engine as the search calls it: ``integrate_segments`` on ``chunk``-column
+      calls with the spec sampled inside (a SpecSampler per call, the compiled kernel forced);
+    * ``engine_whole``: the engine's compiled kernel on the whole frontier in one call, no spec;
+    * ``limit_<layout>``: the limit, the fused kernel doing DP5 + error + hull (this module's ``build``) on
+      the whole frontier; ``limit_spec_<layout>``: the same sampling the spec after every step as well;
+    * ``before`` (``old``: an older compiled module): the search's calls with its kernel.
+
+    The order of the jobs alternates (forward, backward) from one repeat to the next, so that a job's place
+    in the sequence (what ran before it) weighs on all alike. Within each repeat the limit is its faster
+    layout; fractions are per repeat (engine rate / limit rate), reported as median [min-max] with the load
+    average. The running values of the engine and of the spec-sampling limit must agree (1e-9 relative: their
+    right-hand sides are printed from different CSEs), and the engine's end states must equal the limit's.
+    """
     import os
-    import statistics
 
     import numba
 
@@ -390,85 +410,105 @@ def _search_call_one(name: str, columns: int, repeats: int, steps: int, old: Any
     problem = _problem(name)
     prep = prepare(problem, transform="identity" if name == "quadrotor6" else "auto")
     growth, inv_tx = prep.constants.growth, 1.0 / prep.transform.tx
-    rng = np.random.default_rng(0)
-    lo, hi = problem.state_box.lower, problem.state_box.upper
-    x0 = lo[:, None] + (hi - lo)[:, None] * (0.45 + 0.1 * rng.random((problem.n, columns)))
-    u = problem.input_box.lower[:, None] + problem.input_box.widths[:, None] * rng.random((problem.m, columns))
+    x0, u = frontier(problem, columns)
     f = problem.dynamics.batch(problem.params)
     code = compiled.spec_code(problem.spec)
-    plain = [build(problem.dynamics, problem.params, layout) for layout in LAYOUTS]
-    sampled = [build(problem.dynamics, problem.params, layout, spec=code) for layout in LAYOUTS]
-    runs: dict[str, np.ndarray] = {}
+    plain = [build(problem.dynamics, problem.params, layout) for layout in layouts]
+    sampled = [build(problem.dynamics, problem.params, layout, spec=code) for layout in layouts] if code else []
+    runs: dict[str, Any] = {}
 
-    def limit(kr: Kernel, key: str) -> Callable[[], Any]:
-        def job() -> Any:
+    def limit(kr: Kernel, key: str) -> Callable[[], None]:
+        def job() -> None:
             running = problem.spec.initial_running(columns)
-            res = kr.run(x0, u, problem.dt, steps, growth, inv_tx, running=running)
-            runs[key] = running
-            return res
+            runs[key] = (kr.run(x0, u, problem.dt, steps, growth, inv_tx, running=running), running)
         return job
 
-    def engine_job(module: Any, key: str) -> Callable[[], None]:
-        """The search's call per 32k-column chunk, spec sampled inside: integrate_segments' compiled path with ``module``'s kernel.
-
-        Both columns go through ``integrate._integrate_compiled`` (what integrate_segments calls once it has picked
-        the kernel), so before and now differ only in the generated kernel.
-        """
-        kern = module.load(module.kernel_source(problem.dynamics, module.spec_code(problem.spec)))
-        assert kern is not None, module.ERRORS
+    def engine_search(module: Any, key: str) -> Callable[[], None]:
+        """The search's calls: today's integrate_segments; with an older module, its kernel through today's call path."""
+        kern = None
+        if module is not compiled:
+            kern = module.load(module.kernel_source(problem.dynamics, module.spec_code(problem.spec) if code else None))
+            assert kern is not None, module.ERRORS
 
         def job() -> None:
-            integrate._CHOOSER.force = False
-            os.environ[compiled.THREADS_ENV] = "1"
-            try:
-                parts, ends = [], []
-                for s0 in range(0, columns, SEARCH_CHUNK):
-                    xs, us = x0[:, s0 : s0 + SEARCH_CHUNK], u[:, s0 : s0 + SEARCH_CHUNK]
-                    sampler = integrate.SpecSampler(code, problem.spec.initial_running(xs.shape[1]), 0.0, True) if code else None
+            parts, ends = [], []
+            for s0 in range(0, columns, chunk):
+                xs, us = x0[:, s0 : s0 + chunk], u[:, s0 : s0 + chunk]
+                sampler = integrate.SpecSampler(code, problem.spec.initial_running(xs.shape[1]), 0.0, True) if code else None
+                if kern is None:
+                    res = integrate.integrate_segments(f, xs, us, problem.dt, steps, growth, inv_tx, None, sampler=sampler, kernel="numba")
+                else:
                     res = integrate._integrate_compiled(kern, False, f, xs, us, problem.dt, steps, growth, inv_tx, None, sampler)
-                    ends.append(res.x_end)
-                    if sampler is not None:
-                        parts.append(sampler.running)
-                runs[key] = np.concatenate(parts, axis=1) if parts else np.zeros((0, columns))
-                runs[key + "_x"] = np.concatenate(ends, axis=1)
-            finally:
-                integrate._CHOOSER.force = None
-                os.environ.pop(compiled.THREADS_ENV, None)
+                ends.append(res.x_end)
+                if sampler is not None:
+                    parts.append(sampler.running)
+            runs[key] = (np.concatenate(ends, axis=1), np.concatenate(parts, axis=1) if parts else np.zeros((0, columns)))
         return job
 
-    jobs: dict[str, Callable[[], Any]] = {"engine": engine_job(compiled, "engine")}
+    def engine_whole() -> None:
+        runs["engine_whole"] = integrate.integrate_segments(f, x0, u, problem.dt, steps, growth, inv_tx, kernel="numba")
+
+    jobs: dict[str, Callable[[], None]] = {"engine_search": engine_search(compiled, "engine_search"), "engine_whole": engine_whole}
     if old is not None:
-        jobs["before"] = engine_job(old, "before")
+        jobs["before"] = engine_search(old, "before")
     jobs.update({f"limit_{kr.layout}": limit(kr, f"limit_{kr.layout}") for kr in plain})
     jobs.update({f"limit_spec_{kr.layout}": limit(kr, f"limit_spec_{kr.layout}") for kr in sampled})
     saved_threads = numba.get_num_threads()
+    saved_env = os.environ.get(compiled.THREADS_ENV)
     numba.set_num_threads(1)
+    integrate._CHOOSER.force = False
+    os.environ[compiled.THREADS_ENV] = "1"
+    times: dict[str, list[float]] = {key: [] for key in jobs}
+    load_before = load_average()
     try:
         for job in jobs.values():
             job()  # warm: kernels loaded, first calls out of the timing
-        times: dict[str, list[float]] = {key: [] for key in jobs}
-        for _ in range(repeats):
-            for key, job in jobs.items():
+        for i in range(repeats):
+            for key in (list(jobs) if i % 2 == 0 else list(jobs)[::-1]):
                 started = time.perf_counter()
-                job()
+                jobs[key]()
                 times[key].append(time.perf_counter() - started)
     finally:
         numba.set_num_threads(saved_threads)
-    plain_best = [min(times[f"limit_{lay}"][i] for lay in LAYOUTS) for i in range(repeats)]
-    spec_best = [min(times[f"limit_spec_{lay}"][i] for lay in LAYOUTS) for i in range(repeats)]
-    agree = bool(np.allclose(runs["engine"], runs["limit_spec_lockstep"], rtol=1e-9, atol=1e-12, equal_nan=True))
-    rate = {key: columns * steps / statistics.median(ts) for key, ts in times.items()}
-    extra: dict[str, Any] = {}
+        integrate._CHOOSER.force = None
+        if saved_env is None:
+            os.environ.pop(compiled.THREADS_ENV, None)
+        else:
+            os.environ[compiled.THREADS_ENV] = saved_env
+    work = columns * steps
+
+    def best(prefix: str) -> list[float]:
+        keys = [f"{prefix}{lay}" for lay in layouts if f"{prefix}{lay}" in times]
+        return [min(times[k][i] for k in keys) for i in range(repeats)] if keys else []
+
+    plain_best, spec_best = best("limit_"), best("limit_spec_")
+
+    def of(limit_times: list[float], key: str) -> dict[str, float]:
+        return _spread([lt / t for lt, t in zip(limit_times, times[key])])
+
+    search_x, search_run = runs["engine_search"]
+    out: dict[str, Any] = {
+        "problem": name, "states": problem.n, "columns": columns, "chunk": chunk, "steps": steps, "repeats": repeats,
+        "column_steps_per_s": {key: work / float(np.median(ts)) for key, ts in times.items()},
+        "column_steps_per_s_spread": {key: _spread([work / t for t in ts]) for key, ts in times.items()},
+        "compile_s": {kr.layout: kr.compile_time for kr in plain},
+        "search_of_limit": of(plain_best, "engine_search"),
+        "search_of_limit_with_spec": of(spec_best, "engine_search") if spec_best else None,
+        "whole_of_limit": of(plain_best, "engine_whole"),
+        "spec_cost_in_limit": _spread([s / p - 1.0 for s, p in zip(spec_best, plain_best)]) if spec_best else None,
+        "running_values_agree": (bool(np.allclose(search_run, runs["limit_spec_" + layouts[0]][1], rtol=1e-9, atol=1e-12, equal_nan=True))
+                                 if spec_best else None),
+        "limit_max_abs_dx": float(np.max(np.abs(runs["limit_" + layouts[0]][0].x_end - runs["engine_whole"].x_end))),
+        "search_equals_whole": bool(np.array_equal(search_x, runs["engine_whole"].x_end)),
+        "load_average": f"{load_before}; after: {load_average()}",
+        "scope": "1 thread; limit: the fused DP5 + embedded error + hull kernel (bench/kernel.py build), faster layout per repeat, "
+                 "on the whole frontier; engine_search: integrate_segments in chunk-column calls with the spec sampled inside",
+    }
     if old is not None:
-        extra["before_of_limit"] = _spread([b / t for b, t in zip(plain_best, times["before"])])
-        extra["before_same_bits"] = bool(np.array_equal(runs["before"], runs["engine"], equal_nan=True)
-                                         and np.array_equal(runs["before_x"], runs["engine_x"]))
-    return {"problem": name, "columns": columns, "chunk": SEARCH_CHUNK, "steps": steps, "repeats": repeats,
-            "column_steps_per_s": rate, **extra,
-            "of_limit": _spread([b / t for b, t in zip(plain_best, times["engine"])]),
-            "of_limit_with_spec": _spread([b / t for b, t in zip(spec_best, times["engine"])]),
-            "spec_cost_in_limit": _spread([s / p - 1.0 for s, p in zip(spec_best, plain_best)]),
-            "running_values_agree": agree, "load_average": load_average()}
+        out["before_of_limit"] = of(plain_best, "before")
+        out["before_same_bits"] = bool(np.array_equal(runs["before"][0], search_x) and np.array_equal(runs["before"][1], search_run,
+                                                                                                       equal_nan=True))
+    return out
 
 
 def _spread(values: list[float]) -> dict[str, float]:
@@ -478,21 +518,32 @@ def _spread(values: list[float]) -> dict[str, float]:
 
 
 def print_search_call(rows: list[dict[str, Any]]) -> None:
-    """The search_call table: medians [min–max] over the repeats, with the load average of each problem's block."""
+    """The measure() table: medians [min-max] over the repeats, with the load average of each problem's block."""
+    for r in rows:
+        for line in describe(r):
+            print(line)
+
+
+def describe(r: dict[str, Any]) -> list[str]:
+    """Lines for one measure() row (bench/run.py prints the same)."""
     from bench.measure import fmt_spread
 
-    for r in rows:
-        rate = r["column_steps_per_s"]
-        print(f"{r['problem']}: {r['columns']:,} cols in {r['chunk']:,}-col chunks × {r['steps']} steps, 1 thread, "
-              f"{r['repeats']} interleaved repeats [{r['load_average']}]")
-        print(f"  engine {rate['engine'] / 1e6:.1f} Mcol-steps/s; limit " +
-              ", ".join(f"{k[6:]} {v / 1e6:.1f}" for k, v in rate.items() if k.startswith("limit_")))
-        print(f"  engine / limit (no spec) {fmt_spread(r['of_limit'], 100, 3, '%')}; engine / limit sampling the spec too "
-              f"{fmt_spread(r['of_limit_with_spec'], 100, 3, '%')}; the spec costs the limit "
-              f"{fmt_spread(r['spec_cost_in_limit'], 100, 2, '%')}; running values agree: {r['running_values_agree']}")
-        if "before_of_limit" in r:
-            print(f"  before ({rate['before'] / 1e6:.1f} Mcol-steps/s) / limit (no spec) {fmt_spread(r['before_of_limit'], 100, 3, '%')}; "
-                  f"before and now the same bits: {r['before_same_bits']}")
+    rate = r["column_steps_per_s"]
+    lines = [f"{r['problem']}: n={r['states']}, {r['columns']:,} cols × {r['steps']} steps, 1 thread, {r['repeats']} interleaved "
+             f"repeats [{r['load_average']}]",
+             "  Mcol-steps/s (median): " + ", ".join(f"{k} {v / 1e6:.1f}" for k, v in rate.items()),
+             f"  as the search calls it ({r['chunk']:,}-col calls, spec inside) / limit without the spec "
+             f"{fmt_spread(r['search_of_limit'], 100, 3, '%')}"]
+    if r.get("search_of_limit_with_spec"):
+        lines.append(f"  as the search calls it / limit sampling the spec too {fmt_spread(r['search_of_limit_with_spec'], 100, 3, '%')}; "
+                     f"the spec costs the limit {fmt_spread(r['spec_cost_in_limit'], 100, 2, '%')}; "
+                     f"running values agree: {r['running_values_agree']}")
+    lines.append(f"  whole frontier in one call, no spec / limit {fmt_spread(r['whole_of_limit'], 100, 3, '%')}; "
+                 f"chunked = whole end states: {r['search_equals_whole']}; limit vs engine |Δx| ≤ {r['limit_max_abs_dx']:.1e}")
+    if "before_of_limit" in r:
+        lines.append(f"  before ({rate['before'] / 1e6:.1f} Mcol-steps/s) / limit without the spec {fmt_spread(r['before_of_limit'], 100, 3, '%')}; "
+                     f"before and now the same bits: {r['before_same_bits']}")
+    return lines
 
 
 if __name__ == "__main__":
@@ -506,10 +557,11 @@ if __name__ == "__main__":
     parser.add_argument("--search-call", action="store_true", help="engine as the search calls it vs the limit (with and without the spec)")
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--problems", nargs="*", default=list(SEARCH_STEPS))
+    parser.add_argument("--columns", type=int, default=131072)
     parser.add_argument("--before", help="with --search-call: also time the kernel generated by this git revision's compiled.py")
     args = parser.parse_args()
     if args.search_call:
-        print_search_call(search_call(tuple(args.problems), repeats=args.repeats, before=args.before))
+        print_search_call(search_call(tuple(args.problems), columns=args.columns, repeats=args.repeats, before=args.before))
     else:
         for line in serial_after_parallel():
             print(line)

@@ -429,3 +429,77 @@ def test_step_loop_vectorised_without_masked_stores(parallel: bool, tmp_path: Pa
     wide = len(re.findall(r"vmulpd\s[^\n]*%ymm", asm))
     assert wide >= 67, wide  # the step loop is vectorised: 67 multiplications per 4 columns on lane-keeping
     assert "vmaskmov" not in asm
+
+
+def _quadrotor6() -> Problem:
+    sys.path.insert(0, str(ROOT))
+    from bench import cases
+
+    return cases.quadrotor()
+
+
+@needs_numba
+@pytest.mark.parametrize("make, steps", [(_quadrotor6, 27), (lambda: get_problem("lane-keeping"), 49), (lambda: get_problem("paper-3"), 8)],
+                         ids=["quadrotor6", "lane-keeping", "paper-3"])
+def test_search_call_bits_pinned_to_numpy(make: Callable[[], Problem], steps: int) -> None:
+    """Every output the search reads is the numpy path's, bit for bit, at the search's call shapes.
+
+    x_end, err_end, err_max, lo, hi and the spec's running values, on strided slices of a larger
+    frontier (as the search passes them: x, u and the running values are views), more than one
+    256-column block with a ragged last one, a transformation that is not the identity, calls in a
+    row that reuse the kernel's FSAL buffer (same size, larger, then smaller than the one kept), and
+    a run whose steps go in several groups (a poll between them). The compiled
+    kernel's speed work (buffer reuse, the hull started in the kernel, the running values' copy)
+    must not move a bit: any change fails here.
+    """
+    p = make()
+    f = p.dynamics.batch(p.params)
+    preds = [a.predicate.compile(p.dynamics.states) for a in p.spec.atoms]
+    x_all, u_all = _frontier(p, 2 * 700 + 5, seed=3)
+    inv_tx = np.linspace(0.7, 1.9, p.n)
+    t0 = p.dt
+    for lo_col, hi_col, groups in ((0, 700, 1), (700, 1400, 1), (3, 1403, 4), (5, 600, 1)):
+        x0, u = x_all[:, lo_col:hi_col], u_all[:, lo_col:hi_col]
+        want = p.spec.initial_running(x0.shape[1])
+        calls: list[float] = []
+
+        def hook(x: np.ndarray, offset: float, want: np.ndarray = want, calls: list[float] = calls) -> None:
+            calls.append(offset)
+            for k, atom in enumerate(p.spec.atoms):
+                value = preds[k](x, t0 + offset)
+                if atom.kind == "always":
+                    np.minimum(want[k], value, out=want[k])
+                elif atom.kind == "eventually":
+                    np.maximum(want[k], value, out=want[k])
+                elif len(calls) == steps:
+                    want[k] = value
+
+        ref = integrate.integrate_segments(f, x0, u, p.dt, steps, 1.3, inv_tx, hook, kernel="numpy")
+        store = np.vstack([p.spec.initial_running(x_all.shape[1])] * 2)
+        got = store[:: 2, lo_col:hi_col]  # a strided view, as the search's block of running values
+        polls: list[int] = []
+        old = integrate.POLL_COLUMN_STEPS
+        integrate.POLL_COLUMN_STEPS = float(x0.shape[1] * max(1, steps // groups))
+        try:
+            sampler = integrate.SpecSampler(_spec_code(p), got, t0, True, lambda polls=polls: polls.append(1))
+            res = integrate.integrate_segments(f, x0, u, p.dt, steps, 1.3, inv_tx, None, sampler=sampler, kernel="numba")
+        finally:
+            integrate.POLL_COLUMN_STEPS = old
+        assert len(polls) >= groups - 1
+        for name in FIELDS:
+            assert np.array_equal(getattr(res, name), getattr(ref, name)), name
+        assert np.array_equal(got, want), "running values"
+        assert np.all(res.err_max >= res.err_end) and np.all(res.err_end > 0)
+        assert np.all(res.lo <= x0.min(axis=1)) and np.all(res.hi >= x0.max(axis=1))  # the hull covers the initial states
+
+
+@needs_numba
+def test_running_values_must_cover_every_column() -> None:
+    """A spec kernel given fewer running values than columns refuses (it would read past them) instead of guessing."""
+    p = get_problem("lane-keeping")
+    f = p.dynamics.batch(p.params)
+    kern = compiled.load(compiled.kernel_source(p.dynamics, _spec_code(p)))
+    assert kern is not None
+    x0, u = _frontier(p, 300)
+    with pytest.raises(ValueError, match="RUN must have"):
+        integrate._integrate_compiled(kern, False, f, x0, u, p.dt, 3, 1.0, np.ones(p.n), None, None)

@@ -54,7 +54,7 @@ if TYPE_CHECKING:
     from .spec import Spec
 
 #: bump when the generated code changes meaning (part of the cache key)
-CODE_VERSION = 7
+CODE_VERSION = 8
 KERNEL_ENV = "RC_VERIFIER_KERNEL"
 THREADS_ENV = "RC_VERIFIER_THREADS"
 KERNELS = ("numpy", "numba", "auto")
@@ -274,6 +274,8 @@ def generate(dyn: SymbolicDynamics, spec: SpecCode | None) -> str:
             after += [f"{i4}    Rb[{k}, c] = _h{k}({xs_b}, tj)" for k in finals]
     load = [f"{i4}x_{q} = Xb[{q}, c]" for q in range(n)] + [f"{i4}k0_{q} = Kb[{q}, c]" for q in range(n)]
     load += [f"{i4}lo_{q} = Lb[{q}, c]\n{i4}hi_{q} = Hb[{q}, c]" for q in range(n)]
+    # Kb is read from K0 only when resuming (``init``: the first call of a segment computes it; the engine's K0 is a
+    # scratch buffer then), one (n, N) pass less per call
     # the block's inputs are copied once (Ub, indexed by c alone): indexed as U[r, s + c], the serial
     # kernel wrapped each lane's index separately (numba's negative-index check; LLVM cannot prove
     # s + c ≥ 0) and gathered the inputs one by one, ≈8 % of the step on lane-keeping
@@ -286,8 +288,12 @@ def generate(dyn: SymbolicDynamics, spec: SpecCode | None) -> str:
     first.append(f"{i4}{', '.join(f'k0_{q}' for q in range(n))}, = _rhs({', '.join(xs + tail)})")
     first += [f"{i4}Kb[{q}, c] = k0_{q}" for q in range(n)]
     nl = "\n"
-    # without ``sample`` (the warm-up) RUN may have no columns: the block's running values are then scratch
-    run_copy = f"        Rb = RUN[:, s : s + w].copy() if sample else np.zeros(({len(atoms)}, w))" if atoms else ""
+    # the block's running values are always copied from RUN (without ``sample``, the warm-up, they are scratch and
+    # not written back): a copy chosen at run time (``.copy() if sample else np.zeros``) ran the spec-sampling
+    # step 3-6 % slower on quadrotor6 (bench/README.md, "Third round"); RUN must therefore have every column
+    run_copy = "        Rb = RUN[:, s : s + w].copy()" if atoms else ""
+    run_guard = (f"    if RUN.shape[0] != {len(atoms)} or RUN.shape[1] < count:\n"
+                 "        raise ValueError('RUN must have one row per atom and a column per column of X')") if atoms else ""
     run_back = "        if sample:\n            RUN[:, s : s + w] = Rb" if atoms else ""
     for flag in ("parallel=True", "parallel=False"):
         name = "advance_par" if flag == "parallel=True" else "advance"
@@ -300,17 +306,21 @@ def {name}(X, K0, ERR, WORST, LO, HI, U, P, ha, hb, he, nsteps, factor, scale, R
 
     ERR/WORST: propagated and largest error per column; LO/HI (blocks, n): hull per block;
     REC (nsteps, n, N): the state after every step, if it has rows; RUN (atoms, N): the spec's
-    running values, sampled after every step at time t0 + (step0 + j + 1)·h if ``sample``.
+    running values, sampled after every step at time t0 + (step0 + j + 1)·h and written back if
+    ``sample`` (with spec atoms RUN must have N columns even without ``sample``).
     \"\"\"
     count = X.shape[1]
     blocks = LO.shape[0]
     rec = REC.shape[0] > 0
+{run_guard}
 {nl.join(coefs)}
     for b in {loop}(blocks):
         s = b * {WIDTH}
         w = min(count, s + {WIDTH}) - s
         Xb = X[:, s : s + w].copy()
-        Kb = K0[:, s : s + w].copy()
+        Kb = np.empty(({n}, w))
+        if not init:
+            Kb[:, :] = K0[:, s : s + w]
         Eb = ERR[s : s + w].copy()
         Wb = WORST[s : s + w].copy()
         Lb = Xb.copy()

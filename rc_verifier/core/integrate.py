@@ -281,6 +281,37 @@ class _ThreadChooser:
 _CHOOSER = _ThreadChooser()
 
 
+class _Scratch:
+    """The kernel's FSAL buffer (f at the current state, (n, N)), kept per thread between calls.
+
+    It never leaves ``_integrate_compiled``, so reusing it changes nothing; a fresh one per call cost
+    a page fault per 4 KiB on large batches (an (6, 262144) buffer is 12.6 MB, returned to the
+    system by numpy's allocator on every free). A buffer is taken out while in use, so a nested call
+    (a hook that integrates) gets a fresh one.
+    """
+
+    MAX_ELEMENTS = 1 << 22  # larger batches allocate (32 MiB kept per thread at most)
+
+    def __init__(self) -> None:
+        self.local = threading.local()
+
+    def take(self, shape: tuple[int, int]) -> np.ndarray:
+        kept: np.ndarray | None = getattr(self.local, "buffer", None)
+        if kept is not None and kept.size >= shape[0] * shape[1]:
+            self.local.buffer = None
+            return kept[: shape[0] * shape[1]].reshape(shape)
+        return np.empty(shape)
+
+    def give(self, buffer: np.ndarray) -> None:
+        base = buffer if buffer.base is None else buffer.base
+        kept = getattr(self.local, "buffer", None)
+        if base.size <= self.MAX_ELEMENTS and (kept is None or kept.size < base.size):
+            self.local.buffer = base.reshape(-1)
+
+
+_SCRATCH = _Scratch()
+
+
 def _plain(a: np.ndarray) -> np.ndarray:
     """``a`` itself if it is C-contiguous, writable float64, else such a copy."""
     return np.require(a, dtype=np.float64, requirements=["C", "W"])
@@ -297,16 +328,17 @@ def _integrate_compiled(
     m = len(f.dynamics.inputs)
     # every array C-contiguous, float64 and writable: numba compiles one specialisation per array
     # type, and a read-only view (np.broadcast_to) would cost a second compile (seconds)
-    uu = _plain(np.broadcast_to(np.asarray(u, dtype=np.float64), (m, count)))
+    u_arr = np.asarray(u, dtype=np.float64)
+    # already (m, N): used as it is when C-contiguous and writable (a broadcast view is read-only: a copy)
+    uu = _plain(u_arr if u_arr.shape == (m, count) else np.broadcast_to(u_arr, (m, count)))
     pvals = np.array(f.params or (0.0,), dtype=np.float64)
     ha, hb, he = compiled.coefficients(h)
     factor = float(np.exp(growth * h))
     scale = _plain(np.asarray(inv_tx, dtype=np.float64).reshape(n))
     blocks = max(1, -(-count // compiled.WIDTH))
-    k0 = np.empty_like(x)
+    k0 = _SCRATCH.take((n, count))
     err, err_max = np.zeros(count), np.zeros(count)
     lo_b, hi_b = np.full((blocks, n), np.inf), np.full((blocks, n), -np.inf)
-    lo, hi = x.min(axis=1), x.max(axis=1)
     sample = sampler is not None
     if sampler is not None:
         run = _plain(sampler.running)
@@ -342,15 +374,17 @@ def _integrate_compiled(
         if threads > 1 and ready:
             _CHOOSER.record(count, parallel, count * steps / max(time.perf_counter() - started, 1e-9))
     finally:
+        _SCRATCH.give(k0)
         if numba is not None:
             numba.set_num_threads(saved)
         if parallel:
             _PARALLEL_LOCK.release()
     if sampler is not None and run is not sampler.running:
         sampler.running[...] = run
-    np.minimum(lo, lo_b.min(axis=0), out=lo)
-    np.maximum(hi, hi_b.max(axis=0), out=hi)
-    if not np.all(np.isfinite(x)):
+    # the kernel's hull starts from the initial states (each block's Lb/Hb is a copy of them): no pass of its own here
+    lo, hi = lo_b.min(axis=0), hi_b.max(axis=0)
+    # one pass and no temporary: a sum is finite only if every entry is (the full check runs if it is not)
+    if not np.isfinite(x.sum()) and not np.all(np.isfinite(x)):
         bad = int(np.count_nonzero(~np.all(np.isfinite(x), axis=0)))
         raise NumericalError(f"{bad} trajectories became non-finite (the dynamics blow up within a segment)")
     return SegmentResult(x, err, err_max, lo, hi)
