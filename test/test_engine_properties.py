@@ -203,7 +203,8 @@ def cases(draw: st.DrawFn, offsets: st.SearchStrategy[float] = OFFSETS) -> Case:
 
 
 def run(case: Case, mode: str) -> VerificationResult:
-    return verify(case.problem(mode), case.eps, budget=BUDGET)
+    """The uniform search with the problem's search ``mode`` (the properties are the tree's and the grid's)."""
+    return verify(case.problem(mode), case.eps, method="uniform", budget=BUDGET)
 
 
 def check_verified(case: Case, result: VerificationResult, seed: int = 0) -> None:
