@@ -381,7 +381,7 @@ def frontier(problem: Any, columns: int, seed: int = 0) -> tuple[np.ndarray, np.
 
 
 def measure(name: str, columns: int, repeats: int, steps: int, old: Any = None,
-            layouts: tuple[str, ...] = LAYOUTS, chunk: int = SEARCH_CHUNK) -> dict[str, Any]:
+            layouts: tuple[str, ...] = LAYOUTS, chunk: int = SEARCH_CHUNK, built: dict[str, Kernel] | None = None) -> dict[str, Any]:
     """The one definition of "the engine against the limit" (``python bench/kernel.py --search-call`` and bench/run.py's limit rows).
 
     On one frontier of ``columns`` columns, 1 thread, each job once per repeat, in one process:
@@ -398,6 +398,7 @@ def measure(name: str, columns: int, repeats: int, steps: int, old: Any = None,
     layout; fractions are per repeat (engine rate / limit rate), reported as median [min-max] with the load
     average. The running values of the engine and of the spec-sampling limit must agree (1e-9 relative: their
     right-hand sides are printed from different CSEs), and the engine's end states must equal the limit's.
+    ``built``: filled with the plain limit kernels by layout, for a caller that times them further.
     """
     import os
 
@@ -416,6 +417,8 @@ def measure(name: str, columns: int, repeats: int, steps: int, old: Any = None,
     plain = [build(problem.dynamics, problem.params, layout) for layout in layouts]
     sampled = [build(problem.dynamics, problem.params, layout, spec=code) for layout in layouts] if code else []
     runs: dict[str, Any] = {}
+    if built is not None:
+        built.update({kr.layout: kr for kr in plain})
 
     def limit(kr: Kernel, key: str) -> Callable[[], None]:
         def job() -> None:

@@ -75,7 +75,8 @@ FULL: dict[str, Any] = {
     "limit_columns": 262144,
     "limit_problems": ("lane-keeping", "paper-3", "quadrotor6"),
     "layouts": ("lockstep", "serial"),
-    "limit_repeats": 3,
+    "limit_repeats": 7,  # the engine against the limit (bench/kernel.measure): median [min-max] per repeat
+    "limit_other_repeats": 3,  # numpy path, its before/after, 2 threads: best of these
     "e2e": (8, 6),
     "runs": 3,
     "engine_threads": (1, 2),
@@ -96,6 +97,7 @@ QUICK: dict[str, Any] = {
     "limit_problems": ("lane-keeping",),
     "layouts": ("serial",),
     "limit_repeats": 1,
+    "limit_other_repeats": 1,
     "e2e": (3, 6),
     "runs": 1,
     "engine_threads": (1,),
@@ -454,7 +456,14 @@ def limit_rows(cfg: dict[str, Any], steps_of: dict[str, int]) -> tuple[list[dict
 
 
 def _limit_one(name: str, cfg: dict[str, Any], steps: int) -> tuple[dict[str, Any], dict[str, Any]]:
-    """Time every implementation on one problem's frontier, interleaved, best of the repeats."""
+    """One problem's frontier: the engine against the limit (bench/kernel.measure), then the numpy and 2-thread rows.
+
+    The 1-thread fractions, the headline, come from ``kernel.measure``, the code behind ``python bench/kernel.py
+    --search-call`` (one definition of the limit: the fused DP5 + error + hull kernel; with and without the spec
+    sampled at every step), ``limit_repeats`` interleaved repeats, median [min-max] per repeat. The numpy
+    path, its before/after and the 2-thread variants are timed after it, interleaved among themselves, best of
+    ``limit_other_repeats``.
+    """
     import numba
 
     from bench import kernel
@@ -465,9 +474,11 @@ def _limit_one(name: str, cfg: dict[str, Any], steps: int) -> tuple[dict[str, An
     count = cfg["limit_columns"]
     threads = numba.config.NUMBA_NUM_THREADS
     growth, inv_tx = prep.constants.growth, 1.0 / prep.transform.tx
-    x0, u = _frontier(problem, count)
+    built: dict[str, Any] = {}
+    measured = kernel.measure(name, count, cfg["limit_repeats"], steps, layouts=cfg["layouts"], chunk=min(count, SEARCH_CHUNK), built=built)
+    x0, u = kernel.frontier(problem, count)
     args = (f, x0, u, problem.dt, steps, growth, inv_tx)
-    kernels = [kernel.build(problem.dynamics, problem.params, layout) for layout in cfg["layouts"]]  # type: ignore[arg-type]
+    kernels = [built[layout] for layout in cfg["layouts"]]
 
     def hook(_x: np.ndarray, _t: float) -> None:
         return None
@@ -505,43 +516,35 @@ def _limit_one(name: str, cfg: dict[str, Any], steps: int) -> tuple[dict[str, An
         "engine_before": lambda: integrate_segments_before(*args),
         "engine_hook": lambda: integrate.integrate_segments(*args, hook, kernel="numpy"),
         "engine_before_hook": lambda: integrate_segments_before(*args, hook),
+        "compiled_1t_check": lambda: numba_job(1, False, count),
+        "kernel_1t_check": lambda: run_kernel(kernels[0], 1),
     }
-    for t in cfg["engine_threads"]:
-        if t == 1 or threads > 1:
-            jobs[f"compiled_{t}t"] = lambda t=t: numba_job(t, False, count)
-            jobs[f"compiled_search_{t}t"] = lambda t=t: numba_job(t, True, chunk)
-    for kr in kernels:
-        for t in sorted({1, threads}):
-            jobs[f"kernel_{kr.layout}_{t}t"] = lambda kr=kr, t=t: run_kernel(kr, t)
+    if threads > 1:
+        for t in cfg["engine_threads"]:
+            if t > 1:
+                jobs[f"compiled_{t}t"] = lambda t=t: numba_job(t, False, count)
+                jobs[f"compiled_search_{t}t"] = lambda t=t: numba_job(t, True, chunk)
+        for kr in kernels:
+            jobs[f"kernel_{kr.layout}_{threads}t"] = lambda kr=kr: run_kernel(kr, threads)
     timings: dict[str, float] = {}
     results: dict[str, Any] = {}
-    per_repeat: list[dict[str, float]] = []
-    for _ in range(cfg["limit_repeats"]):  # interleaved, so load on the machine hits all alike
-        this: dict[str, float] = {}
+    for _ in range(cfg["limit_other_repeats"]):  # interleaved, so load on the machine hits all alike
         for key, job in jobs.items():
             elapsed, results[key] = _best(job, 1)
-            this[key] = elapsed
             timings[key] = min(timings.get(key, math.inf), elapsed)
-        per_repeat.append(this)
     numba.set_num_threads(threads)
-    cs = {key: (chunk if "chunk_hook" in key else count) * steps / t for key, t in timings.items()}
+    cs = {key: (chunk if "chunk_hook" in key else count) * steps / t for key, t in timings.items() if not key.endswith("_check")}
+    m_rate = measured["column_steps_per_s"]  # medians over limit_repeats
+    cs["compiled_1t"], cs["compiled_search_1t"] = m_rate["engine_whole"], m_rate["engine_search"]
+    cs.update({f"kernel_{lay}_1t": m_rate[f"limit_{lay}"] for lay in cfg["layouts"]})
+    cs.update({f"kernel_spec_{lay}_1t": m_rate[f"limit_spec_{lay}"] for lay in cfg["layouts"] if f"limit_spec_{lay}" in m_rate})
     ref, before = results["engine"], results["engine_before"]
     bitwise = all(np.array_equal(getattr(ref, a), getattr(before, a)) for a in ("x_end", "err_end", "err_max", "lo", "hi"))
-    k1 = {key: v for key, v in cs.items() if key.startswith("kernel_") and key.endswith("_1t")}
-    kall = {key: v for key, v in cs.items() if key.startswith("kernel_")}
+    k1 = {key: v for key, v in cs.items() if key.startswith("kernel_") and key.endswith("_1t") and "spec" not in key}
+    kall = {key: v for key, v in cs.items() if key.startswith("kernel_") and "spec" not in key}
     best1 = max(k1, key=lambda key: k1[key])
     best_all = max(kall, key=lambda key: kall[key])
-    kres = results[best1]
-
-    def repeat_fraction(engine_key: str) -> dict[str, float]:
-        """engine / best 1-thread limit within each repeat (both timed back to back)."""
-        fractions = []
-        for t in per_repeat:
-            limit_1t = max(count * steps / t[k] for k in t if k.startswith("kernel_") and k.endswith("_1t"))
-            width = chunk if "chunk_hook" in engine_key else count
-            fractions.append(width * steps / t[engine_key] / limit_1t)
-        return spread(fractions)
-
+    kres, cres = results["kernel_1t_check"], results["compiled_1t_check"]
     row = {
         "problem": name,
         "states": problem.n,
@@ -552,24 +555,33 @@ def _limit_one(name: str, cfg: dict[str, Any], steps: int) -> tuple[dict[str, An
         "best_kernel_1thread": best1,
         "best_kernel": best_all,
         "threads_available": threads,
-        # the engine on large frontiers: its compiled kernel (auto picks it at this size)
-        "fraction_of_limit_1thread": cs["compiled_1t"] / k1[best1],
+        "repeats": cfg["limit_repeats"],
+        "chunk": chunk,
+        # the headline (kernel.measure): the engine as the search calls it, per repeat, against the limit without the
+        # spec and against the limit sampling the spec too; and the whole frontier in one call, no spec
+        "fraction_search_1thread": measured["search_of_limit"]["median"],
+        "fraction_search_1thread_spread": measured["search_of_limit"],
+        "fraction_search_1thread_with_spec_spread": measured["search_of_limit_with_spec"],
+        "spec_cost_in_limit_spread": measured["spec_cost_in_limit"],
+        "fraction_of_limit_1thread": measured["whole_of_limit"]["median"],
+        "fraction_of_limit_1thread_spread": measured["whole_of_limit"],
+        "running_values_agree": measured["running_values_agree"],
+        "search_equals_whole": measured["search_equals_whole"],
+        "limit_max_abs_dx": measured["limit_max_abs_dx"],
+        "load_average": measured["load_average"],
         "fraction_of_limit": max(v for k, v in cs.items() if k.startswith("compiled_") and "search" not in k) / kall[best_all],
-        "fraction_search_1thread": cs["compiled_search_1t"] / k1[best1],
-        "fraction_search_1thread_spread": repeat_fraction("compiled_search_1t"),
-        "fraction_of_limit_1thread_spread": repeat_fraction("compiled_1t"),
         "fraction_numpy_1thread": cs["engine"] / k1[best1],
         "fraction_before_1thread": cs["engine_before"] / k1[best1],
-        "compiled_max_abs_dx": float(np.max(np.abs(results["compiled_1t"].x_end - ref.x_end))),
-        "compiled_bitwise_equal": all(np.array_equal(getattr(results["compiled_1t"], a), getattr(ref, a))
-                                      for a in ("x_end", "err_end", "err_max", "lo", "hi")),
+        "compiled_max_abs_dx": float(np.max(np.abs(cres.x_end - ref.x_end))),
+        "compiled_bitwise_equal": all(np.array_equal(getattr(cres, a), getattr(ref, a)) for a in ("x_end", "err_end", "err_max", "lo", "hi")),
         "kernel_max_abs_dx": float(np.max(np.abs(kres.x_end - ref.x_end))),
         "kernel_max_rel_derr": float(np.max(np.abs(kres.err_end - ref.err_end) / np.maximum(ref.err_end, 1e-300))),
         # the kernel's rhs is sympy's pycode, the engine's lambdify: states may differ by an ulp, so may the hull
         "kernel_hull_max_diff": float(max(np.max(np.abs(kres.lo - ref.lo)), np.max(np.abs(kres.hi - ref.hi)))),
-        "kernel_scope": "DP5 stages, embedded error estimate with e^{Lh} propagation, min/max hull; no spec, no hook, no search",
+        "kernel_scope": "DP5 stages, embedded error estimate with e^{Lh} propagation, min/max hull; kernel_spec_*: the same sampling "
+                        "the spec after every step; no hook, no search",
         "compiled_scope": "compiled_*: the engine's kernel (rc_verifier/core/compiled.py) on the whole batch, no spec; "
-                          "compiled_search_*: as the search calls it, 32k-column chunks with the spec sampled at every step",
+                          "compiled_search_*: as the search calls it, 32k-column integrate_segments calls with the spec sampled at every step",
     }
     before_after = {
         "problem": name,
@@ -661,13 +673,56 @@ BASELINE_COLUMNS = [
 ]
 
 
+def print_limit(cfg: dict[str, Any], limit: list[dict[str, Any]], skipped: str | None) -> None:
+    """Section 4's lines: bench/kernel.describe for the 1-thread fractions, then the 2-thread and numpy rates."""
+    from bench import kernel
+
+    print(f"\nLimit: the engine's integrate_segments against the limit, a fused numba DP5 + error + hull kernel, on the same frontier "
+          f"(bench/kernel.measure, {cfg['limit_repeats']} interleaved repeats, 1 thread; fractions: median [min–max] per repeat; "
+          f"2-thread and numpy rates: best of {cfg['limit_other_repeats']}) [{load_average()}]")
+    if skipped:
+        print("  " + skipped)
+    for r in limit:
+        cs = r["column_steps_per_s"]
+        for line in kernel.describe({**r, "search_of_limit": r["fraction_search_1thread_spread"],
+                                     "search_of_limit_with_spec": r["fraction_search_1thread_with_spec_spread"],
+                                     "spec_cost_in_limit": r["spec_cost_in_limit_spread"], "whole_of_limit": r["fraction_of_limit_1thread_spread"],
+                                     "column_steps_per_s": {k: v for k, v in cs.items() if k.endswith("_1t")},
+                                     }):
+            print("  " + line)
+        other = ", ".join(f"{k} {v:.3g}" for k, v in cs.items() if not k.endswith("_1t"))
+        print(f"    other rates (column-steps/s): {other}; engine = {100 * r['fraction_of_limit']:.1f}% of the best overall limit "
+              f"({r['best_kernel'][7:]}); numpy path {100 * r['fraction_numpy_1thread']:.1f}% of the 1-thread limit; "
+              f"compiled vs numpy bitwise equal: {r['compiled_bitwise_equal']} (|Δx| ≤ {r['compiled_max_abs_dx']:.1e})")
+
+
+def only_limit(cfg: dict[str, Any], out: Path | None) -> int:
+    """``--only-limit``: section 4 alone, at the RK steps per segment the engine picks for these problems' default ε."""
+    from bench import kernel
+
+    if compiled.available():
+        prewarm([(name, cases.quadrotor() if name == "quadrotor6" else get_problem(name)) for name in cfg["limit_problems"]],
+                parallel=max(cfg["engine_threads"]) > 1)
+    limit, task_b, skipped = limit_rows(cfg, dict(kernel.SEARCH_STEPS))
+    print_limit(cfg, limit, skipped)
+    if out is not None:
+        out.write_text(json.dumps({"schema": 1, "quick": cfg is QUICK, "limit": limit, "limit_skipped": skipped,
+                                   "integrate_before_after": task_b}, indent=1, default=float))
+        print(f"wrote {out}")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="smallest sizes only (smoke test)")
     parser.add_argument("--out", type=Path, default=HERE / "results.json")
     parser.add_argument("--no-limit", action="store_true", help="skip the numba kernel")
+    parser.add_argument("--only-limit", action="store_true",
+                        help="only the limit section (written to --out only if it is given)")
     args = parser.parse_args(argv)
     cfg = QUICK if args.quick else FULL
+    if args.only_limit:
+        return only_limit(cfg, args.out if any(a.startswith("--out") for a in (argv if argv is not None else sys.argv[1:])) else None)
     RUNS["max"] = cfg["runs"]
     FRESH["on"] = cfg["fresh_process"]
     FRESH["cold_repeats"] = cfg["cold_repeats"]
@@ -719,23 +774,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     steps_of = {r["problem"]: r["steps_per_segment"] for r in rows if r["steps_per_segment"]}
     steps_of["quadrotor6"] = next((r["steps_per_segment"] for r in rows if r["problem"] == "quadrotor6"), 16)
     limit, task_b, skipped = ([], [], "skipped (--no-limit)") if args.no_limit else limit_rows(cfg, steps_of)
-    print(f"\nLimit: engine integrate_segments vs a fused numba DP5 kernel on the same batch (column-steps/s, best of "
-          f"{cfg['limit_repeats']} interleaved repeats; fractions: median [min–max] over the repeats) [{load_average()}]")
-    if skipped:
-        print("  " + skipped)
-    for r in limit:
-        cs = r["column_steps_per_s"]
-        limits = ", ".join(f"{k[7:]} {v:.3g}" for k, v in cs.items() if k.startswith("kernel_"))
-        engines = ", ".join(f"{k[9:]} {v:.3g}" for k, v in cs.items() if k.startswith("compiled_"))
-        print(f"  {r['problem']:<13} n={r['states']} {r['columns']:,} cols × {r['steps']} steps: engine compiled {engines}; "
-              f"engine numpy {cs['engine']:.3g} (before the buffer rewrite {cs['engine_before']:.3g}); limit kernel {limits}")
-        print(f"  {'':<13} per repeat: engine/limit 1 thread {fmt_spread(r['fraction_of_limit_1thread_spread'], 100, 3, '%')}")
-        print(f"  {'':<13} engine = {100 * r['fraction_of_limit_1thread']:.1f}% of the best 1-thread limit ({r['best_kernel_1thread'][7:]}), "
-              f"{100 * r['fraction_of_limit']:.1f}% of the best overall ({r['best_kernel'][7:]}); as the search calls it "
-              f"(spec inside, 32k chunks) {100 * r['fraction_search_1thread']:.1f}%, per repeat "
-              f"{fmt_spread(r['fraction_search_1thread_spread'], 100, 3, '%')}; numpy path {100 * r['fraction_numpy_1thread']:.1f}%; "
-              f"compiled vs numpy bitwise equal: {r['compiled_bitwise_equal']} (|Δx| ≤ {r['compiled_max_abs_dx']:.1e}); "
-              f"limit vs engine |Δx| ≤ {r['kernel_max_abs_dx']:.1e}")
+    print_limit(cfg, limit, skipped)
     if probe is not None:
         print("\nCompile time of the engine's kernels (lane-keeping: with its spec and without; fresh processes, empty cache dir):")
         for label in ("cold", "warm"):
