@@ -39,11 +39,12 @@ CASES: list[tuple[Path, float | None, dict]] = [
     (ARCH / "cvdp23.yaml", 0.4, {"max_step": 0.05}),
     (ARCH / "vdp1.yaml", None, {"max_step": 0.02}),
     (ARCH / "vdp2.yaml", None, {"max_step": 0.02}),
-    (ARCH / "quad_D01.yaml", None, {"max_step": 0.05, "refine": 0}),
-    (ARCH / "quad_D04.yaml", None, {"max_step": 0.05, "refine": 0}),
+    # third order off where it measured no fewer steps and a dearer step (quad_D04: 0.98 s against 0.50-0.76 s)
+    (ARCH / "quad_D01.yaml", None, {"max_step": 0.05, "refine": 0, "third": 0}),
+    (ARCH / "quad_D04.yaml", None, {"max_step": 0.05, "refine": 0, "third": 0}),
     (MODELS / "cartpole.yaml", None, {"max_step": 0.0625}),
     (MODELS / "quadrotor_planar.yaml", None, {"max_step": 0.0625}),
-    (MODELS / "quadrotor12.yaml", None, {"max_step": 0.0625}),
+    (MODELS / "quadrotor12.yaml", None, {"max_step": 0.0625, "third": 0}),
 ]
 
 

@@ -24,7 +24,7 @@ def verify_reach(problem: Problem, eps: float, *, time_limit: float | None = Non
     ``time_limit`` (s) and ``budget`` (most enclosure steps, all parts together) stop the run with an
     INCONCLUSIVE that says how far it got; ``cancel()`` true raises Cancelled; ``progress(fraction,
     steps)`` is called about every 0.5 s. Options: see ``DEFAULTS`` (max_step, max_order, max_parts,
-    max_halvings).
+    max_halvings, refine, third).
     """
     if not isinstance(problem, Problem):
         raise InputError(f"reach: expected a Problem, got {type(problem).__name__}")
