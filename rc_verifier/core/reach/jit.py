@@ -485,9 +485,11 @@ def load(source: str) -> Callable[..., int] | None:
     """Write, import and compile (or load from the disk cache) a generated evaluator; None if that fails."""
     key = source_key(source)
     with _LOCK:
+        if compiled.numba_module() is None:
+            return None
         if key in _LOADED:
             return _LOADED[key]
-        if key in _FAILED or compiled.numba_module() is None:
+        if key in _FAILED:
             return None
         started = time.perf_counter()
         try:
@@ -524,8 +526,11 @@ def interpreter() -> Callable[..., int] | None:
 
 
 def interpreter_cached() -> bool:
-    """Whether the interpreter's machine code is in the disk cache (loading it then costs ≈20 ms, plus numba's import)."""
-    return is_cached(source_key(SOURCE))
+    """Whether the interpreter's machine code is in the disk cache (loading it then costs ≈0.4 s, plus numba's import)."""
+    return is_cached(_SOURCE_KEY)
+
+
+_SOURCE_KEY = source_key(SOURCE)
 
 
 # ------------------------------------------------------------------------------ when to switch (auto)
@@ -572,7 +577,8 @@ class Switch:
             choice = compiled.kernel_choice()
         except ValueError:
             choice = "auto"  # the engine reports a bad value; the evaluators just keep their default
-        if choice == "numpy" or compiled.numba_module() is None:
+        # numba is not imported here (≈0.3 s): a run that never switches must not pay for it
+        if choice == "numpy" or importlib.util.find_spec("numba") is None:
             self.off = True
             return None
         if choice == "numba":
