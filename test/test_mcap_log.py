@@ -130,7 +130,8 @@ def test_node_log_reads_back_and_matches_published(tmp_path: Path) -> None:
     assert qos["/rc_verifier/controller_params"][0].depth == 10
     problem = meta["rc_verifier.problem"]
     assert json.loads(problem["config"]) == get_problem("lane-keeping").config
-    assert problem["problem"] == "lane-keeping" and float(problem["eps"]) == 0.2 and problem["mode"] == "tree"
+    assert problem["problem"] == "lane-keeping" and float(problem["eps"]) == 0.2 and problem["mode"] == "auto"
+    assert (problem["method"], problem["search"]) == ("auto", "")  # the node's default method, written as run
     assert json.loads(problem["params"]) == {"kp": 1.0, "kd": 1.2} and json.loads(problem["input_upper"]) == [0.3]
     assert meta["rc_verifier.summary"]["input_errors"] == "1"
 

@@ -67,8 +67,8 @@ def test_config_topic_recorder_and_replay(tmp_path: Path, capsys: pytest.Capture
         session.close()
 
     first, second = (json.loads(c.data) for c in configs[:2])
-    assert first["problem"] == "lane-keeping" and first["eps"] == 0.2 and first["mode"] == "tree"
-    assert (first["schema_version"], first["method"], first["search"]) == (2, "uniform", "tree")  # mode kept for old readers
+    assert first["problem"] == "lane-keeping" and first["eps"] == 0.2 and first["mode"] == "auto"  # mode kept for old readers
+    assert (first["schema_version"], first["method"], first["search"]) == (2, "auto", "")  # method '' is auto: it is written
     assert first["controller"] == {"names": ["kp", "kd"], "values": [1.0, 1.2]}
     assert first["disturbance"] == {"names": ["w"], "lower": [-0.3], "upper": [0.3]}
     assert first["next_run_id"] == 1 and first["starts_run"] is True and first["reason"] == "start-up"

@@ -10,6 +10,7 @@ same inputs spaced out (each answered) end in the same final status, the engine'
 from __future__ import annotations
 
 import math
+import re
 import time
 from functools import partial
 from typing import Any
@@ -50,6 +51,8 @@ def comparable(result: dict[str, Any] | VerificationResult) -> dict[str, Any]:
     fields = result if isinstance(result, dict) else result.to_dict()
     out = {k: v for k, v in fields.items() if k not in TIMING}
     out["attempts"] = [(a["method"], a["verdict"]) for a in out.get("attempts") or []]
+    # "Methods tried (auto): uniform: inconclusive in 0.03 s; probe: no counterexample in 0.3 s; ..."
+    out["claim"] = re.sub(r" in [0-9][0-9.e+-]* s(?=[;.])", " in … s", str(out.get("claim", "")))
     return out
 
 
@@ -131,7 +134,7 @@ def test_burst_and_spaced_inputs_end_in_the_same_verdict(session: Session) -> No
     for msg, expected in zip(spaced, engine):
         assert msg.verdict_label == expected["verdict"].upper(), msg.detail
         assert msg.robustness == to_float(expected["robustness"])  # bit for bit
-        assert msg.segments == expected["counts"]["segments"]
+        assert msg.segments == expected["counts"].get("segments", 0)  # reach counts steps, not segments
 
     mark = len(client.statuses)
     for i, (kp, kd, lo, hi) in enumerate(inputs):

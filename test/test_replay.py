@@ -330,8 +330,8 @@ def test_config_json_reads_back() -> None:
     )
     config = config_from_json(text, 10, "test", [])
     assert config.problem is not None and config.problem.state_names == problem.state_names  # order kept
-    assert (config.eps, config.mode, config.budget, config.params, config.bounds) == (0.3, "tree", 5e6, {}, {"u": (6.0, 7.0)})
-    assert (config.run.run_method, config.run.run_search, config.next_run_id, config.starts_run) == ("uniform", "tree", 4, True)
+    assert (config.eps, config.mode, config.budget, config.params, config.bounds) == (0.3, "auto", 5e6, {}, {"u": (6.0, 7.0)})
+    assert (config.run.run_method, config.run.run_search, config.next_run_id, config.starts_run) == ("auto", "", 4, True)
     assert config.json() == text  # the recorded text is what the output bag carries
     old = json.loads(text)
     for key in ("method", "search"):

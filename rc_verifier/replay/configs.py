@@ -15,7 +15,7 @@ from typing import Any
 from rc_verifier.bagio import BagReader, Record
 from rc_verifier.core.errors import RCVerifierError
 from rc_verifier.core.problem import Problem
-from rc_verifier.runconfig import DEFAULT_BUDGET, ProblemLookup, RunConfig
+from rc_verifier.runconfig import DEFAULT_BUDGET, METHOD_CHOICES, MODE_CHOICES, SEARCH_CHOICES, ProblemLookup, RunConfig, method_of_mode
 
 from .model import DEFAULT_TOPICS, Config, ReplayError
 
@@ -134,13 +134,28 @@ def configs_from_metadata(metadata: Sequence[tuple[str, dict[str, str]]], status
     return out
 
 
+def recorded_method(final: Sequence[tuple[int, Any]]) -> tuple[str, str]:
+    """(method, search) the bag's first final status names ('' '' if none does: then auto, the node's default).
+
+    Why: a bag without a configuration still says, in each status, the method that ran (older ones only
+    the ``mode`` word); a recorded run is replayed with its recorded method, not with today's default.
+    """
+    for _, s in final:
+        method, mode = str(getattr(s, "method", "") or ""), str(getattr(s, "mode", "") or "")
+        if method in METHOD_CHOICES:
+            return method, (mode if method == "uniform" and mode in SEARCH_CHOICES else "")
+        if not method and mode in MODE_CHOICES:
+            return method_of_mode(mode)
+    return "", ""
+
+
 def _override(c: Config, problem_name: str | None, eps: float | None, warnings: list[str]) -> Config:
     """--problem NAME (the registered definition; a different problem resets the defaults) and --eps E."""
     run = c.run
     if problem_name:
         problem = _problem(problem_name, None, "--problem", warnings)
         if problem.name != run.problem.name:
-            run = RunConfig(problem, float(problem.default_eps or run.eps), budget=run.budget)
+            run = RunConfig(problem, float(problem.default_eps or run.eps), run.method, run.search, budget=run.budget)
         else:
             run = run.replace(problem=problem)
     if eps is not None:
@@ -176,7 +191,8 @@ def configurations(
                 "rc_verifier.problem metadata; give --problem NAME (and --eps E)"
             )
         base = _problem(problem, None, "--problem", warnings)
-        run = RunConfig(base, float(eps if eps is not None else base.default_eps or 0.0))
+        method, search = recorded_method(final)
+        run = RunConfig(base, float(eps if eps is not None else base.default_eps or 0.0), method, search)
         if not (run.eps > 0):
             raise ReplayError(f"problem {base.name!r} has no default ε: give --eps")
         configs = [Config(run, start, "command line", None, bool(final and any(int(s.run_id) == 1 for _, s in final)))]
