@@ -484,7 +484,8 @@ def test_full_disk_disables_the_log_not_the_node(session: Session, tmp_path: Pat
         assert client.wait_final(params_seq=seq).verdict == VerificationStatus.FALSIFIED
         seq = client.send_bounds(["w"], [-0.2], [0.2])
         msg = client.wait_final(bounds_seq=seq)
-        assert msg.verdict == VerificationStatus.INCONCLUSIVE, msg.detail
+        # the uniform search sees only relaxed falsifiers here; auto's probe then finds a genuine one (g ≈ -0.006)
+        assert msg.verdict == VerificationStatus.FALSIFIED, msg.detail
         assert "[run log error: writing" in msg.detail and "No space left on device" in msg.detail, msg.detail
         client.wait_until(lambda: client.diagnostics and client.diagnostics[-1].status[1].level == b"\x02", 5.0, "log diagnostics")
         log_status = client.diagnostics[-1].status[1].message
