@@ -222,7 +222,10 @@ from rc_verifier.core.verify import verify
 problem = {problem}
 t1 = time.perf_counter()
 r = verify(problem, **{kwargs})
-print(json.dumps({{"wall_s": r.wall_time, "import_s": t1 - t, "verdict": r.verdict.value, "segments": r.counts.get("segments")}}))
+t2 = time.perf_counter()
+# wall_s: the whole verify() call as the caller sees it (a method's own modules imported on first use included)
+print(json.dumps({{"wall_s": t2 - t1, "engine_wall_s": r.wall_time, "import_s": t1 - t, "verdict": r.verdict.value,
+                  "method": r.method, "segments": r.counts.get("segments")}}))
 """
 
 

@@ -330,6 +330,10 @@ def test_anytime_status_of_an_adaptive_run() -> None:
     fields = anytime_status(Run(RunJob(7, "{}"), config, Inputs(), "test"), 0.42, 1234)
     assert fields.verdict == VerificationStatus.RUNNING and fields.method == "adaptive" and fields.eps == 0.2
     assert "run 7, 42.00% of X_init × U certified so far, 1234 segments" in fields.detail
+    for method in ("auto", "reach"):  # the long runs of the default method say how far they got too
+        fields = anytime_status(Run(RunJob(8, "{}"), RunConfig(get_problem("lane-keeping"), 0.2, method), Inputs(), "test"), 0.5, 99)
+        assert fields.verdict == VerificationStatus.RUNNING and fields.method == method
+        assert f"running ({method}): run 8, 50.00% of the way through, 99 " in fields.detail
 
 
 def test_main_keeps_the_users_discovery_environment(monkeypatch: pytest.MonkeyPatch) -> None:

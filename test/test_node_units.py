@@ -328,6 +328,16 @@ def test_goal_overrides_the_node_configuration() -> None:
         assert str(caught.value).startswith(field), str(caught.value)
 
 
+def test_a_goal_naming_only_a_search_runs_uniform_whatever_the_nodes_method() -> None:
+    """search alone means the uniform method on the node; a goal is read the same way, also when the node runs auto."""
+    for method in ("", "auto", "adaptive"):
+        config = RunConfig(get_problem("lane-keeping"), 0.2, method)
+        base: dict[str, Any] = dict(problem="", eps=0.0, method="", search="grid", mode="", param_names=[], param_values=[],
+                                    input_names=[], input_lower=[], input_upper=[])
+        run, _ = goal_run(config, Inputs(), SimpleNamespace(**base), get_problem)
+        assert (run.run_method, run.search) == ("uniform", "grid"), method
+
+
 # ------------------------------------------------------------------------------- run tracking
 
 

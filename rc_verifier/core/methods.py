@@ -139,6 +139,7 @@ class Reach:
     max_parts: int | None = None  # most initial sub-boxes (splitting)
     max_halvings: int | None = None  # a step that cannot be validated is halved at most this often
     refine: int | None = None  # passes that tighten each step's box
+    third: int | None = None  # 1: also bound the remainder by the third-order form and intersect (reach's default), 0: not
     budget: float | None = None
     extra: Mapping[str, Any] = field(default_factory=dict)
 

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from . import methods, reference
+from .auto import verify_auto
 from .dispersion import SamplingPlan, choose_plan, make_plan, min_eps_for_budget, round_up, search_transform
 from .dynamics import BatchRHS, SymbolicDynamics
 from .errors import InputError
@@ -416,11 +417,10 @@ def verify(
     if time_limit is not None and not (isinstance(time_limit, (int, float)) and time_limit > 0 and math.isfinite(time_limit)):
         raise InputError(f"time limit must be a finite number of seconds > 0, got {time_limit}")
     check_horizon(problem)
-    # The other methods are imported when asked for, to keep a uniform run's cold start light (issue 16), not
-    # to hide a cycle: none of them imports this module (test_adaptive checks adaptive; auto gets ``run=verify``).
+    # adaptive and reach are imported when asked for, to keep a first run light (issue 16), not to hide a cycle:
+    # none of them imports this module (test_adaptive checks adaptive; auto gets ``run=verify``). auto, the
+    # default, is imported with this module: its import (≈ 10 ms: auto, falsify) belongs to the engine's.
     if isinstance(spec, Auto):
-        from .auto import verify_auto
-
         return verify_auto(
             problem, _check_eps(eps, problem), budget=spec.budget, time_limit=time_limit, stop_at_first=spec.stop_at_first,
             cancel=cancel, progress=progress, run=verify,

@@ -27,7 +27,8 @@ def goal_method(config: RunConfig, goal: Any) -> tuple[str, str]:
     method, search = merge_mode(method, search, goal.mode or "", f"{FIELD}.mode")
     if not method and not search:
         return config.method, config.search
-    run_method = method or config.method
+    # a search alone means the uniform method ('' with a search is uniform, as on the node), whatever the node runs
+    run_method = method or ("" if search else config.method)
     if search and run_method not in ("", "uniform"):
         raise ConfigError(f"{FIELD}.search: {search!r} belongs to the uniform method, not to method {run_method!r}")
     if not search and run_method in ("", "uniform") and config.method in ("", "uniform"):

@@ -164,13 +164,21 @@ def job_text(config: RunConfig) -> str:
     return config.to_json(next_run_id=None, reason="", starts_run=True)
 
 
+#: methods whose long runs publish RUNNING statuses with their progress (the uniform search answers in one go)
+ANYTIME_PROGRESS = ("adaptive", "reach", "auto")
+
+
 def anytime_status(run: Run, fraction: float, segments: int) -> StatusFields:
-    """An adaptive run's RUNNING status that says how much is certified so far."""
-    return StatusFields.blank(
-        VerificationStatus.RUNNING,
-        run.problem,
-        f"running (adaptive): run {run.run_id}, {fraction:.2%} of X_init × U certified so far, {segments} segments",
-    ).replace(eps=run.config.eps, method=run.config.run_method, mode=run.config.legacy_mode)
+    """A long run's RUNNING status: how much an adaptive run has certified so far; how far reach (share of X_init
+    proven, the current part's time) or auto (across its attempts) has got."""
+    method = run.config.run_method
+    if method == "adaptive":
+        detail = f"running (adaptive): run {run.run_id}, {fraction:.2%} of X_init × U certified so far, {segments} segments"
+    else:
+        count = "steps" if method == "reach" else "steps or segments"
+        detail = f"running ({method}): run {run.run_id}, {fraction:.2%} of the way through, {segments} {count} so far"
+    return StatusFields.blank(VerificationStatus.RUNNING, run.problem, detail).replace(
+        eps=run.config.eps, method=method, mode=run.config.legacy_mode)
 
 
 class VerifierNode(LifecycleNode):
@@ -789,7 +797,7 @@ class VerifierNode(LifecycleNode):
                 run.goal.publish_feedback(feedback)
         elif run.run_id == self._worker.wanted(SLOT_TOPIC):
             self._progress = (reply.fraction, reply.segments)
-            if run.config.run_method == "adaptive" and self._anytime.ready():
+            if run.config.run_method in ANYTIME_PROGRESS and self._anytime.ready():
                 self._publish_status(self._message(anytime_status(run, reply.fraction, reply.segments), run))
 
     def _finish(self, run: Run, reply: Reply) -> None:
