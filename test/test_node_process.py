@@ -55,8 +55,10 @@ def test_executable_over_dds_and_sigint(tmp_path: Path) -> None:
         statuses: list[Any] = [
             reader.deserialize(raw, c.msgtype) for c, _, raw in reader.messages() if c.topic == "/rc_verifier/status"
         ]
-    labels = [m.verdict_label for m in statuses]
-    assert labels == ["RUNNING", "VERIFIED", "RUNNING", "FALSIFIED"]
+    # consecutive RUNNING statuses of one run are its progress (a run past ANYTIME_AFTER_S, e.g. a cold first run)
+    labels = [(m.verdict_label, m.run_id) for m in statuses]
+    collapsed = [pair for i, pair in enumerate(labels) if i == 0 or pair != labels[i - 1]]
+    assert [label for label, _ in collapsed] == ["RUNNING", "VERIFIED", "RUNNING", "FALSIFIED"], labels
     assert f"run log {log}" in log_text
 
 

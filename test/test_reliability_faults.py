@@ -248,7 +248,8 @@ def test_signal_mid_run_exits_with_a_finalized_log(procs: dict[str, NodeProc], s
         msgs: list[tuple[str, Any]] = [(c.topic, bag.deserialize(raw, c.msgtype)) for c, _, raw in bag.messages()]
     assert len(msgs) == count
     statuses = [m for topic, m in msgs if topic == "/rc_verifier/status"]
-    assert [(s.verdict_label, s.run_id) for s in statuses] == [("RUNNING", 1)]
+    # a long run's progress statuses are RUNNING of the same run (the node publishes them for auto, reach, adaptive)
+    assert {(s.verdict_label, s.run_id) for s in statuses} == {("RUNNING", 1)} and statuses
     assert [list(m.values) for topic, m in msgs if topic == "/rc_verifier/controller_params"] == [[1.0, 1.2]]
     assert f"run log {path}" in output
     assert code == 0, f"exit code {code} after {sig}: {output[-2000:]}"

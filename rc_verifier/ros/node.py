@@ -166,6 +166,10 @@ def job_text(config: RunConfig) -> str:
 
 #: methods whose long runs publish RUNNING statuses with their progress (the uniform search answers in one go)
 ANYTIME_PROGRESS = ("adaptive", "reach", "auto")
+#: auto and reach publish them only once a run has been in flight this long: most of their runs (a gain update
+#: the cheap uniform search or a coarse reach decides) end in tens of milliseconds, and get their one RUNNING and
+#: their verdict, as before
+ANYTIME_AFTER_S = 1.0
 
 
 def anytime_status(run: Run, fraction: float, segments: int) -> StatusFields:
@@ -797,7 +801,10 @@ class VerifierNode(LifecycleNode):
                 run.goal.publish_feedback(feedback)
         elif run.run_id == self._worker.wanted(SLOT_TOPIC):
             self._progress = (reply.fraction, reply.segments)
-            if run.config.run_method in ANYTIME_PROGRESS and self._anytime.ready():
+            method = run.config.run_method
+            long_enough = method == "adaptive" or (
+                run.started is not None and self._tracker.clock() - run.started >= ANYTIME_AFTER_S)
+            if method in ANYTIME_PROGRESS and long_enough and self._anytime.ready():
                 self._publish_status(self._message(anytime_status(run, reply.fraction, reply.segments), run))
 
     def _finish(self, run: Run, reply: Reply) -> None:
