@@ -14,7 +14,6 @@ indicative only. Writes bench/plain.json.
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import os
 import subprocess
@@ -30,6 +29,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench.measure import load_average, spread  # noqa: E402
+from bench.reach import scaled_config  # noqa: E402
 
 ARCH = ROOT / "bench" / "arch-nln"
 MODELS = ROOT / "bench" / "models"
@@ -40,16 +40,8 @@ MODEL_VERIFY_TARGET, MODEL_FALSIFY_TARGET = 30.0, 10.0
 
 
 def scaled_file(path: Path, factor: float, folder: Path) -> Path:
-    """A copy of a robot model's file with its spec bound at factor × the simulated worst case (the file: 1.1×)."""
-    cfg = yaml.safe_load(path.read_text())
-    spec = copy.deepcopy(cfg["spec"])
-    atom = spec["always"]
-    if "inside_box" in atom:
-        atom["inside_box"]["half_width"] = [w / 1.1 * factor for w in atom["inside_box"]["half_width"]]
-    else:  # "B - x3"
-        bound, rest = atom["expr"].split(" - ", 1)
-        atom["expr"] = f"{float(bound) / 1.1 * factor!r} - {rest}"
-    cfg["spec"] = spec
+    """A copy of a robot model's file with its spec bound at factor × the simulated worst case (bench/reach.py's scaling)."""
+    cfg = scaled_config(path, factor)
     cfg["name"] = f"{cfg['name']}_x{factor:g}"
     out = folder / f"{path.stem}_x{factor:g}.yaml"
     out.write_text(yaml.safe_dump(cfg, sort_keys=False))

@@ -52,8 +52,8 @@ CASES: list[tuple[Path, float | None, dict]] = [
 FACTORS = (1.0, 1.1, 1.25, 1.5, 2.0, 3.0, 5.0)
 
 
-def scaled(path: Path, factor: float) -> Problem:
-    """The robot model with its spec bound set to factor × the simulated worst case (the file has 1.1×)."""
+def scaled_config(path: Path, factor: float) -> dict:
+    """A robot model's configuration with its spec bound set to factor × the simulated worst case (the file has 1.1×)."""
     cfg = yaml.safe_load(path.read_text())
     spec = copy.deepcopy(cfg["spec"])
     atom = spec["always"]
@@ -61,9 +61,14 @@ def scaled(path: Path, factor: float) -> Problem:
         atom["inside_box"]["half_width"] = [w / 1.1 * factor for w in atom["inside_box"]["half_width"]]
     else:  # "B - x3"
         bound, rest = atom["expr"].split(" - ", 1)
-        atom["expr"] = f"{float(bound) / 1.1 * factor} - {rest}"
+        atom["expr"] = f"{float(bound) / 1.1 * factor!r} - {rest}"
     cfg["spec"] = spec
-    return problem_from_config(cfg, str(path))
+    return cfg
+
+
+def scaled(path: Path, factor: float) -> Problem:
+    """The robot model with its spec bound set to factor × the simulated worst case (the file has 1.1×)."""
+    return problem_from_config(scaled_config(path, factor), str(path))
 
 
 def margins(path: Path, opts: dict, limit: float) -> tuple[float | None, list[dict]]:
