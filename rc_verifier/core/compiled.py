@@ -451,6 +451,28 @@ def is_cached(key: str, variant: str = "advance") -> bool:
     return known
 
 
+def import_generated(prefix: str, key: str, source: str) -> tuple[Any, Path]:
+    """Write ``source`` under the cache dir as ``{prefix}_{key}.py`` (once, atomically) and import it.
+
+    Rewriting an unchanged file would change its stamp and void numba's on-disk cache, so an equal file is
+    kept; the module is registered in ``sys.modules`` because numba's cache resolves functions through it.
+    The engine's kernels (prefix ``rcv``) and reach's interval interpreter (``rcr``, reach/jit.py) share this.
+    """
+    folder = cache_dir()
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{prefix}_{key}.py"
+    if not path.exists() or path.read_text() != source:
+        tmp = folder / f".{prefix}_{key}.{os.getpid()}.tmp"
+        tmp.write_text(source)
+        os.replace(tmp, path)
+    spec = importlib.util.spec_from_file_location(f"{prefix}_{key}", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module, path
+
+
 def load(source: str) -> Kernel | None:
     """Write, import and compile (or load from the cache) a generated module; None if that fails."""
     key = source_key(source)
@@ -461,20 +483,8 @@ def load(source: str) -> Kernel | None:
             return None
         try:
             warm = is_cached(key)
-            folder = cache_dir()
-            folder.mkdir(parents=True, exist_ok=True)
-            path = folder / f"rcv_{key}.py"
-            if not path.exists() or path.read_text() != source:
-                # written once, atomically: rewriting it would change its stamp and void numba's cache
-                tmp = folder / f".rcv_{key}.{os.getpid()}.tmp"
-                tmp.write_text(source)
-                os.replace(tmp, path)
             configure_llvm()
-            spec = importlib.util.spec_from_file_location(f"rcv_{key}", path)
-            assert spec is not None and spec.loader is not None
-            module = importlib.util.module_from_spec(spec)
-            sys.modules[spec.name] = module  # numba's cache resolves functions through their module
-            spec.loader.exec_module(module)
+            module, path = import_generated("rcv", key, source)
             kernel = Kernel(key, path, module, warm)
             kernel.advance(False)  # compile errors surface here, not in the middle of a search
         except Exception as exc:  # unsupported expression, unwritable cache, compiler error: stay on numpy

@@ -494,19 +494,7 @@ def load(source: str) -> Callable[..., int] | None:
         started = time.perf_counter()
         try:
             warm = is_cached(key)
-            folder = cache_dir()
-            folder.mkdir(parents=True, exist_ok=True)
-            path = folder / f"rcr_{key}.py"
-            if not path.exists() or path.read_text() != source:
-                # written once, atomically: rewriting it would change its stamp and void numba's cache
-                tmp = folder / f".rcr_{key}.{os.getpid()}.tmp"
-                tmp.write_text(source)
-                os.replace(tmp, path)
-            spec = importlib.util.spec_from_file_location(f"rcr_{key}", path)
-            assert spec is not None and spec.loader is not None
-            module = importlib.util.module_from_spec(spec)
-            sys.modules[spec.name] = module  # numba's cache resolves functions through their module
-            spec.loader.exec_module(module)
+            module, _path = compiled.import_generated("rcr", key, source)
             ev = module.ev
             code = np.array([[SYM, 0, 0, 0]], dtype=np.int64)
             ev(code, np.zeros(2), np.zeros(1, dtype=np.int64), np.zeros((1, 1)), np.zeros((1, 1)), np.empty((1, 1)),
