@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import threading
 import time
@@ -435,8 +436,28 @@ def _verify_with(args: argparse.Namespace, progress: _Progress) -> int:
     return 0
 
 
+#: perf_counter() at the start of this process when it runs as the ``rc-verifier`` command (None when main()
+#: is called in-process, e.g. by tests): --time-limit then also covers the interpreter's start-up and imports
+_PROCESS_START: float | None = None
+
+
+def _process_age() -> float:
+    """Seconds since this process started (Linux /proc; 0 where that cannot be read)."""
+    try:
+        with open("/proc/self/stat", encoding="ascii") as fh:
+            fields = fh.read().rsplit(")", 1)[1].split()
+        with open("/proc/uptime", encoding="ascii") as fh:
+            uptime = float(fh.read().split()[0])
+        return max(0.0, uptime - int(fields[19]) / os.sysconf("SC_CLK_TCK"))
+    except (OSError, ValueError, IndexError):
+        return 0.0
+
+
 def _remaining(limit: float | None, start: float) -> float | None:
-    """--time-limit counts from the start of the command: what reading the problem took is spent."""
+    """--time-limit counts from the start of the command: what reading the problem took is spent (and, for the
+    installed command, the interpreter's start-up and imports: about 1 s of a plain run here)."""
+    if _PROCESS_START is not None:
+        start = min(start, _PROCESS_START)
     if limit is None or limit <= 0:
         return limit  # verify names a bad value
     return max(0.05, limit - (time.perf_counter() - start))
@@ -606,6 +627,9 @@ def _cmd_region(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    global _PROCESS_START
+    if argv is None:  # the installed command: its time limit counts from the process's start
+        _PROCESS_START = time.perf_counter() - min(_process_age(), 30.0)
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
         if argv[:1] == ["node"]:

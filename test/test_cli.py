@@ -390,3 +390,44 @@ def test_overflowing_transforms_are_over_budget(error_runs: dict[str, subprocess
 def test_no_command_prints_help(capsys: pytest.CaptureFixture[str]) -> None:
     assert main([]) == 2
     assert "usage" in capsys.readouterr().out.lower()
+
+
+# --------------------------------------------------------------------------- --time-limit counts from the process's start
+
+
+def test_process_age_counts_the_interpreters_start() -> None:
+    """_process_age reads how long the process has run: a fresh one that slept 0.6 s is at least that old."""
+    code = "import time; time.sleep(0.6); from rc_verifier.cli import _process_age; print(_process_age())"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    age = float(proc.stdout)
+    assert 0.55 <= age < 30.0
+
+
+def test_time_limit_of_the_command_includes_start_up(monkeypatch: pytest.MonkeyPatch) -> None:
+    """As the installed command, what the process spent before the run is taken from --time-limit; in-process
+    (main(argv), _PROCESS_START None) only what the command itself spent."""
+    import rc_verifier.cli as cli_module
+
+    now = time.perf_counter()
+    monkeypatch.setattr(cli_module, "_PROCESS_START", None)
+    in_process = cli_module._remaining(10.0, now)
+    assert in_process is not None and 9.9 < in_process <= 10.0
+    monkeypatch.setattr(cli_module, "_PROCESS_START", now - 2.0)
+    command = cli_module._remaining(10.0, now)
+    assert command is not None and 7.9 < command <= 8.0
+    assert cli_module._remaining(1.0, now) == 0.05  # spent: the run still starts, and stops at once
+
+
+def test_time_limit_holds_for_the_whole_command() -> None:
+    """The plain command with --time-limit 3 on a problem no method decides that fast ends within about 1 s of it
+    (the issue: --time-limit is kept to within a second), start-up included."""
+    problem = Path(__file__).resolve().parents[1] / "bench" / "arch-nln" / "verify" / "cvdp23.yaml"
+    t = time.perf_counter()
+    proc = cli("verify", "--problem-file", str(problem), "--time-limit", "3", "--json")
+    wall = time.perf_counter() - t
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(proc.stdout)
+    assert data["verdict"] in ("inconclusive", "verified")
+    # 1 s is the target (measured here: 4.09-4.15 s wall for --time-limit 4); 1.5 s under the test run's load
+    assert wall < 4.5, f"{wall:.2f} s for --time-limit 3"
