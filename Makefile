@@ -67,6 +67,7 @@ bench: setup
 	$(PY) bench/family.py
 	$(PY) bench/reach.py
 	$(PY) bench/plain.py
+	$(PY) bench/margins.py
 	$(PY) bench/region.py --repeats 3
 
 # slow load and fault tests (flood from a second process, signals, full disk): not part of make test;
