@@ -7,11 +7,13 @@ For z(t) ∈ Z the step returns (i) a box T ⊇ z([t, t+h]) from the Picard–Li
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..interval import IntervalDomainError
+from . import stepjit
 from .linear import linear_flow
 from .model import Model, third_order
 from .zonotope import U, Zonotope, abs_rowsum, reduce_girard, safe_up
@@ -197,10 +199,42 @@ def step(model: Model, z: Zonotope, h: float, hint: tuple[np.ndarray, np.ndarray
          refine: int = REFINE, third: bool = False) -> Step:
     """Enclose one step of size h from z (raises StepFailure); ``hint``: see :func:`apriori`; ``third``: also
     bound the remainder by the third-order form (where the model has non-constant Hessians) and intersect."""
+    third = third and uses_third_order(model)
+    fast = stepjit.SWITCH.fn or stepjit.SWITCH.consider()
+    if fast is not None and SUBDIV_PIECES < 2:
+        done = _compiled_step(fast, model, z, h, hint, refine, third)
+        if done is not None:
+            return done
+    started = time.perf_counter()
     try:
-        return _step(model, z, h, hint, refine, third and uses_third_order(model))
+        return _step(model, z, h, hint, refine, third)
     except (IntervalDomainError, ValueError, ZeroDivisionError, FloatingPointError, OverflowError, np.linalg.LinAlgError) as exc:
         raise StepFailure(f"enclosure failed: {exc}") from None
+    finally:
+        stepjit.SWITCH.spent += time.perf_counter() - started
+
+
+def _compiled_step(fast, model: Model, z: Zonotope, h: float, hint: tuple[np.ndarray, np.ndarray] | None,
+                   passes: int, third: bool) -> Step | None:
+    """_step, compiled (reach/stepjit.py); None where the numpy path must redo it (an evaluator's fallback)."""
+    if passes < 0:
+        return None
+    try:
+        fc = np.asarray(model.rhs(*z.c), dtype=np.float64).reshape(-1)  # type: ignore[operator]
+        if fc.shape != (model.n,):
+            return None
+        out = stepjit.run(fast, model, z.c, z.g, fc, h, hint, passes, third, REMAINDER_SCALE, THIRD_SCALE, QUAD_ORDER)
+    except Exception:  # anything unexpected: the numpy path decides (and phrases it)
+        return None
+    if out is None:
+        return None
+    code, end_c, end_g, tlo, thi, dur_c, dur_g, worst, e, glo, ghi = out
+    if code != stepjit.OK:
+        if code in stepjit.MESSAGES:
+            raise StepFailure(stepjit.MESSAGES[code])
+        return None
+    return Step(end=Zonotope(end_c, end_g), apriori_lo=tlo, apriori_hi=thi, during=Zonotope(dur_c, dur_g),
+                remainder=float(worst), linear=e, growth=(glo, ghi))
 
 
 def _step(model: Model, z: Zonotope, h: float, hint: tuple[np.ndarray, np.ndarray] | None, passes: int,
