@@ -4,24 +4,44 @@ Each cell's centre x̂ is integrated together with Ṡ = J_x(x̂) S + J_u(x̂) (
 active segment's inputs); linear dynamics share one S(t), integrated once. Along the way every
 sample updates the summaries the local bound needs (the atoms at the centre and with the linear
 part |S| h, the linear hull, the error estimates): see :class:`SegmentAccumulator`.
+
+The (x, S) integration with its sampling runs in a generated numba kernel where one pays
+(core/compiled.py, "the augmented (x, S) kernel"): the same scheme and the same samples, so the
+same numbers to rounding. numpy stays the reference and the fallback (``RC_VERIFIER_KERNEL=numpy``,
+numba missing, an expression numba cannot print); ``auto`` loads a kernel from the disk cache only
+once this process has spent ``AUTO_WARM_AFTER_S`` on the numpy path, and compiles a cold one only
+after ``AUTO_COLD_AFTER_S`` and with time left before the deadline, so a short run never waits for it.
 """
 
 from __future__ import annotations
 
+import math
+import time
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
-from .. import reference
+from .. import compiled, reference
 from ..dynamics import SymbolicDynamics
-from ..integrate import integrate_segments
+from ..errors import NumericalError
+from ..integrate import COLD_COMPILE_S, LOAD_S, SegmentResult, integrate_segments
 from ..methods import MAX_STEPS
 from ..problem import Problem
 from ..result import Witness
 from .atoms import Atoms
 from .cells import Cells
-from .enclosure import point_jacobians
+from .enclosure import point_jacobians, without_dirac
 from .limits import Allowance, OverBudget
+
+#: auto: seconds this process has spent integrating (x, S) on numpy before a cached kernel is loaded (≈0.3–1 s)
+AUTO_WARM_AFTER_S = 0.5
+#: ... and before a kernel that is not cached yet is compiled
+AUTO_COLD_AFTER_S = 5.0
+#: seconds of one kernel call between two checks of the time limit
+CALL_S = 0.02
+#: numpy seconds spent on (x, S) integration in this process (auto's evidence that a kernel pays)
+_NUMPY_SECONDS = [0.0]
 
 
 class Simulator:
@@ -46,6 +66,20 @@ class Simulator:
         self.t_grid = np.arange(self.K + 1) * self.dt
         self.steps = 0
         self.h = 0.0
+        self.pvals = np.array([float(problem.params[str(q)]) for q in dyn.params] or [0.0], dtype=np.float64)
+        self._kernel: Any | None = None  # the augmented kernel's advance, once chosen
+        self._kernel_off = False  # generating or compiling it failed: numpy for this run
+        self._source: str | None = None
+        self._per_column_step = 1e-6  # seconds per column-step of the kernel, measured (sets the call size)
+        #: which path integrated (x, S) in this run, per batch: "numpy" / "numba" (tests, the benchmark)
+        self.paths: list[str] = []
+        self.kernel_choice: str | None = None  # numpy | numba | auto; None: $RC_VERIFIER_KERNEL, else auto
+
+    def use_kernel(self, choice: str | None) -> None:
+        """Choose the (x, S) integrator afresh (tests and the benchmark compare both on one simulator)."""
+        self.kernel_choice = choice
+        self._kernel = None
+        self._kernel_off = False
 
     def set_steps(self, steps: int) -> None:
         """RK steps per segment (at most MAX_STEPS); linear dynamics integrate their shared S(t) again."""
@@ -140,7 +174,7 @@ class Simulator:
             if linear:
                 res = integrate_segments(self.f, state, u, self.dt, self.steps, 0.0, np.ones(n), acc)
             else:
-                res = integrate_segments(self.augmented(k), state, u, self.dt, self.steps, 0.0, self._err_scale, acc)
+                res = self.integrate_augmented(state, u, half, acc, k)
             self.allowance.segments += count
             cells.node_states[act, k + 1] = res.x_end[:n].T
             if not linear:
@@ -158,6 +192,93 @@ class Simulator:
                 cells.final_atom_centre[act] = vals.T
                 cells.final_atom_linear_lower[act] = lins.T
                 cells.final_atom_linear_share[act] = np.moveaxis(shares, -1, 0)
+
+    def integrate_augmented(self, state: np.ndarray, u: np.ndarray, half: np.ndarray, acc: SegmentAccumulator, k: int) -> SegmentResult:
+        """Segment k of (x, S) for a batch of cells, ``acc`` updated at every step: the kernel where it pays, else numpy."""
+        kernel = self._choose_kernel()
+        if kernel is None:
+            started = time.perf_counter()
+            try:
+                return integrate_segments(self.augmented(k), state, u, self.dt, self.steps, 0.0, self._err_scale, acc)
+            finally:
+                _NUMPY_SECONDS[0] += time.perf_counter() - started
+                self.paths.append("numpy")
+        self.paths.append("numba")
+        return self._integrate_compiled(kernel, state, u, half, acc, k)
+
+    def augmented_source(self) -> str:
+        """The generated source of this problem's augmented kernel (memoised per process)."""
+        if self._source is None:
+            dyn = self.p.dynamics
+            assert isinstance(dyn, SymbolicDynamics)
+            entries, _, _ = without_dirac(list(dyn.jacobian_x) + list(dyn.jacobian_u))
+            self._source = compiled.augmented_kernel_source(dyn, entries, compiled.spec_code(self.p.spec), self.atoms.coords)
+        return self._source
+
+    def _choose_kernel(self) -> Any | None:
+        """The augmented kernel if it is asked for (numba) or pays (auto, see the module docstring), else None."""
+        if self._kernel is not None or self._kernel_off:
+            return self._kernel
+        mode = compiled.kernel_choice(self.kernel_choice)
+        if mode == "numpy":
+            return None
+        spent = _NUMPY_SECONDS[0]
+        if mode == "auto" and spent < AUTO_WARM_AFTER_S:
+            return None
+        try:
+            source = self.augmented_source()
+        except Exception as exc:  # an expression the generator cannot print: numpy, said once
+            compiled.ERRORS.append(f"augmented kernel of {self.p.name!r}: {type(exc).__name__}: {exc}")
+            self._kernel_off = True
+            return None
+        if mode == "auto" and not compiled.augmented_loaded(source):
+            cached = compiled.augmented_cached(source)
+            if not cached and spent < AUTO_COLD_AFTER_S:
+                return None
+            deadline = self.allowance.deadline
+            if deadline is not None and deadline - time.perf_counter() < (LOAD_S if cached else COLD_COMPILE_S):
+                return None  # loading (≈1 s) or compiling cannot be interrupted
+        if not compiled.available():
+            self._kernel_off = True
+            return None
+        self._kernel = compiled.load_augmented(source)
+        self._kernel_off = self._kernel is None
+        return self._kernel
+
+    def _integrate_compiled(self, kernel: Any, state: np.ndarray, u: np.ndarray, half: np.ndarray, acc: SegmentAccumulator, k: int) -> SegmentResult:
+        """The kernel over the batch in calls of ≈CALL_S (the time limit is checked between them); acc's arrays updated in place."""
+        n, m, P = self.n, self.m, self.P
+        count = state.shape[1]
+        x = np.array(state[:n], dtype=np.float64, order="C")
+        sens = np.array(state[n:].reshape(n, P, count), dtype=np.float64, order="C")
+        uu = np.require(u if m else np.zeros((0, count)), dtype=np.float64, requirements=["C", "W"])
+        hv = np.require(half, dtype=np.float64, requirements=["C", "W"])
+        ha, hb, he = compiled.coefficients(self.h)
+        lip = np.require(self.atoms.lipschitz, dtype=np.float64, requirements=["C", "W"]).reshape(-1)
+        err, worst = np.zeros(count), np.zeros(count)
+        outs = [np.require(a, dtype=np.float64, requirements=["C", "W"]) for a in
+                (acc.atom_centre, acc.linear_lower, acc.linear_share, acc.hull_lo, acc.hull_hi, acc.deviation_max)]
+        scale = np.ones(n)
+        col0 = n + k * m
+        t0 = float(self.t_grid[k])
+        start = 0
+        while start < count:
+            cols = max(1, min(count - start, int(CALL_S / max(self._per_column_step * self.steps, 1e-12))))
+            began = time.perf_counter()
+            kernel(x, sens, uu, hv, self.pvals, ha, hb, he, self.steps, 1.0, scale, col0, t0, self.h, lip, err, worst, *outs,
+                   start, start + cols)
+            took = time.perf_counter() - began
+            self._per_column_step = max(took / (cols * self.steps), 1e-9)
+            start += cols
+            self.allowance.tick()
+        acc.atom_centre, acc.linear_lower, acc.linear_share, acc.hull_lo, acc.hull_hi, acc.deviation_max = outs
+        if not (math.isfinite(float(x.sum())) and math.isfinite(float(sens.sum()))):
+            bad = int(np.count_nonzero(~(np.all(np.isfinite(x), axis=0) & np.all(np.isfinite(sens), axis=(0, 1)))))
+            if bad:
+                raise NumericalError(f"{bad} trajectories became non-finite (the dynamics blow up within a segment)")
+        x_end = np.concatenate([x, sens.reshape(n * P, count)])
+        # lo/hi: the range of the start and end states only (simulate reads neither; the hull of every sample is acc's)
+        return SegmentResult(x_end, err, worst, np.minimum(state.min(axis=1), x_end.min(axis=1)), np.maximum(state.max(axis=1), x_end.max(axis=1)))
 
     def centre_g(self, x0: np.ndarray, u_centre: np.ndarray) -> np.ndarray:
         """g of plain trajectories (no sensitivities), sampled at every step."""
