@@ -421,3 +421,53 @@ def test_validated_exponential_bounds_hold_at_every_order() -> None:
             rough = linear.linear_flow(a, h, order=1)
             assert rough is not None and np.all(np.abs(rough.e - exact) <= rough.e_err)
             assert linear.series_order(scale) > 4
+
+
+def _uncovered(starts: list[Zonotope], pts: np.ndarray) -> int:
+    """How many columns of pts lie in none of the zonotopes (LP membership)."""
+    return sum(not any(in_zonotope(z, p) for z in starts) for p in pts.T)
+
+
+def _proven_starts(monkeypatch: pytest.MonkeyPatch, cfg: dict) -> tuple[list[Zonotope], dict]:
+    """Run reach and record the start set of every part it proved (all start at t = 0: SPLIT_SIZE = 0)."""
+    starts: list[Zonotope] = []
+    orig = algorithm.run_part
+
+    def spy(run: algorithm._Run, start: algorithm.Start) -> algorithm.PartResult:
+        res = orig(run, start)
+        if res.bound > 0:
+            assert start.k0 == 0
+            starts.append(start.z)
+        return res
+
+    monkeypatch.setattr(algorithm, "run_part", spy)
+    res = verify_reach(problem_from_config(cfg), 0.05, max_step=0.0625, max_parts=32, third=0)
+    assert res.verdict is Verdict.VERIFIED, res.message
+    return starts, res.coverage or {}
+
+
+def test_presplit_parts_cover_x_init(monkeypatch: pytest.MonkeyPatch) -> None:
+    # a wide van der Pol set that needs three levels of splits: siblings of failed parts are split unrun
+    cfg = dict(NONLINEAR["vdp"][0], initial={"x": [1.0, 1.7], "y": [2.35, 2.45]})
+    prob = problem_from_config(cfg)
+    lo, hi = prob.initial_box.lower, prob.initial_box.upper
+    rng = np.random.default_rng(11)
+    pts = np.hstack([np.array(list(itertools.product(*zip(lo, hi)))).T, rng.uniform(lo[:, None], hi[:, None], size=(2, 300))])
+    monkeypatch.setattr(algorithm, "PRESPLIT", True)
+    starts, cov = _proven_starts(monkeypatch, cfg)
+    assert cov["presplits"] >= 1 and cov["parts_proven"] == cov["parts_total"] == len(starts)
+    assert abs(cov["proven_fraction"] - 1.0) < 1e-12
+    assert _uncovered(starts, pts) == 0
+    # the check can fail: a pre-split that keeps one half twice leaves part of X_init unproven
+    def one_half_twice(start: algorithm.Start, sibling: algorithm.PartResult) -> tuple[algorithm.Start, algorithm.Start]:
+        a, _b = algorithm.split_zonotope(start.z, 0)
+        return tuple(algorithm.Start(a, start.k0, start.running.copy(), start.where_t.copy(), 0.5 * start.weight)
+                     for _ in range(2))  # type: ignore[return-value]
+
+    monkeypatch.setattr(algorithm, "_presplit", one_half_twice)
+    broken, _ = _proven_starts(monkeypatch, cfg)
+    assert _uncovered(broken, pts) > 0
+    # without pre-splitting: the same proof, more parts run
+    monkeypatch.setattr(algorithm, "PRESPLIT", False)
+    plain, cov0 = _proven_starts(monkeypatch, cfg)
+    assert cov0["presplits"] == 0 and _uncovered(plain, pts) == 0

@@ -43,6 +43,13 @@ SPLIT_SIZE = 0.0
 X_SLACK = 1e-8
 
 
+#: a part whose sibling (the other half of the same split, run first) could not be proven is split at once,
+#: without running it: siblings of one split fail or pass alike on every benchmark measured (docs/reach.md,
+#: Splitting), and a failed run costs nearly what a proven one does (most fail late). Efficiency only: a split
+#: is sound whether or not the part was run. False: every part is run before it is split
+PRESPLIT = True
+
+
 class _Stop(Exception):
     """Time limit or budget reached (not an error: the result says how far the run got)."""
 
@@ -61,6 +68,10 @@ class Start:
     running: np.ndarray
     where_t: np.ndarray
     weight: float
+    #: the other half of the same split (None for the root); efficiency only, see PRESPLIT
+    sibling: Start | None = field(default=None, repr=False, compare=False)
+    #: set when the sibling (run first) failed: this part is split before it is run (PRESPLIT)
+    presplit: PartResult | None = field(default=None, repr=False, compare=False)
 
 
 @dataclass
@@ -276,6 +287,31 @@ def split_zonotope(z: Zonotope, j: int) -> tuple[Zonotope, Zonotope]:
     return out[0], out[1]
 
 
+def _presplit(start: Start, sibling: PartResult) -> tuple[Start, Start] | None:
+    """Bisect a part that has not been run at its own start, along the generator its failed sibling's linear
+    flow (from the same start time to the sibling's failure) stretches most."""
+    if start.z.g.shape[1] == 0 or not sibling.seg_linear:
+        return None
+    flow = np.eye(start.z.dim)
+    for lin in sibling.seg_linear:
+        flow = lin @ flow
+    g = start.z.g
+    score = np.abs(flow @ g).sum(axis=0) + 1e-12 * np.abs(g).sum(axis=0)
+    j = int(np.argmax(score))
+    if not np.any(g[:, j] != 0):
+        return None
+    a, b = split_zonotope(start.z, j)
+    w = 0.5 * start.weight
+    return (Start(a, start.k0, start.running.copy(), start.where_t.copy(), w),
+            Start(b, start.k0, start.running.copy(), start.where_t.copy(), w))
+
+
+def _pair(halves: tuple[Start, Start]) -> tuple[Start, Start]:
+    """Link the two halves of one split (for PRESPLIT)."""
+    halves[0].sibling, halves[1].sibling = halves[1], halves[0]
+    return halves
+
+
 def _split(part: PartResult) -> tuple[Start, Start] | None:
     """Bisect the part's zonotope at a segment start, along the generator its linear flow to the failure
     stretches most. Where: the latest segment start at which the set was at most SPLIT_SIZE of its size at
@@ -328,11 +364,20 @@ def verify_reach_impl(problem: Problem, eps: float, time_limit: float | None, bu
     failed: PartResult | None = None
     stopped = ""
     splits = 0
+    presplits = 0
     last: PartResult | None = None
     with np.errstate(all="ignore"):
         try:
             while queue:
-                part = run_part(run, queue.pop())
+                nxt = queue.pop()
+                if nxt.presplit is not None and len(finished) + len(queue) + 2 <= int(opts["max_parts"]):
+                    pre = _presplit(nxt, nxt.presplit)
+                    if pre is not None:
+                        splits += 1
+                        presplits += 1
+                        queue.extend(_pair(pre)[::-1])
+                        continue
+                part = run_part(run, nxt)
                 last = part
                 if part.bound > 0:
                     finished.append(part)
@@ -343,7 +388,10 @@ def verify_reach_impl(problem: Problem, eps: float, time_limit: float | None, bu
                     failed = part
                     break
                 splits += 1
-                queue.extend(halves[::-1])
+                sib = part.start.sibling
+                if PRESPLIT and sib is not None and sib.presplit is None and any(q is sib for q in queue):
+                    sib.presplit = part  # its sibling failed: split it before running it
+                queue.extend(_pair(halves)[::-1])
         except _Stop as exc:
             stopped = str(exc)
     wall = _time.monotonic() - start
@@ -366,6 +414,7 @@ def verify_reach_impl(problem: Problem, eps: float, time_limit: float | None, bu
         "steps": run.steps,
         "max_generators": max((p.max_generators for p in finished + ([last] if last else [])), default=0),
         "splits": splits,
+        "presplits": presplits,
         "parts_total": parts_total,
         "parts_proven": len(finished),
         "proven_fraction": run.done_fraction,
