@@ -53,13 +53,17 @@ FIRST_UNIFORM_MAX_STATES = 4
 PROBE_SHARE, PROBE_CAP = 0.1, 2.0
 #: of that share, the seconds spent before the coarse reach attempt (the probe's first round fits in it)
 PROBE_QUICK = 0.3
-#: reach is tried first with coarse steps (cheap: it proves Laub-Loomis W = 0.01 in 0.6 s cpu, where its
-#: default step takes 4.7 s) for at most this long and this share of what is left, then with its default steps;
-#: 3 s, not more: where the coarse steps fail (W = 0.05: 64 parts, no proof) the default steps need the time
+#: reach is tried first with coarse steps (cheap: compiled, it proves Laub-Loomis W = 0.01 and the 12-state
+#: quadrotors in a fraction of a second) for at most this long and this share of what is left, then with its
+#: default steps, which most problems need (van der Pol at 0.0625 s does not split into provable parts)
 COARSE_REACH = Reach(max_step=0.125)
-COARSE_REACH_CAP, COARSE_REACH_SHARE = 3.0, 0.15
-#: reach's share of what is left after the probe (the adaptive search gets the rest)
-REACH_SHARE = 0.6
+COARSE_REACH_CAP, COARSE_REACH_SHARE = 1.5, 0.1
+#: the second reach attempt may split the initial set into this many parts (reach's default stops at 64): the
+#: time limit bounds it anyway, and van der Pol mu = 2 needs 108 parts at the default step
+REACH = Reach(max_parts=1024)
+#: reach's share of what is left after the probe (the adaptive search gets the rest): most of it, as on the
+#: models of 5 and more states the adaptive search decides nothing reach cannot (issue 13's measurements)
+REACH_SHARE = 0.85
 
 
 def one_line(text: object, limit: int = 400) -> str:
@@ -199,7 +203,7 @@ def verify_auto(
     plan: list[tuple[Method | None, str | None]] = [(None, "probe")]
     if symbolic:
         plan = [
-            (COARSE_REACH, "reach (coarse steps)"), (None, "probe"), (Reach(), None),
+            (COARSE_REACH, "reach (coarse steps)"), (None, "probe"), (REACH, None),
             (Adaptive(budget=budget, stop_at_first=stop_at_first), None),
         ]
     for method, label in plan:
