@@ -42,6 +42,8 @@ AUTO_COLD_AFTER_S = 5.0
 CALL_S = 0.02
 #: numpy seconds spent on (x, S) integration in this process (auto's evidence that a kernel pays)
 _NUMPY_SECONDS = [0.0]
+#: the (x, S) integrator of every simulator that was not told one (bench/adaptive_kernel.py times each on its own)
+FORCE: list[str | None] = [None]
 
 
 class Simulator:
@@ -219,7 +221,7 @@ class Simulator:
         """The augmented kernel if it is asked for (numba) or pays (auto, see the module docstring), else None."""
         if self._kernel is not None or self._kernel_off:
             return self._kernel
-        mode = compiled.kernel_choice(self.kernel_choice)
+        mode = compiled.kernel_choice(self.kernel_choice or FORCE[0])
         if mode == "numpy":
             return None
         spent = _NUMPY_SECONDS[0]
