@@ -741,7 +741,7 @@ WARM_LOAD_S = 0.35
 NUMBA_IMPORT_S = 0.3
 #: auto: seconds of numpy steps after which a cold step is compiled in a separate process (≈20 s of CPU once
 #: per machine); this process keeps stepping on numpy meanwhile and loads it once it is in the disk cache
-COLD_COMPILE_AFTER_S = 1.0
+COLD_COMPILE_AFTER_S = 2.0
 
 
 class Switch:
