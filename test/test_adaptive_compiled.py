@@ -154,3 +154,15 @@ def test_numpy_when_asked_and_when_the_kernel_cannot_be_built(monkeypatch: pytes
         search = AdaptiveSearch(problem, 0.05)
     assert set(search.sim.paths) == {"numpy"}
     assert "not printable" in compiled.ERRORS[-1]
+
+
+def test_preload_makes_auto_use_the_kernel_from_the_first_batch(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A long-lived process (the node's worker) readies the kernel; its first run then needs no numpy time first."""
+    monkeypatch.setenv(compiled.KERNEL_ENV, "auto")
+    monkeypatch.setattr(sensitivity, "_NUMPY_SECONDS", [0.0])
+    monkeypatch.setattr(sensitivity, "_PRELOADED", set())
+    with np.errstate(all="ignore"):
+        assert set(AdaptiveSearch(pendulum(), 0.05).sim.paths) == {"numpy"}
+        assert sensitivity.preload(pendulum())
+        assert set(AdaptiveSearch(pendulum(), 0.05).sim.paths) == {"numba"}
+        assert set(AdaptiveSearch(pendulum(0.25), 0.05).sim.paths) == {"numpy"}  # another spec: another kernel, not readied

@@ -10,7 +10,8 @@ The (x, S) integration with its sampling runs in a generated numba kernel where 
 same numbers to rounding. numpy stays the reference and the fallback (``RC_VERIFIER_KERNEL=numpy``,
 numba missing, an expression numba cannot print); ``auto`` loads a kernel from the disk cache only
 once this process has spent ``AUTO_WARM_AFTER_S`` on the numpy path, and compiles a cold one only
-after ``AUTO_COLD_AFTER_S`` and with time left before the deadline, so a short run never waits for it.
+after ``AUTO_COLD_AFTER_S`` and with time left before the deadline, so a short run never waits for it;
+a long-lived process readies it ahead with :func:`preload`.
 """
 
 from __future__ import annotations
@@ -225,13 +226,15 @@ class Simulator:
         if mode == "numpy":
             return None
         spent = _NUMPY_SECONDS[0]
-        if mode == "auto" and spent < AUTO_WARM_AFTER_S:
+        if mode == "auto" and spent < AUTO_WARM_AFTER_S and not _PRELOADED:
             return None
         try:
             source = self.augmented_source()
         except Exception as exc:  # an expression the generator cannot print: numpy, said once
             compiled.ERRORS.append(f"augmented kernel of {self.p.name!r}: {type(exc).__name__}: {exc}")
             self._kernel_off = True
+            return None
+        if mode == "auto" and compiled.source_key(source) not in _PRELOADED and spent < AUTO_WARM_AFTER_S:
             return None
         if mode == "auto" and not compiled.augmented_loaded(source):
             cached = compiled.augmented_cached(source)
@@ -399,3 +402,29 @@ class SegmentAccumulator:
                 continue
             self.linear_lower[a] = np.where(better, lins[a], self.linear_lower[a])
             self.linear_share[a] = np.where(better[None, :], shares[a], self.linear_share[a])
+
+
+def preload(problem: Problem) -> bool:
+    """Compile or load, ahead of a run, the (x, S) kernel of this problem's adaptive search (a long-lived process).
+
+    The kernel depends only on the dynamics, the spec and its atoms' coordinates, so no search is set up.
+    Returns whether it is ready; afterwards auto uses it in this process from the first batch on.
+    """
+    dyn = problem.dynamics
+    if not isinstance(dyn, SymbolicDynamics) or not compiled.available():
+        return False
+    try:
+        entries, _, _ = without_dirac(list(dyn.jacobian_x) + list(dyn.jacobian_u))
+        coords = [a.predicate.coords(dyn.states) for a in problem.spec.atoms]
+        source = compiled.augmented_kernel_source(dyn, entries, compiled.spec_code(problem.spec), coords)
+    except Exception as exc:  # an expression the generator cannot print: the search stays on numpy
+        compiled.ERRORS.append(f"augmented kernel of {problem.name!r}: {type(exc).__name__}: {exc}")
+        return False
+    if compiled.load_augmented(source) is None:
+        return False
+    _PRELOADED.add(compiled.source_key(source))
+    return True
+
+
+#: keys of the kernels preload() readied: auto uses them without waiting for numpy time
+_PRELOADED: set[str] = set()
