@@ -7,7 +7,9 @@ alike, median with min and max:
 * ``segment``: re-simulating 81 split cells over every segment (Simulator.simulate), in µs per
   cell-segment, and the largest relative difference of the end states and sensitivities;
 * ``whole``: verify_adaptive end to end on problems that finish, with the verdict, the cells and the
-  proven lower bound of g of both (they must agree).
+  proven lower bound of g of both (they must agree);
+* ``progress`` (only with ``--only progress``, 2 × 30 s): issue 13's planar quadrotor (K = 2, spec
+  |x|, |z| ≤ 1), which neither finishes in 120 s: segments integrated and cells certified in 30 s.
 Everything else (the plain integrations of probes and witnesses) runs on numpy in both columns
 (``RC_VERIFIER_KERNEL=numpy``); only the (x, S) integrator differs (sensitivity.FORCE). The kernel is
 compiled or loaded before the first timed run. Writes bench/adaptive_kernel.json.
@@ -31,6 +33,7 @@ sys.path.insert(0, str(ROOT))
 os.environ["RC_VERIFIER_KERNEL"] = "numpy"  # the plain integrations stay on numpy in both columns
 
 import numpy as np  # noqa: E402
+import yaml  # noqa: E402
 
 from rc_verifier.core import compiled  # noqa: E402
 from rc_verifier.core.adaptive import sensitivity  # noqa: E402
@@ -59,6 +62,15 @@ def pendulum(horizon: int, half_width: float = 0.3) -> Problem:
 def model(stem: str, horizon: int) -> Problem:
     p = load_problem_file(HERE / "models" / f"{stem}.yaml")
     return dataclasses.replace(p, horizon=horizon, name=f"{stem} K={horizon}")
+
+
+def issue_quadrotor() -> Problem:
+    """Issue 13's planar quadrotor: bench/models/quadrotor_planar.yaml over K = 2 segments, spec |x|, |z| <= 1."""
+    cfg = yaml.safe_load((HERE / "models" / "quadrotor_planar.yaml").read_text())
+    cfg["horizon"] = 2
+    cfg["spec"]["always"]["inside_box"]["half_width"] = [1.0, 1.0]
+    cfg["name"] = "quadrotor_planar |x|,|z|<=1 K=2"
+    return problem_from_config(cfg, "bench")
 
 
 def _force(mode: str) -> None:
@@ -133,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5, help="interleaved repeats of each segment row")
     parser.add_argument("--runs", type=int, default=2, help="interleaved runs of each whole verify_adaptive row")
-    parser.add_argument("--only", choices=("segment", "whole"), default=None)
+    parser.add_argument("--only", choices=("segment", "whole", "progress"), default=None)
     parser.add_argument("--out", type=Path, default=HERE / "adaptive_kernel.json")
     args = parser.parse_args(argv)
     if not compiled.available():
@@ -166,6 +178,24 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{row['problem']:22} {row['numpy_s']:9.2f} {row['kernel_s']:9.2f} {row['speedup']:7.2f}x  {a['verdict']}, "
                   f"{a['cells_certified']}, {a['g_lower_bound']:.6g} ({'same' if row['agree'] else 'DIFFER: ' + str(row['kernel'])})", flush=True)
         report["whole"] = rows
+    if args.only == "progress":
+        problem = issue_quadrotor()
+        _force("numba")
+        with np.errstate(all="ignore"):
+            AdaptiveSearch(problem, 0.01).sim._choose_kernel()
+        rows = []
+        for mode in MODES:
+            _force(mode)
+            t = time.perf_counter()
+            r = verify_adaptive(problem, 0.01, time_limit=30.0)
+            c = r.certificate
+            rows.append({"problem": problem.name, "integrator": mode, "wall_s": time.perf_counter() - t, "verdict": r.verdict.value,
+                         "segments": r.counts.get("segments"), "cells_certified": c.cells_certified,
+                         "certified_fraction": c.certified_fraction})
+            print(f"{problem.name:22} {mode:6} {rows[-1]['wall_s']:6.1f} s {r.verdict.value:13} segments {rows[-1]['segments']}, "
+                  f"cells certified {c.cells_certified}", flush=True)
+        _force("numpy")
+        report["progress"] = rows
     report["load_after"] = os.getloadavg()
     if args.only is not None and args.out.exists():  # keep the other table of an earlier full run
         old = json.loads(args.out.read_text())
