@@ -34,11 +34,13 @@ SOURCE = "arch-nln/README.md (secondary copy of one year's ARCH tables: JuliaRea
 #: (file, fastest published time s or None, options for reach)
 CASES: list[tuple[Path, float | None, dict]] = [
     (ARCH / "lalo_W001.yaml", 1.1, {"max_step": 0.125, "refine": 0}),
-    (ARCH / "lalo_W005.yaml", 0.7, {"max_step": 0.0625}),
-    (ARCH / "lalo_W01.yaml", 0.9, {"max_step": 0.0625}),
+    # lalo_W005 / W01 at the default max_step 0.02: 3 and 2 parts (at 0.0625: 12-13 and 16; docs/reach.md)
+    (ARCH / "lalo_W005.yaml", 0.7, {"max_step": 0.02}),
+    (ARCH / "lalo_W01.yaml", 0.9, {"max_step": 0.02}),
     (ARCH / "cvdp23.yaml", 0.4, {"max_step": 0.05}),
     (ARCH / "vdp1.yaml", None, {"max_step": 0.02}),
-    (ARCH / "vdp2.yaml", None, {"max_step": 0.02}),
+    # vdp2 needs initial parts of 1/64 of X_init at every step size tried (0.0025-0.02); at 0.01 they cost least
+    (ARCH / "vdp2.yaml", None, {"max_step": 0.01, "max_parts": 128}),
     # third order off where it measured no fewer steps and a dearer step (quad_D04: 0.98 s against 0.50-0.76 s)
     (ARCH / "quad_D01.yaml", None, {"max_step": 0.05, "refine": 0, "third": 0}),
     (ARCH / "quad_D04.yaml", None, {"max_step": 0.05, "refine": 0, "third": 0}),

@@ -46,7 +46,8 @@ X_SLACK = 1e-8
 #: a part whose sibling (the other half of the same split, run first) could not be proven is split at once,
 #: without running it: siblings of one split fail or pass alike on every benchmark measured (docs/reach.md,
 #: Splitting), and a failed run costs nearly what a proven one does (most fail late). Efficiency only: a split
-#: is sound whether or not the part was run. False: every part is run before it is split
+#: is sound whether or not the part was run. So is a part at a depth (splits from the root) where parts have
+#: failed and none has been proven yet (the depth rule). False: every part is run before it is split
 PRESPLIT = True
 
 
@@ -72,6 +73,8 @@ class Start:
     sibling: Start | None = field(default=None, repr=False, compare=False)
     #: set when the sibling (run first) failed: this part is split before it is run (PRESPLIT)
     presplit: PartResult | None = field(default=None, repr=False, compare=False)
+    #: splits from the root (for PRESPLIT's depth rule)
+    depth: int = 0
 
 
 @dataclass
@@ -306,9 +309,10 @@ def _presplit(start: Start, sibling: PartResult) -> tuple[Start, Start] | None:
             Start(b, start.k0, start.running.copy(), start.where_t.copy(), w))
 
 
-def _pair(halves: tuple[Start, Start]) -> tuple[Start, Start]:
-    """Link the two halves of one split (for PRESPLIT)."""
+def _pair(halves: tuple[Start, Start], depth: int) -> tuple[Start, Start]:
+    """Link the two halves of one split and set their depth (for PRESPLIT)."""
     halves[0].sibling, halves[1].sibling = halves[1], halves[0]
+    halves[0].depth = halves[1].depth = depth
     return halves
 
 
@@ -365,21 +369,28 @@ def verify_reach_impl(problem: Problem, eps: float, time_limit: float | None, bu
     stopped = ""
     splits = 0
     presplits = 0
+    failed_at: dict[int, PartResult] = {}  # depth → the last part that failed there
+    proven_at: set[int] = set()  # depths where some part was proven
     last: PartResult | None = None
     with np.errstate(all="ignore"):
         try:
             while queue:
                 nxt = queue.pop()
-                if nxt.presplit is not None and len(finished) + len(queue) + 2 <= int(opts["max_parts"]):
-                    pre = _presplit(nxt, nxt.presplit)
+                hint = nxt.presplit
+                if hint is None and PRESPLIT and nxt.depth in failed_at and nxt.depth not in proven_at:
+                    hint = failed_at[nxt.depth]  # the depth rule
+                if hint is not None and hint.start.k0 == nxt.k0 \
+                        and len(finished) + len(queue) + 2 <= int(opts["max_parts"]):
+                    pre = _presplit(nxt, hint)
                     if pre is not None:
                         splits += 1
                         presplits += 1
-                        queue.extend(_pair(pre)[::-1])
+                        queue.extend(_pair(pre, nxt.depth + 1)[::-1])
                         continue
                 part = run_part(run, nxt)
                 last = part
                 if part.bound > 0:
+                    proven_at.add(nxt.depth)
                     finished.append(part)
                     run.done_fraction += part.start.weight
                     continue
@@ -391,7 +402,8 @@ def verify_reach_impl(problem: Problem, eps: float, time_limit: float | None, bu
                 sib = part.start.sibling
                 if PRESPLIT and sib is not None and sib.presplit is None and any(q is sib for q in queue):
                     sib.presplit = part  # its sibling failed: split it before running it
-                queue.extend(_pair(halves)[::-1])
+                failed_at[nxt.depth] = part
+                queue.extend(_pair(halves, nxt.depth + 1)[::-1])
         except _Stop as exc:
             stopped = str(exc)
     wall = _time.monotonic() - start
