@@ -137,13 +137,15 @@ def test_verdicts_and_bounds_agree(name: str, monkeypatch: pytest.MonkeyPatch) -
 def test_numpy_when_asked_and_when_the_kernel_cannot_be_built(monkeypatch: pytest.MonkeyPatch) -> None:
     """RC_VERIFIER_KERNEL=numpy, a short auto run, and a generator failure all stay on numpy (the run still works)."""
     problem = pendulum()
+    assert sensitivity.preload(problem)  # compiled (or loaded) in this process, then forgotten as preloaded
+    monkeypatch.setattr(sensitivity, "_PRELOADED", set())
     with np.errstate(all="ignore"):
         monkeypatch.setenv(compiled.KERNEL_ENV, "numpy")
         assert set(AdaptiveSearch(problem, 0.05).sim.paths) == {"numpy"}
         monkeypatch.setenv(compiled.KERNEL_ENV, "auto")
         monkeypatch.setattr(sensitivity, "_NUMPY_SECONDS", [0.0])  # nothing spent on numpy yet: a kernel does not pay
         assert set(AdaptiveSearch(problem, 0.05).sim.paths) == {"numpy"}
-        monkeypatch.setattr(sensitivity, "_NUMPY_SECONDS", [1e9])  # long runs behind us: the (cached) kernel is used
+        monkeypatch.setattr(sensitivity, "_NUMPY_SECONDS", [1e9])  # long runs behind us, numba imported: the kernel is used
         assert "numba" in AdaptiveSearch(problem, 0.05).sim.paths
 
         def broken(*_args: object) -> str:

@@ -9,14 +9,16 @@ The (x, S) integration with its sampling runs in a generated numba kernel where 
 (core/compiled.py, "the augmented (x, S) kernel"): the same scheme and the same samples, so the
 same numbers to rounding. numpy stays the reference and the fallback (``RC_VERIFIER_KERNEL=numpy``,
 numba missing, an expression numba cannot print); ``auto`` loads a kernel from the disk cache only
-once this process has spent ``AUTO_WARM_AFTER_S`` on the numpy path, and compiles a cold one only
-after ``AUTO_COLD_AFTER_S`` and with time left before the deadline, so a short run never waits for it;
-a long-lived process readies it ahead with :func:`preload`.
+once the run has spent ``AUTO_WARM_AFTER_S`` on the numpy path (or the process has, and numba is
+imported: loading is then 10–30 ms), and compiles a cold one (3–8 s) only once the run itself has
+spent ``AUTO_COLD_AFTER_S`` there and has time left before its deadline, so a short run never waits
+for it; a long-lived process readies it ahead with :func:`preload`.
 """
 
 from __future__ import annotations
 
 import math
+import sys
 import time
 from collections.abc import Callable
 from typing import Any
@@ -35,9 +37,9 @@ from .cells import Cells
 from .enclosure import point_jacobians, without_dirac
 from .limits import Allowance, OverBudget
 
-#: auto: seconds this process has spent integrating (x, S) on numpy before a cached kernel is loaded (≈0.3–1 s)
+#: auto: seconds a run has spent integrating (x, S) on numpy before a cached kernel is loaded (≈0.3–1 s)
 AUTO_WARM_AFTER_S = 0.5
-#: ... and before a kernel that is not cached yet is compiled
+#: ... and before a kernel that is not cached yet is compiled (3–8 s measured here)
 AUTO_COLD_AFTER_S = 5.0
 #: seconds of one kernel call between two checks of the time limit
 CALL_S = 0.02
@@ -73,6 +75,7 @@ class Simulator:
         self._kernel: Any | None = None  # the augmented kernel's advance, once chosen
         self._kernel_off = False  # generating or compiling it failed: numpy for this run
         self._source: str | None = None
+        self._numpy_seconds = 0.0  # this run's numpy (x, S) time
         self._per_column_step = 1e-6  # seconds per column-step of the kernel, measured (sets the call size)
         #: which path integrated (x, S) in this run, per batch: "numpy" / "numba" (tests, the benchmark)
         self.paths: list[str] = []
@@ -204,7 +207,9 @@ class Simulator:
             try:
                 return integrate_segments(self.augmented(k), state, u, self.dt, self.steps, 0.0, self._err_scale, acc)
             finally:
-                _NUMPY_SECONDS[0] += time.perf_counter() - started
+                took = time.perf_counter() - started
+                _NUMPY_SECONDS[0] += took
+                self._numpy_seconds += took
                 self.paths.append("numpy")
         self.paths.append("numba")
         return self._integrate_compiled(kernel, state, u, half, acc, k)
@@ -225,8 +230,10 @@ class Simulator:
         mode = compiled.kernel_choice(self.kernel_choice or FORCE[0])
         if mode == "numpy":
             return None
-        spent = _NUMPY_SECONDS[0]
-        if mode == "auto" and spent < AUTO_WARM_AFTER_S and not _PRELOADED:
+        spent = self._numpy_seconds
+        # a process that has run long searches and imported numba loads a cached kernel in 10–30 ms
+        warm = spent >= AUTO_WARM_AFTER_S or (_NUMPY_SECONDS[0] >= AUTO_WARM_AFTER_S and "numba" in sys.modules)
+        if mode == "auto" and not warm and not _PRELOADED:
             return None
         try:
             source = self.augmented_source()
@@ -234,7 +241,7 @@ class Simulator:
             compiled.ERRORS.append(f"augmented kernel of {self.p.name!r}: {type(exc).__name__}: {exc}")
             self._kernel_off = True
             return None
-        if mode == "auto" and compiled.source_key(source) not in _PRELOADED and spent < AUTO_WARM_AFTER_S:
+        if mode == "auto" and compiled.source_key(source) not in _PRELOADED and not warm:
             return None
         if mode == "auto" and not compiled.augmented_loaded(source):
             cached = compiled.augmented_cached(source)
