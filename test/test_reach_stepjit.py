@@ -176,3 +176,17 @@ def test_the_switch_follows_the_kernel_choice(monkeypatch: pytest.MonkeyPatch) -
     assert sw.consider() is None, "auto must not load the step before the numpy steps have cost what loading costs"
     sw.spent = stepjit.WARM_LOAD_S + stepjit.NUMBA_IMPORT_S
     assert sw.consider() is stepjit.load()
+
+
+def test_compiled_girard_reduction_equals_the_stable_numpy_one(forced: dict[str, int]) -> None:
+    rng = np.random.default_rng(5)
+    for _ in range(30):
+        n = int(rng.integers(2, 9))
+        g = rng.normal(size=(n, int(rng.integers(1, 12 * n))))
+        g[:, : g.shape[1] // 3] *= (rng.random((n, g.shape[1] // 3)) < 0.3)  # axis-aligned and zero ones: ties
+        z = Zonotope(np.zeros(n), g)
+        order = float(rng.choice([1.0, 2.0, 4.0, 8.0]))
+        got = stepjit.reduce_girard(z.c, z.g, order)
+        assert got is not None
+        ref = enclosure._reduce_stable(z, order)
+        _close(ref.g, got, "reduced generators")

@@ -639,10 +639,20 @@ def is_cached() -> bool:
     from ..cache import cache_dir
 
     folder = cache_dir()
-    return (folder / f"rcs_{_KEY}.py").exists() and any((folder / "__pycache__").glob(f"rcs_{_KEY}.step-*.nbi"))
+    return (folder / f"rcs_{_KEY}.py").exists() and all(
+        any((folder / "__pycache__").glob(f"rcs_{_KEY}.{name}-*.nbi")) for name in ("step", "_reduce"))
 
 
 _LOADED: list[Callable[..., Any] | None] = []
+_REDUCE: list[Callable[..., Any]] = []
+
+
+def reduce_girard(c: np.ndarray, g: np.ndarray, max_order: float) -> np.ndarray | None:
+    """The generators of zonotope.reduce_girard(Zonotope(c, g), max_order), compiled (ties kept in generator
+    order, as enclosure._reduce_stable); None while the compiled step is not in use (then call zonotope's)."""
+    if SWITCH.fn is None or not _REDUCE:
+        return None
+    return _REDUCE[0](np.ascontiguousarray(g, dtype=np.float64), float(max_order))
 
 
 def load() -> Callable[..., Any] | None:
@@ -658,6 +668,8 @@ def load() -> Callable[..., Any] | None:
                 module, _path = compiled.import_generated("rcs", _KEY, SOURCE)
                 fn = module.step
                 _smoke(fn)  # compiles (or loads) the one signature used
+                module._reduce(np.ones((1, 2)), 1.0)  # and reduce_girard's (called from Python too)
+                _REDUCE.append(module._reduce)
                 LOAD_LOG.append((time.perf_counter() - started, warm))
             except Exception as exc:  # unwritable cache, compiler error: the numpy step stays
                 ERRORS.append(f"{type(exc).__name__}: {exc}")
