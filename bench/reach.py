@@ -39,8 +39,9 @@ CASES: list[tuple[Path, float | None, dict]] = [
     (ARCH / "lalo_W01.yaml", 0.9, {"max_step": 0.02}),
     (ARCH / "cvdp23.yaml", 0.4, {"max_step": 0.05}),
     (ARCH / "vdp1.yaml", None, {"max_step": 0.02}),
-    # vdp2 needs initial parts of 1/64 of X_init at every step size tried (0.0025-0.02); at 0.01 they cost least
-    (ARCH / "vdp2.yaml", None, {"max_step": 0.01, "max_parts": 128}),
+    # vdp2 needs about a hundred initial parts: at max_step 0.02 and max_parts 256, 120 parts and 95,957 steps (at 0.01
+    # and 128: 72 parts, 102,498 steps); the default max_parts 64 is what stops it
+    (ARCH / "vdp2.yaml", None, {"max_step": 0.02, "max_parts": 256}),
     # third order off where it measured no fewer steps and a dearer step (quad_D04: 0.98 s against 0.50-0.76 s)
     (ARCH / "quad_D01.yaml", None, {"max_step": 0.05, "refine": 0, "third": 0}),
     (ARCH / "quad_D04.yaml", None, {"max_step": 0.05, "refine": 0, "third": 0}),
