@@ -15,7 +15,7 @@ from ..errors import ProblemError
 from ..interval import IntervalDomainError, IntervalFunction, UnsupportedExpression
 from ..spec import TIME, Spec
 from .scalar import FastIntervalFunction
-from .zonotope import Zonotope, safe_up
+from .zonotope import U, Zonotope, safe_up
 
 #: discontinuous functions: a predicate using one gets only the natural interval extension
 JUMPS = (sympy.Piecewise, sympy.Heaviside, sympy.sign, sympy.floor, sympy.ceiling)
@@ -30,6 +30,9 @@ class PredicateBound:
     value: FastIntervalFunction  # h over (x, time)
     grad: FastIntervalFunction | None  # h then ∇_x h over (x, time), one evaluator; None when not available
     coords: np.ndarray  # state indices h depends on
+    #: h(x) = a·x + b, a ∈ a_mid ± a_rad, b ≥ b_lo, for a time-free affine h: lower_bound's fast path (no
+    #: evaluator call on every step); None for any other predicate
+    affine: tuple[np.ndarray, np.ndarray, float] | None = None
 
 
 def compile_spec(spec: Spec, states: list[sympy.Symbol]) -> list[PredicateBound]:
@@ -52,8 +55,41 @@ def compile_spec(spec: Spec, states: list[sympy.Symbol]) -> list[PredicateBound]
                 grad = FastIntervalFunction(IntervalFunction([expr, *grads], symbols))
             except UnsupportedExpression:
                 grad = None
-        out.append(PredicateBound(atom.predicate.label, atom.kind, value, grad, coords))
+        out.append(PredicateBound(atom.predicate.label, atom.kind, value, grad, coords,
+                                  _affine(expr, grads, states, grad)))
     return out
+
+
+def _affine(expr: sympy.Expr, grads: list[sympy.Expr], states: list[sympy.Symbol],
+            grad: FastIntervalFunction | None) -> tuple[np.ndarray, np.ndarray, float] | None:
+    """(a_mid, a_rad, b_lo) when h(x) = a·x + b, time-free, with a ∈ a_mid ± a_rad and b ≥ b_lo, b = h(0),
+    both enclosed by the predicate's own outward-rounded evaluator (a decimal constant is an interval there);
+    else None."""
+    if grad is None or TIME in expr.free_symbols or any(g.free_symbols for g in grads):
+        return None
+    zero = np.zeros((len(states) + 1, 1))
+    try:
+        elo, ehi = grad(zero, zero)
+    except (IntervalDomainError, ValueError):
+        return None
+    a_lo, a_hi = elo[1:, 0], ehi[1:, 0]
+    b_lo = float(elo[0, 0])
+    if not (np.all(np.isfinite(a_lo)) and np.all(np.isfinite(a_hi)) and np.isfinite(b_lo)):
+        return None
+    mid = 0.5 * (a_lo + a_hi)
+    return mid, safe_up(np.maximum(a_hi - mid, mid - a_lo)), b_lo
+
+
+def _affine_lower(affine: tuple[np.ndarray, np.ndarray, float], z: Zonotope, lo: np.ndarray, hi: np.ndarray) -> float:
+    """A lower bound of a·x + b over x ∈ z ∩ [lo, hi] (⊆ [lo, hi]): with a = a_mid + δ, |δ| ≤ a_rad,
+    a·x ≥ a_mid·x − a_rad·|x|; a_mid·x is bounded below by the larger of the zonotope's support function and the
+    box's (Σ min(a_i lo_i, a_i hi_i), its rounding ≤ (n + 2)·u·Σ|terms| subtracted), |x| by max(|lo|, |hi|)."""
+    a, rad, b_lo = affine
+    terms = np.where(a > 0, a * lo, a * hi)
+    box = float(terms.sum()) - float(safe_up((a.size + 2) * U * np.abs(terms).sum()))
+    best = max(z.support_lower(a), float(np.nextafter(box, -np.inf)))
+    spread = float(safe_up(rad @ np.maximum(np.abs(lo), np.abs(hi)))) if np.any(rad) else 0.0
+    return float(np.nextafter(np.nextafter(best - spread, -np.inf) + b_lo, -np.inf))
 
 
 def _time_cols(lo: np.ndarray, hi: np.ndarray, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray]:
@@ -71,6 +107,9 @@ def lower_bound(pb: PredicateBound, z: Zonotope, box_lo: np.ndarray, box_hi: np.
     # the mean-value segment [c, x] must lie in the gradient's box: include the centre
     lo = np.minimum(lo, z.c)
     hi = np.maximum(hi, z.c)
+    if pb.affine is not None:
+        best = _affine_lower(pb.affine, z, lo, hi)
+        return best if np.isfinite(best) else -np.inf
     try:
         if pb.grad is None:
             vlo, _ = pb.value(*_time_cols(lo, hi, t0, t1))
