@@ -293,7 +293,8 @@ def test_bad_input_and_hooks() -> None:
     res = verify_reach(prob, 0.05, budget=5)
     assert res.verdict is Verdict.INCONCLUSIVE and "budget" in res.message
     seen: list[tuple[float, int]] = []
-    res = verify_reach(prob, 0.05, time_limit=0.05, progress=lambda f, c: seen.append((f, c)))
+    # max_step 0.001: enough steps that even the compiled step (0.07 ms) cannot finish in 0.05 s
+    res = verify_reach(prob, 0.05, time_limit=0.05, max_step=0.001, progress=lambda f, c: seen.append((f, c)))
     assert res.verdict is Verdict.INCONCLUSIVE and res.wall_time < 1.5
     black = problem_from_config(dict(NONLINEAR["vdp"][0]))
     black.dynamics = BlackBoxDynamics(fn=lambda x, u, p: x, lipschitz_x=1.0, lipschitz_u=0.0, max_rate=[1.0, 1.0])

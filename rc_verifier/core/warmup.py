@@ -44,6 +44,18 @@ def _warm_up(problem: Problem, eps: float | None, mode: str | None, compile: boo
                 wanted = [compiled.spec_code(problem.spec), None]
                 if compile or all(compiled.is_cached(compiled.source_key(compiled.kernel_source(dyn, c) or "")) for c in wanted):
                     compiled.preload(dyn, problem.spec)
+                # reach's compiled step (one per machine, any problem; loading it costs ~1 s with numba's import, so
+                # only where auto will get to reach: past the cheap uniform search's 4 states) and, when compiling is
+                # allowed, the adaptive search's (x, S) kernel (per dynamics and spec; 3-8 s to compile): auto's runs
+                # then use them from their first step, not after a numpy start
+                from .adaptive.sensitivity import preload as preload_adaptive
+                from .auto import FIRST_UNIFORM_MAX_STATES
+                from .reach import stepjit
+
+                if compile or problem.n > FIRST_UNIFORM_MAX_STATES:
+                    stepjit.preload(compile=compile)
+                if compile:
+                    preload_adaptive(problem)
         from .verify import prepare
 
         for bound in ("paper", "lognorm") if isinstance(dyn, SymbolicDynamics) else ("paper",):

@@ -18,7 +18,7 @@ import numpy as np
 from ..errors import Cancelled, InputError
 from ..problem import Problem
 from ..result import Verdict, VerificationResult
-from . import enclosure
+from . import enclosure, stepjit
 from .model import Model, build_model
 from .specbound import PredicateBound, compile_spec, lower_bound
 from .zonotope import U, Zonotope, reduce_girard, safe_up
@@ -242,7 +242,10 @@ def run_part(run: _Run, start: Start) -> PartResult:
             phi = st.linear[:n, :n] @ phi
             res.seg_linear[-1] = st.linear[:n, :n] @ res.seg_linear[-1]
             res.last_size = float(st.end.project(slice(0, n)).radius().sum())
-            z = reduce_girard(st.end, max_order)
+            # Girard's reduction, compiled while the compiled step is in use (the same generators but for ties,
+            # kept in generator order; either is a superset of st.end)
+            kept = stepjit.reduce_girard(st.end.c, st.end.g, max_order)
+            z = Zonotope(st.end.c, kept) if kept is not None else reduce_girard(st.end, max_order)
             res.max_generators = max(res.max_generators, z.g.shape[1])
             res.time_reached = t0 + hh
         if m:
