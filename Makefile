@@ -64,6 +64,7 @@ bench: setup
 	$(PY) bench/node_latency.py --updates 40 --blocks 3
 	$(PY) bench/run.py
 	$(PY) bench/kernel.py
+	$(PY) bench/adaptive_kernel.py
 	$(PY) bench/family.py
 	$(PY) bench/reach.py
 	$(PY) bench/plain.py
