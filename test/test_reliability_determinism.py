@@ -3,8 +3,10 @@
 The node's latest-input-wins rule means a given input may be verified right after any other one,
 by a worker that has run many jobs or a fresh one, or never. So: the engine run over a sequence of
 inputs in order, in reverse, and only on the last input in a fresh worker process gives identical
-results (every number, not just the verdict); and through the node a burst (coalesced) and the
-same inputs spaced out (each answered) end in the same final status, the engine's.
+results (every number, not just the verdict; reach's to rounding, 1e-12 relative: its step runs compiled or on
+numpy, whichever the process has ready, with the same operations in another summation order, both sound); and
+through the node a burst (coalesced) and the same inputs spaced out (each answered) end in the same final status,
+the engine's.
 """
 
 from __future__ import annotations
@@ -56,6 +58,21 @@ def comparable(result: dict[str, Any] | VerificationResult) -> dict[str, Any]:
     return out
 
 
+#: how close two floats of the same input's results must be (reach's compiled and numpy steps differ in the last bits)
+REL = 1e-12
+
+
+def same(a: Any, b: Any) -> bool:
+    """Equal, floats within REL (nested dicts, lists and tuples walked; NaN equals NaN)."""
+    if isinstance(a, float) and isinstance(b, float):
+        return (math.isnan(a) and math.isnan(b)) or a == b or math.isclose(a, b, rel_tol=REL, abs_tol=1e-300)
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
+    return bool(a == b)
+
+
 def run(kp: float, kd: float, lower: float, upper: float) -> dict[str, Any]:
     problem = get_problem("lane-keeping").with_params({"kp": kp, "kd": kd}).with_input_box([lower], [upper])
     return comparable(verify(problem).to_dict())
@@ -75,7 +92,7 @@ def test_engine_results_do_not_depend_on_what_ran_before() -> None:
         ("verified", "uniform"),
     ]
     for case, a, b in zip(SEQUENCE, forward, backward):
-        assert a == b, case
+        assert same(a, b), (case, a, b)
     handle = WorkerHandle("lane-keeping")
     try:
         kp, kd, lo, hi = SEQUENCE[-1]
@@ -86,7 +103,7 @@ def test_engine_results_do_not_depend_on_what_ran_before() -> None:
             reply = next((r for r in handle.poll() if r.kind in ("result", "error", "cancelled")), None)
             time.sleep(0.01)
         assert reply is not None and reply.kind == "result" and reply.result is not None
-        assert comparable(reply.result) == forward[-1]  # only the last input, in a fresh process (the coalesced path)
+        assert same(comparable(reply.result), forward[-1])  # only the last input, in a fresh process (the coalesced path)
     finally:
         handle.stop()
 
@@ -133,7 +150,7 @@ def test_burst_and_spaced_inputs_end_in_the_same_verdict(session: Session) -> No
         spaced.append(client.wait_until(partial(_answer, client, 100 + i), 20.0, f"the answer to input {i}"))
     for msg, expected in zip(spaced, engine):
         assert msg.verdict_label == expected["verdict"].upper(), msg.detail
-        assert msg.robustness == to_float(expected["robustness"])  # bit for bit
+        assert same(msg.robustness, to_float(expected["robustness"])), (msg.robustness, expected["robustness"])
         assert msg.segments == expected["counts"].get("segments", 0)  # reach counts steps, not segments
 
     mark = len(client.statuses)
@@ -142,7 +159,7 @@ def test_burst_and_spaced_inputs_end_in_the_same_verdict(session: Session) -> No
         client.send_params(["kp", "kd"], [kp, kd], when=stamp(200 + i))
     last = 200 + len(inputs) - 1
     burst = client.wait_until(lambda: _answer(client, last), 20.0, "the answer to the burst's last input")
-    assert status_key(burst) == status_key(spaced[-1])
+    assert same(status_key(burst), status_key(spaced[-1]))
     finals = [m for m in client.statuses[mark:] if m.verdict in FINAL]
     assert len(finals) < len(inputs), "the burst was not coalesced"  # the point: fewer runs, same answer
     assert count(published_after(client, burst), "cancelled") >= 1
