@@ -61,6 +61,8 @@ COARSE_REACH_CAP, COARSE_REACH_SHARE = 1.5, 0.1
 #: the second reach attempt may split the initial set into this many parts (reach's default stops at 64): the
 #: time limit bounds it anyway, and van der Pol mu = 2 needs 108 parts at the default step
 REACH = Reach(max_parts=1024)
+#: reach's compiled step is loaded before the first reach attempt when at least this much time is left (s)
+PRELOAD_STEP_MIN_LEFT = 3.0
 #: reach's share of what is left after the probe (the adaptive search gets the rest): most of it, as on the
 #: models of 5 and more states the adaptive search decides nothing reach cannot (issue 13's measurements)
 REACH_SHARE = 0.85
@@ -206,6 +208,13 @@ def verify_auto(
             (COARSE_REACH, "reach (coarse steps)"), (None, "probe"), (REACH, None),
             (Adaptive(budget=budget, stop_at_first=stop_at_first), None),
         ]
+    if symbolic and left() > PRELOAD_STEP_MIN_LEFT:
+        # reach's compiled step, if its machine code is on disk: loading it now (~0.5 s, plus numba's import when
+        # the probe did not import it) costs less than reach's own switch (0.65 s of numpy steps first, then the
+        # same load, inside the coarse attempt's 1.5 s); a cold cache is left to that switch's background compile
+        from .reach import stepjit
+
+        stepjit.preload(compile=False)
     for method, label in plan:
         if method is None:  # the rest of the probe's share
             if probe_share - probe_spent > 0.05 and left() > 0.05:

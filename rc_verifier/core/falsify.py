@@ -137,8 +137,10 @@ def confirm(
         if key in checked:
             continue
         if best_g[j] >= 0 and positive_tries is not None:
-            if positives >= positive_tries:
-                break  # sorted: every later candidate is positive too
+            if positives >= positive_tries or time.perf_counter() > deadline:
+                # sorted: every later candidate is positive too; and a candidate sampled ≥ 0 is a long shot, not
+                # worth a DOP853 solve past the deadline (Laub-Loomis W = 0.05: 2 × 0.3 s after a 0.3 s probe)
+                break
             positives += 1
         checked.add(key)
         x0j, uj = decode(best_z[:, j : j + 1])
