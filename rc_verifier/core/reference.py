@@ -9,24 +9,18 @@ are sampled minima, which can only be above the true minimum, so g < 0 stays sou
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
-from typing import Any
+from collections.abc import Sequence
 
 import numpy as np
+
+# at import, with the engine: the first run of a process would otherwise pay it (≈0.4 s, most of what scipy.optimize
+# paid here before the transformation search stopped using it); the CLI imports the engine only for a run
+from scipy.integrate import solve_ivp
 
 from .dynamics import BatchRHS
 from .errors import NumericalError
 from .result import Witness
 from .spec import PredicateFn, Spec
-
-
-def _solve_ivp() -> Callable[..., Any]:
-    """scipy's solve_ivp, imported on first use: a run that needs no witness (most proofs) saves its ≈0.4 s
-    import; the node pays it ahead in core/warmup.py."""
-    from scipy.integrate import solve_ivp
-
-    return solve_ivp
-
 
 RTOL = 1e-11
 ATOL = 1e-12
@@ -57,7 +51,7 @@ def simulate(
         # which solve_ivp refuses (dt = 0.3, K = 6 did); the clip guards any other rounding
         t0, t1 = k * dt, (k + 1) * dt
         t_eval = np.clip(np.linspace(t0, t1, SAMPLES_PER_SEGMENT + 1)[1:], t0, t1)
-        sol = _solve_ivp()(rhs, (t0, t1), x, method="DOP853", rtol=RTOL, atol=ATOL, t_eval=t_eval)
+        sol = solve_ivp(rhs, (t0, t1), x, method="DOP853", rtol=RTOL, atol=ATOL, t_eval=t_eval)
         if not sol.success:
             raise NumericalError(f"reference integration failed on segment {k}: {sol.message}")
         times.append(sol.t)
@@ -81,7 +75,7 @@ def segment_ends(f: BatchRHS, starts: np.ndarray, inputs: np.ndarray, dt: float)
     def rhs(_t: float, y: np.ndarray) -> np.ndarray:
         return np.asarray(f(y.reshape(n, count), u), dtype=float).reshape(-1)
 
-    sol = _solve_ivp()(rhs, (0.0, dt), np.asarray(starts, dtype=float).reshape(-1), method="DOP853", rtol=RTOL * scale, atol=ATOL * scale)
+    sol = solve_ivp(rhs, (0.0, dt), np.asarray(starts, dtype=float).reshape(-1), method="DOP853", rtol=RTOL * scale, atol=ATOL * scale)
     if not sol.success:
         raise NumericalError(f"reference integration failed: {sol.message}")
     return sol.y[:, -1].reshape(n, count)
