@@ -188,5 +188,5 @@ def test_compiled_girard_reduction_equals_the_stable_numpy_one(forced: dict[str,
         order = float(rng.choice([1.0, 2.0, 4.0, 8.0]))
         got = stepjit.reduce_girard(z.c, z.g, order)
         assert got is not None
-        ref = enclosure._reduce_stable(z, order)
+        ref = reduce_girard(z, order)
         _close(ref.g, got, "reduced generators")

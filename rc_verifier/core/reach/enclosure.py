@@ -16,7 +16,7 @@ from ..interval import IntervalDomainError
 from . import stepjit
 from .linear import linear_flow
 from .model import Model, third_order
-from .zonotope import U, Zonotope, abs_rowsum, safe_up
+from .zonotope import U, Zonotope, abs_rowsum, reduce_girard, safe_up
 
 #: test hook: the Lagrange remainder is multiplied by this (1.0; a test halves it to show it is caught)
 REMAINDER_SCALE = 1.0
@@ -131,7 +131,7 @@ def _quadratic(model: Model, hlo: np.ndarray, hhi: np.ndarray, zq: Zonotope, zs:
     n, big = model.n, model.dim
     i, ia, ib = model.hess_index.T
     # any zonotope ⊇ zq serves (the bound holds for every z in it): a reduced one costs p² per row, not (30 N)²
-    zq = _reduce_stable(zq, QUAD_ORDER)
+    zq = reduce_girard(zq, QUAD_ORDER)
     g = zq.g
     if g.shape[1] * g.shape[1] * n > 4_000_000:
         return np.zeros(n), np.full(n, np.inf)
@@ -162,24 +162,6 @@ def _quadratic(model: Model, hlo: np.ndarray, hhi: np.ndarray, zq: Zonotope, zs:
     gamma = 4.0 * (2 * big + g.shape[1] + 10) * U
     radius = radius + gamma * (np.einsum("iab,a,b->i", np.abs(mats), mag, mag) + np.abs(centre))
     return centre, safe_up(radius) + lin_err
-
-
-def _reduce_stable(z: Zonotope, max_order: float) -> Zonotope:
-    """zonotope.reduce_girard with ties kept in generator order (a stable sort), as the compiled step does.
-
-    Many generators tie (every axis-aligned one scores 0), and numpy's default sort orders ties by its
-    own algorithm (introsort, or a SIMD sort, depending on the size and the CPU); which tied generators are
-    boxed does not affect soundness, but a stable order makes the remainder the same on every machine.
-    """
-    n, p = z.g.shape
-    limit = int(max_order * n)
-    if p <= limit:
-        return z
-    keep_count = max(0, limit - n)
-    score = np.abs(z.g).sum(axis=0) - np.abs(z.g).max(axis=0)
-    order = np.argsort(score, kind="stable")
-    radius = abs_rowsum(z.g[:, order[: p - keep_count]])
-    return Zonotope(z.c, z.g[:, order[p - keep_count:]]).add_box(radius)
 
 
 def _box(model: Model, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

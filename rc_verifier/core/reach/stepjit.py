@@ -649,7 +649,7 @@ _REDUCE: list[Callable[..., Any]] = []
 
 def reduce_girard(c: np.ndarray, g: np.ndarray, max_order: float) -> np.ndarray | None:
     """The generators of zonotope.reduce_girard(Zonotope(c, g), max_order), compiled (ties kept in generator
-    order, as enclosure._reduce_stable); None while the compiled step is not in use (then call zonotope's)."""
+    order, as zonotope.reduce_girard); None while the compiled step is not in use (then call zonotope's)."""
     if SWITCH.fn is None or not _REDUCE:
         return None
     return _REDUCE[0](np.ascontiguousarray(g, dtype=np.float64), float(max_order))

@@ -88,7 +88,9 @@ class Zonotope:
 def reduce_girard(z: Zonotope, max_order: float) -> Zonotope:
     """Girard's reduction: keep the generators with the largest ‖g‖₁ − ‖g‖∞, box the rest (sound).
 
-    Σ_{j boxed} β_j g_j lies in the box of radius Σ_j |g_j|, so the result contains z.
+    Σ_{j boxed} β_j g_j lies in the box of radius Σ_j |g_j|, so the result contains z. Ties (every axis-aligned
+    generator scores 0) keep generator order (a stable sort), as the compiled step's reduction does: which tied
+    generators are boxed does not affect soundness, but this way it is the same on every machine and in both paths.
     """
     n, p = z.g.shape
     limit = int(max_order * n)
@@ -96,7 +98,7 @@ def reduce_girard(z: Zonotope, max_order: float) -> Zonotope:
         return z
     keep_count = max(0, limit - n)
     score = np.abs(z.g).sum(axis=0) - np.abs(z.g).max(axis=0)
-    order = np.argsort(score)
+    order = np.argsort(score, kind="stable")
     boxed = order[: p - keep_count]
     kept = order[p - keep_count:]
     radius = abs_rowsum(z.g[:, boxed])
