@@ -45,8 +45,9 @@ CASES: list[tuple[Path, float | None, dict]] = [
     # third order off where it measured no fewer steps and a dearer step (quad_D04: 0.98 s against 0.50-0.76 s)
     (ARCH / "quad_D01.yaml", None, {"max_step": 0.05, "refine": 0, "third": 0}),
     (ARCH / "quad_D04.yaml", None, {"max_step": 0.05, "refine": 0, "third": 0}),
-    (MODELS / "cartpole.yaml", None, {"max_step": 0.0625}),
-    (MODELS / "quadrotor_planar.yaml", None, {"max_step": 0.0625}),
+    # lifted (reach/lift.py): reach's defaults for a lifted model (max_step 0.01, max_order 120) prove both at +10 %
+    (MODELS / "cartpole.yaml", None, {}),
+    (MODELS / "quadrotor_planar.yaml", None, {}),
     (MODELS / "quadrotor12.yaml", None, {"max_step": 0.0625, "third": 0}),
 ]
 

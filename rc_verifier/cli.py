@@ -453,6 +453,11 @@ def _process_age() -> float:
         return 0.0
 
 
+#: seconds of a --time-limit kept for what follows the run (the report, the interpreter's exit: 0.4-0.5 s measured
+#: after an auto run on the cart-pole) when the limit is at least 10× this
+EXIT_RESERVE_S = 0.3
+
+
 def _remaining(limit: float | None, start: float) -> float | None:
     """--time-limit counts from the start of the command: what reading the problem took is spent (and, for the
     installed command, the interpreter's start-up and imports: about 1 s of a plain run here)."""
@@ -460,7 +465,8 @@ def _remaining(limit: float | None, start: float) -> float | None:
         start = min(start, _PROCESS_START)
     if limit is None or limit <= 0:
         return limit  # verify names a bad value
-    return max(0.05, limit - (time.perf_counter() - start))
+    reserve = EXIT_RESERVE_S if limit >= 10 * EXIT_RESERVE_S else 0.0
+    return max(0.05, limit - reserve - (time.perf_counter() - start))
 
 
 def cmd_demo(args: argparse.Namespace) -> int:

@@ -411,11 +411,16 @@ def test_time_limit_of_the_command_includes_start_up(monkeypatch: pytest.MonkeyP
 
     now = time.perf_counter()
     monkeypatch.setattr(cli_module, "_PROCESS_START", None)
+    reserve = cli_module.EXIT_RESERVE_S  # kept for the report and the exit
+    assert 0 < reserve <= 0.5
     in_process = cli_module._remaining(10.0, now)
-    assert in_process is not None and 9.9 < in_process <= 10.0
+    assert in_process is not None and 9.9 - reserve < in_process <= 10.0 - reserve
     monkeypatch.setattr(cli_module, "_PROCESS_START", now - 2.0)
     command = cli_module._remaining(10.0, now)
-    assert command is not None and 7.9 < command <= 8.0
+    assert command is not None and 7.9 - reserve < command <= 8.0 - reserve
+    monkeypatch.setattr(cli_module, "_PROCESS_START", None)
+    assert cli_module._remaining(2.0, time.perf_counter() - 0.5) == pytest.approx(1.5, abs=0.05)  # short: no reserve
+    monkeypatch.setattr(cli_module, "_PROCESS_START", now - 2.0)
     assert cli_module._remaining(1.0, now) == 0.05  # spent: the run still starts, and stops at once
 
 

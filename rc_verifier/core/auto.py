@@ -51,6 +51,10 @@ CHEAP_UNIFORM = 2.0e6
 FIRST_UNIFORM_MAX_STATES = 4
 #: the first probe's share of the time limit, and its cap in seconds (a last probe gets what is left)
 PROBE_SHARE, PROBE_CAP = 0.1, 2.0
+#: the first probe's share where the problem has disturbance inputs: it searches X_init × U^K, not X_init alone,
+#: and needs longer (the cart-pole's −1 %: 0.5–0.9 s of probe, more than 0.1 of a 10 s limit), while reach on
+#: such a model may spend most of its share on one part that cannot be proven
+PROBE_SHARE_INPUTS = 0.2
 #: of that share, the seconds spent before the coarse reach attempt (the probe's first round fits in it)
 PROBE_QUICK = 0.3
 #: reach is tried first with coarse steps (cheap: compiled, it proves Laub-Loomis W = 0.01 and the 12-state
@@ -66,6 +70,9 @@ PRELOAD_STEP_MIN_LEFT = 3.0
 #: reach's share of what is left after the probe (the adaptive search gets the rest): most of it, as on the
 #: models of 5 and more states the adaptive search decides nothing reach cannot (issue 13's measurements)
 REACH_SHARE = 0.85
+#: the adaptive attempt is skipped when its slice would be shorter than this (s): its set-up, simulating and
+#: bounding the first cell, is not interruptible (the cart-pole: 1.0-2.2 s given 0.5 s)
+ADAPTIVE_MIN_S = 1.0
 
 
 def one_line(text: object, limit: int = 400) -> str:
@@ -194,7 +201,7 @@ def verify_auto(
 
     # 2. the falsification probe, quickly; 3. reach with coarse steps; 4. the probe for the rest of its share;
     # 5. reach with its default steps, the adaptive search
-    probe_share = min(PROBE_CAP, PROBE_SHARE * limit)
+    probe_share = min(PROBE_CAP, (PROBE_SHARE_INPUTS if problem.m > 0 else PROBE_SHARE) * limit)
     probe_spent = 0.0
     if left() > 0.05:
         found = run_probe(min(PROBE_QUICK, probe_share, left()), seed=0)
@@ -225,7 +232,9 @@ def verify_auto(
         if left() <= 0.2:
             break
         if isinstance(method, Adaptive):
-            slice_s = left() * 0.8
+            slice_s = left() * 0.7
+            if slice_s < ADAPTIVE_MIN_S:
+                continue  # its set-up (the first cell) cannot be cut short: it would overrun the limit
         elif method is COARSE_REACH:
             slice_s = min(COARSE_REACH_CAP, COARSE_REACH_SHARE * left())
         else:

@@ -19,6 +19,7 @@ from ..errors import Cancelled, InputError
 from ..problem import Problem
 from ..result import Verdict, VerificationResult
 from . import enclosure, stepjit
+from .lift import PIECES, LiftFailure, describe_lift, relift
 from .model import Model, build_model
 from .specbound import PredicateBound, compile_spec, lower_bound
 from .zonotope import U, Zonotope, reduce_girard, safe_up
@@ -30,8 +31,14 @@ DEFAULTS: dict[str, Any] = {
     "max_halvings": 6,  # a step that cannot be validated is halved at most this often
     "refine": 1,  # passes that tighten each step's box by its time-interval enclosure (0: none)
     "third": 1,  # 1: also bound the remainder by the third-order form and intersect (docs/reach.md); 0: second order only
+    "lift": 1,  # 1: affine arguments of nonlinear functions become coordinates σ = K·x (reach/lift.py); 0: not
 }
 
+
+#: where the model is lifted (reach/lift.py) and the caller sets neither, these replace DEFAULTS' max_step and
+#: max_order: the lifted cart-pole's +10 % is proven in one part with both (at 0.02 / 60, 0.01 / 60 and 0.02 / 200
+#: its bound falls to 0 at t = 4.1, 4.6 and 4.6 s of 5), the planar quadrotor's +10 % with either
+LIFTED_DEFAULTS: dict[str, Any] = {"max_step": 0.01, "max_order": 120}
 
 #: a failed part is split at the latest segment start where its x-zonotope was at most this share of the size
 #: (Σ radii) it had when it failed (else at its own start): the flow up to there is not recomputed. 0: always at
@@ -150,13 +157,17 @@ def root_start(run: _Run, lo: np.ndarray, hi: np.ndarray) -> Start:
     r0 = safe_up(np.maximum(hi - c0, c0 - lo))
     q = len(run.preds)
     running = np.array([math.inf if p.kind == "always" else -math.inf for p in run.preds])
-    return Start(Zonotope(c0, np.diag(r0)).drop_zero(), 0, running, np.full(q, math.nan), 1.0)
+    z = Zonotope(c0, np.diag(r0)).drop_zero()
+    if run.model.lift is not None:
+        z = relift(run.model.lift, z, run.model.n_x)
+    return Start(z, 0, running, np.full(q, math.nan), 1.0)
 
 
 def run_part(run: _Run, start: Start) -> PartResult:
     """Propagate one part from its start set; a failure is a reason, never an exception."""
     prob, model = run.problem, run.model
     n, m = model.n, model.m
+    nx = model.n_x  # the problem's states; n − nx lifted coordinates follow them
     weight = start.weight
     res = PartResult(start)
     q = len(run.preds)
@@ -206,7 +217,7 @@ def run_part(run: _Run, start: Start) -> PartResult:
             res.steps += 1
             hint = st.growth if depth == 0 else None
             res.max_remainder = max(res.max_remainder, st.remainder)
-            alo, ahi = st.apriori_lo[:n], st.apriori_hi[:n]
+            alo, ahi = st.apriori_lo[:nx], st.apriori_hi[:nx]
             if np.any(alo < xlo) or np.any(ahi > xhi):
                 bad = [prob.state_names[i] for i in np.flatnonzero((alo < xlo) | (ahi > xhi))]
                 res.reason = (f"the enclosure leaves the state box X in {bad} at t ∈ [{t0:.4g}, {t0 + hh:.4g}]: "
@@ -215,10 +226,10 @@ def run_part(run: _Run, start: Start) -> PartResult:
                 res.sensitivity = phi
                 return res
             if run.record is not None:
-                run.record.append((t0, hh, st.during.project(slice(0, n)), alo, ahi, st.end.project(slice(0, n))))
+                run.record.append((t0, hh, st.during.project(slice(0, nx)), alo, ahi, st.end.project(slice(0, nx))))
             t_lo, _ = _widen_time(t0)
             _, t_hi = _widen_time(t0 + hh)
-            during = st.during.project(slice(0, n))
+            during = st.during.project(slice(0, nx))
             for a, pb in enumerate(run.preds):
                 if pb.kind == "final":
                     continue
@@ -244,8 +255,15 @@ def run_part(run: _Run, start: Start) -> PartResult:
             res.last_size = float(st.end.project(slice(0, n)).radius().sum())
             # Girard's reduction, compiled while the compiled step is in use (the same generators but for ties,
             # kept in generator order; either is a superset of st.end)
-            kept = stepjit.reduce_girard(st.end.c, st.end.g, max_order)
-            z = Zonotope(st.end.c, kept) if kept is not None else reduce_girard(st.end, max_order)
+            try:
+                end = st.end if model.lift is None else relift(model.lift, st.end, nx)
+            except LiftFailure as exc:
+                res.reason = f"the lifted coordinates cannot be re-enclosed at t = {t0 + hh:.4g}: {exc}"
+                res.time_reached = t0 + hh
+                res.sensitivity = phi
+                return res
+            kept = stepjit.reduce_girard(end.c, end.g, max_order)
+            z = Zonotope(end.c, kept) if kept is not None else reduce_girard(end, max_order)
             res.max_generators = max(res.max_generators, z.g.shape[1])
             res.time_reached = t0 + hh
         if m:
@@ -254,7 +272,7 @@ def run_part(run: _Run, start: Start) -> PartResult:
     tf_lo, tf_hi = _widen_time(total)
     for a, pb in enumerate(run.preds):
         if pb.kind == "final":
-            running[a] = lower_bound(pb, z.project(slice(0, n)), zlo[:n], zhi[:n], tf_lo, tf_hi)
+            running[a] = lower_bound(pb, z.project(slice(0, nx)), zlo[:nx], zhi[:nx], tf_lo, tf_hi)
             where_t[a] = total
     res.atoms = [float(v) for v in running]
     res.bound = float(prob.spec.combine(running.reshape(-1, 1))[0])
@@ -271,9 +289,12 @@ def run_part(run: _Run, start: Start) -> PartResult:
 
 def trace(problem: Problem, **options: Any) -> tuple[PartResult, list]:
     """One part (the whole initial box), with every step's enclosures recorded (for tests and plots)."""
-    model = build_model(problem)
+    opts = {**DEFAULTS, **options}
+    model = build_model(problem, lifted=bool(opts["lift"]))
+    if model.lift is not None:
+        opts.update({k: v for k, v in LIFTED_DEFAULTS.items() if k not in options})
     preds = compile_spec(problem.spec, list(problem.dynamics.states))  # type: ignore[attr-defined]
-    run = _Run(problem, model, preds, {**DEFAULTS, **options}, math.inf, None, None, None, record=[])
+    run = _Run(problem, model, preds, opts, math.inf, None, None, None, record=[])
     with np.errstate(all="ignore"):
         part = run_part(run, root_start(run, problem.initial_box.lower.copy(), problem.initial_box.upper.copy()))
     assert run.record is not None
@@ -354,7 +375,7 @@ def verify_reach_impl(problem: Problem, eps: float, time_limit: float | None, bu
     opts = {**DEFAULTS, **options}
     for key, value in opts.items():
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0 \
-                or (value == 0 and key not in ("refine", "third")):
+                or (value == 0 and key not in ("refine", "third", "lift")):
             raise InputError(f"reach: option {key} must be a positive number, got {value!r}")
     if not isinstance(eps, (int, float)) or not math.isfinite(eps) or eps <= 0:
         raise InputError(f"eps must be a positive number, got {eps!r}")
@@ -362,7 +383,9 @@ def verify_reach_impl(problem: Problem, eps: float, time_limit: float | None, bu
         raise InputError(f"time limit must be a positive number of seconds, got {time_limit!r}")
     if budget is not None and not (math.isfinite(budget) and budget > 0):
         raise InputError(f"budget must be a positive number, got {budget!r}")
-    model = build_model(problem)
+    model = build_model(problem, lifted=bool(opts["lift"]))
+    if model.lift is not None:
+        opts.update({k: v for k, v in LIFTED_DEFAULTS.items() if k not in options})
     preds = compile_spec(problem.spec, list(problem.dynamics.states))  # type: ignore[attr-defined]
     deadline = start + time_limit if time_limit is not None else math.inf
     run = _Run(problem, model, preds, opts, deadline, cancel, progress, budget)
@@ -422,6 +445,7 @@ def verify_reach_impl(problem: Problem, eps: float, time_limit: float | None, bu
     atom_label = ""
     if tight is not None and tight.tightest_atom >= 0:
         atom_label = problem.spec.atoms[tight.tightest_atom].describe()
+    lifted = describe_lift(model)
     coverage: dict[str, Any] = {
         "method": "reach: zonotopes, conservative linearisation with interval Lagrange remainder (docs/reach.md)",
         "g_lower_bound": bound,
@@ -437,6 +461,7 @@ def verify_reach_impl(problem: Problem, eps: float, time_limit: float | None, bu
         "time_reached": last.time_reached if last else 0.0,
         "horizon_time": problem.dt * problem.horizon,
         "options": opts,
+        "lifted": lifted,
     }
     checks = [
         "dynamics: symbolic; f, its Jacobian, Hessians and J·f enclosed by outward-rounded interval arithmetic (core/interval.py)",
@@ -448,6 +473,10 @@ def verify_reach_impl(problem: Problem, eps: float, time_limit: float | None, bu
         "spec bounded over continuous time on every step's time-interval enclosure; final at T",
         "no a-posteriori error estimate is used",
     ]
+    if lifted:
+        checks.append("lifted coordinates (docs/reach.md, Lifting): " + "; ".join(lifted) + "; re-enclosed from the "
+                      "x-rows after every step (K by interval arithmetic, a·σ + b ± e with e by a mean-value form on "
+                      f"{PIECES} pieces of σ's range, roundings as boxes)")
     if proven:
         verdict = Verdict.VERIFIED
         message = (f"reach: proven g ≥ {bound:.6g} > 0 for every trajectory ({len(finished)} part(s), "

@@ -16,6 +16,7 @@ from ..dynamics import SymbolicDynamics
 from ..errors import ProblemError
 from ..interval import IntervalFunction, UnsupportedExpression
 from ..problem import Problem
+from .lift import Lift, lift
 from .scalar import FastIntervalFunction
 
 
@@ -43,6 +44,13 @@ class Model:
     hess_exprs: list[sympy.Expr] = field(repr=False, default_factory=list)
     #: the third-order data, built on first use by :func:`third_order` (None: not built yet)
     third: ThirdOrder | None = field(repr=False, default=None)
+    #: the lifted coordinates σ = K·x (reach/lift.py), states n_x .. n − 1; None: not lifted (n_x = n)
+    lift: Lift | None = field(repr=False, default=None)
+
+    @property
+    def n_x(self) -> int:
+        """The problem's own states (the first n_x of the n)."""
+        return self.n - (self.lift.count if self.lift is not None else 0)
 
     @property
     def dim(self) -> int:
@@ -84,12 +92,13 @@ def _fast(exprs: list[sympy.Expr], symbols: list[sympy.Symbol]) -> FastIntervalF
     return FastIntervalFunction(IntervalFunction(exprs, symbols))
 
 
-def build_model(problem: Problem) -> Model:
-    """Compile (cached per dynamics, parameters and names) the interval evaluators."""
+def build_model(problem: Problem, lifted: bool = False) -> Model:
+    """Compile (cached per dynamics, parameters, names and ``lifted``) the interval evaluators; ``lifted``: with
+    the affine arguments of nonlinear functions as extra coordinates (reach/lift.py), where the dynamics have any."""
     dyn = problem.dynamics
     if not isinstance(dyn, SymbolicDynamics):
         raise ProblemError(f"problem {problem.name!r}: method reach needs symbolic dynamics (sympy expressions)")
-    key = (id(dyn), tuple(sorted(problem.params.items())))
+    key = (id(dyn), tuple(sorted(problem.params.items())), bool(lifted))
     hit = _CACHE.get(key)
     if hit is not None:
         return hit[1]
@@ -100,8 +109,15 @@ def build_model(problem: Problem) -> Model:
         if rough:
             raise ProblemError(f"problem {problem.name!r}: method reach needs smooth (C²) dynamics; the right-hand side "
                                f"of {sym} uses {sorted(set(rough))}")
-    symbols = list(dyn.states) + list(dyn.inputs)
-    n, m = len(dyn.states), len(dyn.inputs)
+    states = list(dyn.states)
+    lf: Lift | None = None
+    if lifted:
+        done = lift(exprs, states, {str(s) for s in [*states, *dyn.inputs, *dyn.params]})
+        if done is not None:
+            exprs, lf = done
+            states = states + list(lf.symbols) + [v.symbol for v in lf.values]
+    symbols = states + list(dyn.inputs)
+    n, m = len(states), len(dyn.inputs)
     big = n + m
     try:
         jac = [[sympy.diff(e, s) for s in symbols] for e in exprs]
@@ -129,6 +145,7 @@ def build_model(problem: Problem) -> Model:
             rhs=sympy.lambdify(symbols, exprs, modules="numpy"),
             exprs=exprs,
             hess_exprs=hexprs,
+            lift=lf,
         )
     except UnsupportedExpression as exc:
         raise ProblemError(f"problem {problem.name!r}: method reach cannot enclose the dynamics: {exc}") from None
