@@ -278,6 +278,24 @@ def test_leaving_the_state_box_is_not_verified() -> None:
     assert res.verdict is Verdict.INCONCLUSIVE and "state box" in res.message
 
 
+def test_a_constant_parameter_on_the_state_box_edge_is_not_a_failure() -> None:
+    """ḃ = 0 with b's initial interval equal to X's: the enclosure's rounding margins widen b's interval by ~1e-9
+    a step, past X's 1e-8 slack within a few hundred steps (cvdp23 failed so at t = 1.03), but b keeps its initial
+    value, so it is not checked against X; a state that does move is still checked."""
+    cfg = {"name": "par", "states": {"x": [-3, 3], "y": [-3, 3], "b": [1, 3]},
+           "initial": {"x": [0.9, 1.1], "y": [-0.1, 0.1], "b": [1, 3]},
+           "dynamics": {"x": "-b*x + y", "y": "-x - y", "b": "0"}, "dt": 0.5, "horizon": 16,
+           "spec": {"always": {"expr": "2 - x"}}}
+    prob = problem_from_config(cfg)
+    part, rec = algorithm.trace(prob, max_step=0.01, max_order=1)  # order 1: every step reduces (and wraps)
+    assert part.reason == "" and part.bound > 0
+    assert max(r[4][2] for r in rec) > 3 + 2e-8 and min(r[3][2] for r in rec) < 1 - 2e-8, \
+        "b's enclosure no longer grows past X's slack: the test no longer shows the exemption"
+    moving = dict(cfg, states={"x": [-3, 1.2], "y": [-3, 3], "b": [1, 3]}, dynamics={"x": "b*x/10", "y": "0", "b": "0"})
+    res = verify_reach(problem_from_config(moving), 0.05, max_parts=2, max_step=0.125)
+    assert res.verdict is Verdict.INCONCLUSIVE and "state box" in res.message and "['x']" in res.message
+
+
 def test_bad_input_and_hooks() -> None:
     prob = problem_from_config(dict(NONLINEAR["vdp"][0]))
     with pytest.raises(InputError):

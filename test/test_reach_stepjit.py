@@ -190,3 +190,22 @@ def test_compiled_girard_reduction_equals_the_stable_numpy_one(forced: dict[str,
         assert got is not None
         ref = reduce_girard(z, order)
         _close(ref.g, got, "reduced generators")
+
+
+def test_switch_does_not_start_loading_past_the_run_deadline(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Loading the compiled step cannot be interrupted: with the run's deadline closer than its cost, the switch
+    stays on numpy (asked again later); with no deadline it loads."""
+    import time as _time
+
+    from rc_verifier.core.reach import stepjit as sj
+
+    loads: list[int] = []
+    monkeypatch.setattr(sj, "is_cached", lambda: True)
+    monkeypatch.setattr(sj, "load", lambda: loads.append(1) or (lambda *a: None))
+    monkeypatch.setenv("RC_VERIFIER_KERNEL", "auto")
+    switch = sj.Switch()
+    switch.spent = 10.0
+    switch.deadline = _time.monotonic() + 0.01
+    assert switch.consider() is None and not loads
+    switch.deadline = None
+    assert switch.consider() is not None and loads == [1]

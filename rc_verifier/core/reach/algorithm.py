@@ -178,6 +178,10 @@ def run_part(run: _Run, start: Start) -> PartResult:
     # X enlarged by 1e-8 of its width: outward rounding alone must not fail a state on X's boundary
     slack = X_SLACK * prob.state_box.widths
     xlo, xhi = prob.state_box.lower - slack, prob.state_box.upper + slack
+    # a state whose derivative is identically 0 (a constant parameter, as cvdp23's b) keeps its initial value,
+    # and X_init ⊆ X (Problem.validate): it stays in X whatever its enclosure's rounding margins add
+    constant = np.array([model.exprs[i] == 0 for i in range(nx)], dtype=bool)
+    xlo, xhi = np.where(constant, -np.inf, xlo), np.where(constant, np.inf, xhi)
     ulo, uhi = prob.input_box.lower, prob.input_box.upper
     uc = 0.5 * (ulo + uhi)
     ur = safe_up(np.maximum(uhi - uc, uc - ulo))
@@ -398,6 +402,7 @@ def verify_reach_impl(problem: Problem, eps: float, time_limit: float | None, bu
     failed_at: dict[int, PartResult] = {}  # depth → the last part that failed there
     proven_at: set[int] = set()  # depths where some part was proven
     last: PartResult | None = None
+    stepjit.SWITCH.deadline = deadline if math.isfinite(deadline) else None
     with np.errstate(all="ignore"):
         try:
             while queue:
@@ -432,6 +437,8 @@ def verify_reach_impl(problem: Problem, eps: float, time_limit: float | None, bu
                 queue.extend(_pair(halves, nxt.depth + 1)[::-1])
         except _Stop as exc:
             stopped = str(exc)
+        finally:
+            stepjit.SWITCH.deadline = None
     wall = _time.monotonic() - start
     parts_total = len(finished) + len(queue) + (1 if failed is not None else 0) + (1 if stopped else 0)
     proven = failed is None and not stopped and not queue

@@ -113,9 +113,12 @@ def build_model(problem: Problem, lifted: bool = False) -> Model:
     lf: Lift | None = None
     if lifted:
         done = lift(exprs, states, {str(s) for s in [*states, *dyn.inputs, *dyn.params]})
-        if done is not None:
-            exprs, lf = done
-            states = states + list(lf.symbols) + [v.symbol for v in lf.values]
+        if done is None:  # nothing to lift: the lifted model is the plain one (built once, shared)
+            model = build_model(problem, lifted=False)
+            _CACHE[key] = (dyn, model)
+            return model
+        exprs, lf = done
+        states = states + list(lf.symbols) + [v.symbol for v in lf.values]
     symbols = states + list(dyn.inputs)
     n, m = len(states), len(dyn.inputs)
     big = n + m

@@ -770,6 +770,9 @@ class Switch:
         self.off = False
         self._next = 0.0
         self._worker: Any = None
+        #: time.monotonic() by which the current run must end (None: no limit): loading the step, which cannot be
+        #: interrupted, is not started when it would end past it (cvdp23 at --time-limit 4 overran by ~0.5 s)
+        self.deadline: float | None = None
 
     def reset(self) -> None:
         """Forget the decision (tests; a changed environment variable)."""
@@ -792,6 +795,8 @@ class Switch:
             return self._load()
         if is_cached():
             cost = WARM_LOAD_S + (0.0 if "numba" in sys.modules else NUMBA_IMPORT_S)
+            if self.deadline is not None and time.monotonic() + 2 * cost > self.deadline:
+                return None  # not now: asked again on the next step (a later run may load it)
             if self.spent >= cost:
                 return self._load()
             self._next = cost
