@@ -242,3 +242,25 @@ def test_every_verified_result_reports_its_proven_lower_bound(method: str) -> No
     # the bound is a lower bound: no simulated trajectory does better than the least robust the probe finds
     found = probe(problem, time_limit=1.0, seed=5)
     assert found.best_g >= result.robustness
+
+
+def test_a_lifted_model_skips_the_coarse_reach_attempt_and_is_proven() -> None:
+    """The cart-pole's saturated feedback is lifted (reach/lift.py): auto goes to reach's lifted defaults without the
+    coarse-step attempt (which cannot prove it), and proves a 50 % margin; an unlifted polynomial model keeps it."""
+    from pathlib import Path
+
+    import yaml
+
+    cfg = yaml.safe_load((Path(__file__).resolve().parents[1] / "bench" / "models" / "cartpole.yaml").read_text())
+    cfg["spec"]["always"]["inside_box"]["half_width"] = [w / 1.1 * 1.5 for w in cfg["spec"]["always"]["inside_box"]["half_width"]]
+    cfg["horizon"] = 4
+    res = verify(problem_from_config(cfg), 0.01, time_limit=30)
+    labels = [a["method"] for a in res.attempts]
+    assert res.verdict is Verdict.VERIFIED and res.method == "reach", res.message
+    assert "reach (coarse steps)" not in labels and "reach" in labels
+    assert auto_module._lifted(problem_from_config(cfg))
+    vdp = problem_from_config({"name": "vdp", "states": {"x": [-3, 3], "y": [-3.5, 3.5]},
+                               "initial": {"x": [1.3, 1.4], "y": [2.35, 2.45]},
+                               "dynamics": {"x": "y", "y": "(1 - x**2)*y - x"}, "dt": 0.5, "horizon": 2,
+                               "spec": {"always": {"expr": "3 - y"}}})
+    assert not auto_module._lifted(vdp)

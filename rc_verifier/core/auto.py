@@ -215,6 +215,8 @@ def verify_auto(
             (COARSE_REACH, "reach (coarse steps)"), (None, "probe"), (REACH, None),
             (Adaptive(budget=budget, stop_at_first=stop_at_first), None),
         ]
+        if _lifted(problem):
+            plan = plan[1:]  # coarse steps undo what lifting needs (reach's lifted defaults: max_step 0.01)
     if symbolic and left() > PRELOAD_STEP_MIN_LEFT:
         # reach's compiled step, if its machine code is on disk: loading it now (~0.5 s, plus numba's import when
         # the probe did not import it) costs less than reach's own switch (0.65 s of numpy steps first, then the
@@ -272,6 +274,18 @@ def verify_auto(
     out.verdict = Verdict.INCONCLUSIVE
     out.message = f"inconclusive: {reason} after {time.perf_counter() - started:.3g} s of {limit:g} s; tried {tried}. Most informative: {out.message}"
     return finish(out, out.method or "auto")
+
+
+def _lifted(problem: Problem) -> bool:
+    """Whether reach lifts this problem's dynamics (reach/lift.py): then its coarse-step attempt is skipped, as on
+    the cart-pole it failed in its whole 1.5 s (max_step 0.125 against the lifted default 0.01) before the
+    default-step attempt proved +10 % in 1.3 s. Any error here is reach's to report: False."""
+    try:
+        from .reach.model import build_model
+
+        return build_model(problem, lifted=True).lift is not None
+    except Exception:
+        return False
 
 
 def _falsified(problem: Problem, eps: float, found: ProbeOutcome) -> VerificationResult:
