@@ -12,6 +12,7 @@ from ..errors import InputError, NumericalError, RCVerifierError
 from ..problem import Problem
 from ..result import VerificationResult
 from .algorithm import DEFAULTS, verify_reach_impl
+from .lift import LiftFailure
 
 __all__ = ["DEFAULTS", "verify_reach"]
 
@@ -32,5 +33,5 @@ def verify_reach(problem: Problem, eps: float, *, time_limit: float | None = Non
         return verify_reach_impl(problem, eps, time_limit, budget, cancel, progress, dict(options))
     except RCVerifierError:
         raise
-    except (np.linalg.LinAlgError, FloatingPointError, OverflowError, ZeroDivisionError, MemoryError) as exc:
+    except (np.linalg.LinAlgError, FloatingPointError, OverflowError, ZeroDivisionError, MemoryError, LiftFailure) as exc:
         raise NumericalError(f"reach: numerical failure on problem {problem.name!r}: {type(exc).__name__}: {exc}") from None

@@ -257,8 +257,6 @@ def run_part(run: _Run, start: Start) -> PartResult:
             phi = st.linear[:n, :n] @ phi
             res.seg_linear[-1] = st.linear[:n, :n] @ res.seg_linear[-1]
             res.last_size = float(st.end.project(slice(0, n)).radius().sum())
-            # Girard's reduction, compiled while the compiled step is in use (the same generators but for ties,
-            # kept in generator order; either is a superset of st.end)
             try:
                 end = st.end if model.lift is None else relift(model.lift, st.end, nx)
             except LiftFailure as exc:
@@ -266,6 +264,8 @@ def run_part(run: _Run, start: Start) -> PartResult:
                 res.time_reached = t0 + hh
                 res.sensitivity = phi
                 return res
+            # Girard's reduction, compiled while the compiled step is in use (the same generators, ties kept in
+            # generator order; a superset of end)
             kept = stepjit.reduce_girard(end.c, end.g, max_order)
             z = Zonotope(end.c, kept) if kept is not None else reduce_girard(end, max_order)
             res.max_generators = max(res.max_generators, z.g.shape[1])
@@ -452,7 +452,7 @@ def verify_reach_impl(problem: Problem, eps: float, time_limit: float | None, bu
     atom_label = ""
     if tight is not None and tight.tightest_atom >= 0:
         atom_label = problem.spec.atoms[tight.tightest_atom].describe()
-    lifted = describe_lift(model)
+    lifted = describe_lift(model.lift, problem.state_names)
     coverage: dict[str, Any] = {
         "method": "reach: zonotopes, conservative linearisation with interval Lagrange remainder (docs/reach.md)",
         "g_lower_bound": bound,

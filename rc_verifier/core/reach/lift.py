@@ -25,7 +25,8 @@ form on sub-intervals of σ's range, and every rounding added as a box (a supers
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 
 import numpy as np
 import sympy
@@ -55,7 +56,7 @@ class Value:
     func: type
     sigma: int  # j
     bound: IntervalFunction  # [φ(s), φ'(s)] over boxes of s
-    value: object  # float φ (numpy), for choosing the slope only
+    value: Callable[[np.ndarray], np.ndarray]  # float φ (numpy), for choosing the slope only
 
 
 @dataclass(frozen=True)
@@ -67,6 +68,14 @@ class Lift:
     k_lo: np.ndarray  # (r, n) outward enclosure of K
     k_hi: np.ndarray
     values: tuple[Value, ...] = ()
+    #: K's enclosure as midpoint ± radius (what every re-lift uses)
+    k_mid: np.ndarray = field(init=False, repr=False)
+    k_rad: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        k_mid = 0.5 * (self.k_lo + self.k_hi)
+        object.__setattr__(self, "k_mid", k_mid)
+        object.__setattr__(self, "k_rad", safe_up(np.maximum(self.k_hi - k_mid, k_mid - self.k_lo)))
 
     @property
     def count(self) -> int:
@@ -175,13 +184,12 @@ def _affine_fit(v: Value, lo: float, hi: float) -> tuple[float, float, float]:
         phi = np.asarray(v.value(grid), dtype=np.float64) * np.ones_like(grid)  # type: ignore[operator]
     edges = np.linspace(lo, hi, PIECES + 1)
     edges[0], edges[-1] = lo, hi
-    plo, phi_hi = edges[:-1], edges[1:]
-    mid = 0.5 * (plo + phi_hi)
-    (f_lo, d_lo), (f_hi, d_hi) = (lambda r: ((r[0][0], r[0][1]), (r[1][0], r[1][1])))(
-        v.bound(np.vstack([np.concatenate([mid, plo])[None, :]]), np.vstack([np.concatenate([mid, phi_hi])[None, :]])))
-    # columns 0..P-1: φ at the midpoints; P..2P-1: φ' over the pieces
-    fm_lo, fm_hi = f_lo[:PIECES], f_hi[:PIECES]
-    dp_lo, dp_hi = d_lo[PIECES:], d_hi[PIECES:]
+    p_lo, p_hi = edges[:-1], edges[1:]
+    mid = 0.5 * (p_lo + p_hi)
+    # one evaluation: columns 0..P-1 the midpoints (for φ(m)), P..2P-1 the pieces (for φ'(piece))
+    elo, ehi = v.bound(np.concatenate([mid, p_lo])[None, :], np.concatenate([mid, p_hi])[None, :])
+    fm_lo, fm_hi = elo[0, :PIECES], ehi[0, :PIECES]
+    dp_lo, dp_hi = elo[1, PIECES:], ehi[1, PIECES:]
     if not (np.all(np.isfinite(fm_lo)) and np.all(np.isfinite(fm_hi)) and np.all(np.isfinite(dp_lo))
             and np.all(np.isfinite(dp_hi)) and np.all(np.isfinite(phi))):
         raise LiftFailure(f"{v.func.__name__} is not finite over its argument's range")
@@ -202,7 +210,7 @@ def _affine_fit(v: Value, lo: float, hi: float) -> tuple[float, float, float]:
     r_lo = fm_lo - am - b - rnd
     r_hi = fm_hi - am - b + rnd
     slope_dev = np.maximum(np.abs(dp_lo - a), np.abs(dp_hi - a))
-    half = np.maximum(phi_hi - mid, mid - plo)
+    half = np.maximum(p_hi - mid, mid - p_lo)
     spread_p = slope_dev * half * (1 + 4 * U)
     e = float(np.max(np.maximum(np.abs(r_lo), np.abs(r_hi)) + spread_p))
     return a, b, float(safe_up(np.array([e]))[0])
@@ -220,8 +228,7 @@ def relift(lf: Lift, z: Zonotope, nx: int) -> Zonotope:
     r, q = len(lf.symbols), len(lf.values)
     xs, us = slice(0, nx), slice(min(nx + r + q, z.dim), z.dim)
     m = z.dim - us.start
-    k_mid = 0.5 * (lf.k_lo + lf.k_hi)
-    k_rad = safe_up(np.maximum(lf.k_hi - k_mid, k_mid - lf.k_lo))
+    k_mid, k_rad = lf.k_mid, lf.k_rad
     cx, gx = z.c[xs], z.g[xs]
     sc = k_mid @ cx
     sg = k_mid @ gx
@@ -251,12 +258,10 @@ def relift(lf: Lift, z: Zonotope, nx: int) -> Zonotope:
     return Zonotope(c, g).add_box(np.concatenate([np.zeros(nx + r), terr, np.zeros(m)])).drop_zero()
 
 
-def describe_lift(model: object) -> list[str]:
-    """One line per lifted coordinate, for the certificate (empty when the model is not lifted)."""
-    lf = getattr(model, "lift", None)
+def describe_lift(lf: Lift | None, states: Sequence[str]) -> list[str]:
+    """One line per lifted coordinate, for the certificate (empty when not lifted); ``states``: the problem's names."""
     if lf is None:
         return []
-    states = [str(s) for s in getattr(model, "symbols", [])][: getattr(model, "n_x", 0)]
     out = []
     for sym, row in zip(lf.symbols, lf.coefficients):
         terms = " + ".join(f"{sympy.sstr(c, full_prec=False)}·{name}" for c, name in zip(row, states) if c != 0)
