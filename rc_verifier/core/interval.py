@@ -539,6 +539,12 @@ def _const_iv(expr: sympy.Basic) -> tuple[float, float]:
     raise UnsupportedExpression(f"unsupported constant {expr} ({type(expr).__name__}): not a finite real number")
 
 
+def constant_interval(expr: sympy.Basic) -> tuple[float, float]:
+    """A float interval around a numeric sympy atom (the decimal a Float prints as, too); raises
+    UnsupportedExpression for anything but a finite real number."""
+    return _const_iv(expr)
+
+
 def _exact_float(expr: sympy.Basic) -> float | None:
     """The float value of an exponent when it is exactly representable, else None."""
     if isinstance(expr, (sympy.Rational, sympy.Float)):

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import sympy
 
-from ..interval import IntervalFunction, _const_iv
+from ..interval import IntervalFunction, constant_interval
 from .zonotope import U, Zonotope, safe_up
 
 #: at most this many lifted σ coordinates (each adds a row and a column to every step's matrices)
@@ -169,8 +169,8 @@ def lift(exprs: list[sympy.Expr], states: list[sympy.Symbol], taken: set[str]) -
         tau.append(dphi.subs(s, sj) * sig[j])
         out_values.append(Value(sym, func, j, IntervalFunction([func(s), dphi], [s]),
                                 sympy.lambdify([s], func(s), modules="numpy")))
-    k_lo = np.array([[_const_iv(c)[0] for c in row] for row in rows], dtype=np.float64)
-    k_hi = np.array([[_const_iv(c)[1] for c in row] for row in rows], dtype=np.float64)
+    k_lo = np.array([[constant_interval(c)[0] for c in row] for row in rows], dtype=np.float64)
+    k_hi = np.array([[constant_interval(c)[1] for c in row] for row in rows], dtype=np.float64)
     return lifted + sig + tau, Lift(tuple(found[r] for r in rows), tuple(rows), k_lo, k_hi, tuple(out_values))
 
 

@@ -14,8 +14,9 @@ import sympy
 from ..errors import ProblemError
 from ..interval import IntervalDomainError, IntervalFunction, UnsupportedExpression
 from ..spec import TIME, Spec
+from .piecewise import Piece, affine_lower, bounds, compile_piecewise
 from .scalar import FastIntervalFunction
-from .zonotope import U, Zonotope, safe_up
+from .zonotope import Zonotope, safe_up
 
 #: discontinuous functions: a predicate using one gets only the natural interval extension
 JUMPS = (sympy.Piecewise, sympy.Heaviside, sympy.sign, sympy.floor, sympy.ceiling)
@@ -33,6 +34,9 @@ class PredicateBound:
     #: h(x) = a·x + b, a ∈ a_mid ± a_rad, b ≥ b_lo, for a time-free affine h: lower_bound's fast path (no
     #: evaluator call on every step); None for any other predicate
     affine: tuple[np.ndarray, np.ndarray, float] | None = None
+    #: a time-free Min/Max/Abs tree of affine pieces (a box spec): its bound by support functions (reach/piecewise.py),
+    #: the only one used where it is exact; None for any other predicate
+    pieces: Piece | None = None
 
 
 def compile_spec(spec: Spec, states: list[sympy.Symbol]) -> list[PredicateBound]:
@@ -55,8 +59,9 @@ def compile_spec(spec: Spec, states: list[sympy.Symbol]) -> list[PredicateBound]
                 grad = FastIntervalFunction(IntervalFunction([expr, *grads], symbols))
             except UnsupportedExpression:
                 grad = None
-        out.append(PredicateBound(atom.predicate.label, atom.kind, value, grad, coords,
-                                  _affine(expr, grads, states, grad)))
+        affine = _affine(expr, grads, states, grad)
+        pieces = compile_piecewise(expr, list(states)) if affine is None else None
+        out.append(PredicateBound(atom.predicate.label, atom.kind, value, grad, coords, affine, pieces))
     return out
 
 
@@ -80,18 +85,6 @@ def _affine(expr: sympy.Expr, grads: list[sympy.Expr], states: list[sympy.Symbol
     return mid, safe_up(np.maximum(a_hi - mid, mid - a_lo)), b_lo
 
 
-def _affine_lower(affine: tuple[np.ndarray, np.ndarray, float], z: Zonotope, lo: np.ndarray, hi: np.ndarray) -> float:
-    """A lower bound of a·x + b over x ∈ z ∩ [lo, hi] (⊆ [lo, hi]): with a = a_mid + δ, |δ| ≤ a_rad,
-    a·x ≥ a_mid·x − a_rad·|x|; a_mid·x is bounded below by the larger of the zonotope's support function and the
-    box's (Σ min(a_i lo_i, a_i hi_i), its rounding ≤ (n + 2)·u·Σ|terms| subtracted), |x| by max(|lo|, |hi|)."""
-    a, rad, b_lo = affine
-    terms = np.where(a > 0, a * lo, a * hi)
-    box = float(terms.sum()) - float(safe_up((a.size + 2) * U * np.abs(terms).sum()))
-    best = max(z.support_lower(a), float(np.nextafter(box, -np.inf)))
-    spread = float(safe_up(rad @ np.maximum(np.abs(lo), np.abs(hi)))) if np.any(rad) else 0.0
-    return float(np.nextafter(np.nextafter(best - spread, -np.inf) + b_lo, -np.inf))
-
-
 def _time_cols(lo: np.ndarray, hi: np.ndarray, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray]:
     return (np.append(lo, np.nextafter(t0, -np.inf)).reshape(-1, 1),
             np.append(hi, np.nextafter(t1, np.inf)).reshape(-1, 1))
@@ -108,8 +101,13 @@ def lower_bound(pb: PredicateBound, z: Zonotope, box_lo: np.ndarray, box_hi: np.
     lo = np.minimum(lo, z.c)
     hi = np.maximum(hi, z.c)
     if pb.affine is not None:
-        best = _affine_lower(pb.affine, z, lo, hi)
+        best = affine_lower(pb.affine, z, lo, hi)
         return best if np.isfinite(best) else -np.inf
+    tree = -np.inf
+    if pb.pieces is not None:
+        tree = bounds(pb.pieces, z, lo, hi)[0]
+        if pb.pieces.exact_lo:
+            return tree if np.isfinite(tree) else -np.inf
     try:
         if pb.grad is None:
             vlo, _ = pb.value(*_time_cols(lo, hi, t0, t1))
@@ -131,5 +129,6 @@ def lower_bound(pb: PredicateBound, z: Zonotope, box_lo: np.ndarray, box_hi: np.
                 centred = float(elo[0, 1]) + shifted.support_lower(gm) - float(safe_up(gr @ dev))
                 best = max(best, float(np.nextafter(centred, -np.inf)))
     except (IntervalDomainError, ValueError):
-        return -np.inf
+        best = -np.inf
+    best = max(best, tree)
     return best if np.isfinite(best) else -np.inf
