@@ -167,7 +167,7 @@ def test_switch_policy_and_dispatch(monkeypatch: pytest.MonkeyPatch, interpreter
         switch.reset()
         monkeypatch.setenv(compiled.KERNEL_ENV, choice)
         got = fast(lo, hi)
-        assert (switch.ev is not None) is loaded, choice
+        assert (switch.fn is not None) is loaded, choice
         assert _same(want, got), choice
     # auto with a warm cache: loaded once the Python evaluations have cost what loading costs
     switch.reset()
@@ -188,5 +188,5 @@ def test_without_numba_the_python_code_runs(monkeypatch: pytest.MonkeyPatch) -> 
     fast = FastIntervalFunction(IntervalFunction([_X * _Y - _X], [_X, _Y]))
     lo, hi = np.array([[0.1], [-2.0]]), np.array([[0.3], [0.5]])
     got = fast(lo, hi)
-    assert switch.ev is None and switch.off
+    assert switch.fn is None and switch.off
     assert _same(_python(fast, lo, hi), got)

@@ -34,16 +34,12 @@ scalar.py (FastIntervalFunction); this module only generates, loads and reports.
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 import math
-import os
 import sys
 import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -51,6 +47,7 @@ from .. import compiled
 from .. import interval as iv
 from ..cache import cache_dir
 from ..interval import IntervalFunction
+from .switch import CompileSwitch
 
 #: bump when the generated code changes meaning (part of the cache key)
 CODE_VERSION = 1
@@ -535,94 +532,14 @@ NUMBA_IMPORT_S = 0.3
 COLD_COMPILE_AFTER_S = 0.5
 
 
-class Switch:
-    """Process-wide: whether FastIntervalFunction should call the interpreter yet (it is shared by all).
-
-    Policy (``RC_VERIFIER_KERNEL``, as for the DP5 kernel): ``numpy`` never, ``numba`` from the first
-    call (compiling it if needed), ``auto`` once the Python evaluations of this process have cost about
-    what getting the interpreter costs (see WARM_LOAD_S, COLD_COMPILE_AFTER_S). Either way the results are
-    the same bits; only the time differs.
-    """
+class Switch(CompileSwitch):
+    """Process-wide: whether FastIntervalFunction should call the interpreter yet (it is shared by all); the
+    policy is reach/switch.py's, with this module's costs."""
 
     def __init__(self) -> None:
-        self.spent = 0.0  # seconds spent in Python evaluation in this process
-        self.ev: Callable[..., int] | None = None
-        self.off = False  # decided: Python for the rest of the process
-        self._next = 0.0  # spent-time at which to reconsider (keeps the check off the hot path)
-        self._worker: Any = None  # the compiling process (auto, cold)
-
-    def reset(self) -> None:
-        """Forget the decision (tests; a changed environment variable)."""
-        self.__init__()  # type: ignore[misc]
-
-    def consider(self) -> Callable[..., int] | None:
-        """The interpreter if it is time to use it (loading it now if so), else None; cheap when called again."""
-        if self.ev is not None:
-            return self.ev
-        if self.off or self.spent < self._next:
-            return None
-        try:
-            choice = compiled.kernel_choice()
-        except ValueError:
-            choice = "auto"  # the engine reports a bad value; the evaluators just keep their default
-        # numba is not imported here (≈0.3 s): a run that never switches must not pay for it
-        if choice == "numpy" or importlib.util.find_spec("numba") is None:
-            self.off = True
-            return None
-        if choice == "numba":
-            return self._load()
-        if interpreter_cached():
-            cost = WARM_LOAD_S + (0.0 if "numba" in sys.modules else NUMBA_IMPORT_S)
-            if self.spent >= cost:
-                return self._load()
-            self._next = cost
-            return None
-        if self.spent < COLD_COMPILE_AFTER_S:
-            self._next = COLD_COMPILE_AFTER_S
-            return None
-        self._compile_elsewhere()
-        return None
-
-    def _load(self) -> Callable[..., int] | None:
-        self.ev = interpreter()
-        if self.ev is None:
-            self.off = True
-        return self.ev
-
-    def _compile_elsewhere(self) -> None:
-        """Start (once) a process that compiles the interpreter into the disk cache; poll it later."""
-        self._next = self.spent + 0.05
-        worker = self._worker
-        if worker is None:
-            import subprocess
-
-            try:
-                self._worker = subprocess.Popen(
-                    [sys.executable, "-c", "from rc_verifier.core.reach import jit; import sys; sys.exit(jit.interpreter() is None)"],
-                    stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                    env={**os.environ, "PYTHONPATH": _pythonpath()})
-            except Exception as exc:  # cannot start a process here: stay on Python
-                ERRORS.append(f"compile process: {type(exc).__name__}: {exc}")
-                self.off = True
-            return
-        code = worker.poll()
-        if code is None:
-            return
-        self._worker = None
-        if code != 0 or not interpreter_cached():
-            ERRORS.append(f"compile process: exit status {code}")
-            self.off = True
-            return
-        self._next = 0.0  # cached now: loaded by the next consider() once the warm cost is recovered
-
-
-_PACKAGE_ROOT = Path(__file__).resolve().parents[3]
-
-
-def _pythonpath() -> str:
-    """This package's root first, so the compiling process imports the same rc_verifier as this one."""
-    rest = os.environ.get("PYTHONPATH")
-    return str(_PACKAGE_ROOT) + (os.pathsep + rest if rest else "")
+        super().__init__(lambda: interpreter(), lambda: interpreter_cached(),
+                         "from rc_verifier.core.reach import jit; import sys; sys.exit(jit.interpreter() is None)",
+                         WARM_LOAD_S, NUMBA_IMPORT_S, COLD_COMPILE_AFTER_S, ERRORS)
 
 
 SWITCH = Switch()

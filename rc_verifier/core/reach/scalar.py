@@ -345,7 +345,7 @@ class FastIntervalFunction:
         ehi = np.empty((self._count, nb))
         prog = self._program
         if prog is not None:
-            compiled_ev = jit.SWITCH.ev or jit.SWITCH.consider()
+            compiled_ev = jit.SWITCH.fn or jit.SWITCH.consider()
             if compiled_ev is not None:  # it checks the inputs as below (non-finite, reversed: FALLBACK)
                 code = compiled_ev(prog.code, prog.consts, prog.outs, _plain(lo), _plain(hi), elo, ehi)
                 return (elo, ehi) if code == jit.OK else self.base(lo, hi)

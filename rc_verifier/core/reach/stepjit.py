@@ -28,9 +28,7 @@ When to use it is :class:`Switch`'s decision (enclosure.step asks it), as for th
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 import math
-import os
 import sys
 import threading
 import time
@@ -42,6 +40,7 @@ import numpy as np
 from .. import compiled
 from . import jit
 from .linear import MAX_ORDER, MIN_ORDER, TAIL_TARGET
+from .switch import CompileSwitch
 from .zonotope import SAFE_ABS, SAFE_REL, U
 
 #: bump when the generated step changes meaning (part of the cache key)
@@ -756,88 +755,15 @@ NUMBA_IMPORT_S = 0.3
 COLD_COMPILE_AFTER_S = 2.0
 
 
-class Switch:
-    """Process-wide: whether enclosure.step should use the compiled step yet.
-
-    Policy (``RC_VERIFIER_KERNEL``, as for the DP5 kernel and the interpreter): ``numpy`` never, ``numba``
-    from the first step (compiling it if needed), ``auto`` once this process's numpy steps have cost about
-    what getting the compiled step costs. Either way the step proves the same inclusions.
-    """
+class Switch(CompileSwitch):
+    """Process-wide: whether enclosure.step should use the compiled step yet; the policy is reach/switch.py's,
+    with this module's costs. Its ``deadline`` is set by a reach run (cvdp23 at --time-limit 4 overran by ~0.5 s
+    when the load started near the end)."""
 
     def __init__(self) -> None:
-        self.spent = 0.0  # seconds of numpy steps in this process
-        self.fn: Callable[..., Any] | None = None
-        self.off = False
-        self._next = 0.0
-        self._worker: Any = None
-        #: time.monotonic() by which the current run must end (None: no limit): loading the step, which cannot be
-        #: interrupted, is not started when it would end past it (cvdp23 at --time-limit 4 overran by ~0.5 s)
-        self.deadline: float | None = None
-
-    def reset(self) -> None:
-        """Forget the decision (tests; a changed environment variable)."""
-        self.__init__()  # type: ignore[misc]
-
-    def consider(self) -> Callable[..., Any] | None:
-        """The compiled step if it is time to use it (loading it now if so), else None; cheap when called again."""
-        if self.fn is not None:
-            return self.fn
-        if self.off or self.spent < self._next:
-            return None
-        try:
-            choice = compiled.kernel_choice()
-        except ValueError:
-            choice = "auto"
-        if choice == "numpy" or importlib.util.find_spec("numba") is None:
-            self.off = True
-            return None
-        if choice == "numba":
-            return self._load()
-        if is_cached():
-            cost = WARM_LOAD_S + (0.0 if "numba" in sys.modules else NUMBA_IMPORT_S)
-            if self.deadline is not None and time.monotonic() + 2 * cost > self.deadline:
-                return None  # not now: asked again on the next step (a later run may load it)
-            if self.spent >= cost:
-                return self._load()
-            self._next = cost
-            return None
-        if self.spent < COLD_COMPILE_AFTER_S:
-            self._next = COLD_COMPILE_AFTER_S
-            return None
-        self._compile_elsewhere()
-        return None
-
-    def _load(self) -> Callable[..., Any] | None:
-        self.fn = load()
-        if self.fn is None:
-            self.off = True
-        return self.fn
-
-    def _compile_elsewhere(self) -> None:
-        """Start (once) a process that compiles the step into the disk cache; poll it later."""
-        self._next = self.spent + 0.05
-        if self._worker is None:
-            import subprocess
-
-            try:
-                self._worker = subprocess.Popen(
-                    [sys.executable, "-c",
-                     "from rc_verifier.core.reach import stepjit; import sys; sys.exit(stepjit.load() is None)"],
-                    stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                    env={**os.environ, "PYTHONPATH": jit._pythonpath()})
-            except Exception as exc:  # cannot start a process here: stay on numpy
-                ERRORS.append(f"compile process: {type(exc).__name__}: {exc}")
-                self.off = True
-            return
-        code = self._worker.poll()
-        if code is None:
-            return
-        self._worker = None
-        if code != 0 or not is_cached():
-            ERRORS.append(f"compile process: exit status {code}")
-            self.off = True
-            return
-        self._next = 0.0
+        super().__init__(lambda: load(), lambda: is_cached(),
+                         "from rc_verifier.core.reach import stepjit; import sys; sys.exit(stepjit.load() is None)",
+                         WARM_LOAD_S, NUMBA_IMPORT_S, COLD_COMPILE_AFTER_S, ERRORS)
 
 
 SWITCH = Switch()
@@ -852,4 +778,4 @@ def preload(compile: bool = True) -> bool:
         return False
     if not compile and not is_cached():
         return False
-    return SWITCH._load() is not None
+    return SWITCH.load() is not None
