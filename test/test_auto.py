@@ -11,6 +11,7 @@ import pytest
 
 from rc_verifier.cli import main
 from rc_verifier.core import auto as auto_module
+from rc_verifier.core.errors import InputError
 from rc_verifier.core.falsify import probe
 from rc_verifier.core.methods import Uniform
 from rc_verifier.core.problem_file import problem_from_config
@@ -264,3 +265,19 @@ def test_a_lifted_model_skips_the_coarse_reach_attempt_and_is_proven() -> None:
                                "dynamics": {"x": "y", "y": "(1 - x**2)*y - x"}, "dt": 0.5, "horizon": 2,
                                "spec": {"always": {"expr": "3 - y"}}})
     assert not auto_module._lifted(vdp)
+
+
+def test_method_objects_are_hashable_values() -> None:
+    """Frozen method objects are values: equal options, equal hash (usable as dict keys); a reach extra dict is
+    copied, so changing the caller's dict afterwards changes nothing."""
+    from rc_verifier.core.methods import Adaptive, Reach, Uniform
+
+    extra = {"lift": 0}
+    reach = Reach(max_step=0.1, extra=extra)
+    extra["lift"] = 1
+    assert reach.options() == {"max_step": 0.1, "lift": 0}
+    assert reach == Reach(max_step=0.1, extra={"lift": 0}) and reach != Reach(max_step=0.1, extra={"lift": 1})
+    table = {reach: "a", Reach(): "b", Uniform(search="grid"): "c", Adaptive(metric="scaled"): "d"}
+    assert table[Reach(max_step=0.1, extra={"lift": 0})] == "a" and table[Reach()] == "b"
+    with pytest.raises(InputError):
+        Reach(extra=[("lift", 0)])  # type: ignore[arg-type]

@@ -14,7 +14,7 @@ import math
 import os
 import sys
 import warnings
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field, fields
 from types import FrameType
 from typing import Any, ClassVar, Union
@@ -124,6 +124,31 @@ class Adaptive:
         _budget(self.budget)
 
 
+class Options(Mapping[str, Any]):
+    """A read-only mapping of extra options, hashable where its values are (a frozen method stays a dict key)."""
+
+    def __init__(self, items: Mapping[str, Any] | None = None) -> None:
+        self._items = dict(items or {})
+
+    def __getitem__(self, key: str) -> Any:
+        return self._items[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._items)
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+    def __hash__(self) -> int:
+        return hash(tuple(sorted(self._items.items())))
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, Mapping) and self._items == dict(other)
+
+    def __repr__(self) -> str:
+        return repr(self._items)
+
+
 @dataclass(frozen=True)
 class Reach:
     """Set-based reachability (docs/reach.md); None leaves an option at reach's default (core/reach DEFAULTS).
@@ -141,9 +166,12 @@ class Reach:
     refine: int | None = None  # passes that tighten each step's box
     third: int | None = None  # 1: also bound the remainder by the third-order form and intersect (reach's default), 0: not
     budget: float | None = None
-    extra: Mapping[str, Any] = field(default_factory=dict)
+    extra: Mapping[str, Any] = field(default_factory=Options)
 
     def __post_init__(self) -> None:
+        if not isinstance(self.extra, Mapping):
+            raise InputError(f"reach extra options must be a mapping of option names to values, got {self.extra!r}")
+        object.__setattr__(self, "extra", Options(self.extra))  # a copy: later changes to the caller's dict do not leak in
         if self.budget is not None:
             _budget(self.budget, "reach budget")
 
