@@ -31,7 +31,9 @@ PARAMS = REPO / "launch_scripts" / "rc_verifier.params.yaml"
 STEPS: list[tuple[str, tuple[float, float] | None, float | None, str]] = [
     ("tuned PD, light crosswind", None, None, "VERIFIED"),  # the start-up run on the YAML defaults
     ("tuned PD, strong gusts", None, 1.0, "FALSIFIED"),
-    ("soft gains, moderate gusts", (0.5, 0.5), 0.5, "INCONCLUSIVE"),
+    # soft gains: the uniform search alone is inconclusive here (its RC dispersions are over budget); auto then
+    # proves it set-based (reach), with the margin the worst case leaves (0.034 m, 8 extreme gust sequences)
+    ("soft gains, moderate gusts", (0.5, 0.5), 0.5, "VERIFIED"),
     ("weak gains, storm", (0.1, 0.1), 1.5, "FALSIFIED"),
     ("a NaN gain (bad input)", (float("nan"), 1.2), None, "ERROR"),
     ("tuned PD again, light crosswind", (1.0, 1.2), 0.3, "VERIFIED"),
@@ -64,7 +66,8 @@ def line(t: float, step: str, msg: VerificationStatus) -> str:
     head = f"[{t:5.2f} s] run {msg.run_id:2d} {msg.verdict_label:<12} {step:<32} ({params}; {box})"
     if msg.verdict == VerificationStatus.ERROR:
         return f"{head}\n          -> {msg.detail.split('; input ignored')[0]}"
-    extra = witness_summary(msg) or f"proven g >= {msg.robustness:.3f} for every trajectory (eps {msg.eps:g}), {msg.segments} segments"
+    work = f"{msg.segments} segments" if msg.method in ("uniform", "adaptive", "") else f"by {msg.method}"
+    extra = witness_summary(msg) or f"proven g >= {msg.robustness:.3f} for every trajectory (eps {msg.eps:g}), {work}"
     return f"{head} in {msg.compute_time:.2f} s\n          -> {extra}"
 
 
