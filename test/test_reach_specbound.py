@@ -39,7 +39,7 @@ def test_affine_bound_is_sound_and_tight(seed: int) -> None:
     here); equal to the general form's to 1e-12."""
     rng = np.random.default_rng(seed)
     pb = _compiled(sympy.Float(0.75) * X - sympy.Float(2.5) * Y + sympy.Float(4.05) + X / 7)
-    general = dataclasses.replace(pb, affine=None)
+    general = dataclasses.replace(pb, pieces=None)
     assert pb.affine is not None
     a = pb.affine[0]
     for _ in range(200):

@@ -291,12 +291,19 @@ def run_part(run: _Run, start: Start) -> PartResult:
     return res
 
 
+def _model(problem: Problem, opts: dict[str, Any], given: dict[str, Any]) -> Model:
+    """The model, lifted unless ``opts`` says not; a lifted one also sets LIFTED_DEFAULTS in ``opts`` where the
+    caller (``given``) set neither option."""
+    model = build_model(problem, lifted=bool(opts["lift"]))
+    if model.lift is not None:
+        opts.update({k: v for k, v in LIFTED_DEFAULTS.items() if k not in given})
+    return model
+
+
 def trace(problem: Problem, **options: Any) -> tuple[PartResult, list]:
     """One part (the whole initial box), with every step's enclosures recorded (for tests and plots)."""
     opts = {**DEFAULTS, **options}
-    model = build_model(problem, lifted=bool(opts["lift"]))
-    if model.lift is not None:
-        opts.update({k: v for k, v in LIFTED_DEFAULTS.items() if k not in options})
+    model = _model(problem, opts, options)
     preds = compile_spec(problem.spec, list(problem.dynamics.states))  # type: ignore[attr-defined]
     run = _Run(problem, model, preds, opts, math.inf, None, None, None, record=[])
     with np.errstate(all="ignore"):
@@ -387,9 +394,7 @@ def verify_reach_impl(problem: Problem, eps: float, time_limit: float | None, bu
         raise InputError(f"time limit must be a positive number of seconds, got {time_limit!r}")
     if budget is not None and not (math.isfinite(budget) and budget > 0):
         raise InputError(f"budget must be a positive number, got {budget!r}")
-    model = build_model(problem, lifted=bool(opts["lift"]))
-    if model.lift is not None:
-        opts.update({k: v for k, v in LIFTED_DEFAULTS.items() if k not in options})
+    model = _model(problem, opts, options)
     preds = compile_spec(problem.spec, list(problem.dynamics.states))  # type: ignore[attr-defined]
     deadline = start + time_limit if time_limit is not None else math.inf
     run = _Run(problem, model, preds, opts, deadline, cancel, progress, budget)

@@ -3,7 +3,8 @@
 A box spec is min_i (r_i − |x_i − c_i|): every affine piece's range over the zonotope is its support function,
 exact up to rounding, and min and |·| of exact ranges are exact, so the bound needs no interval evaluator call and
 is the best one possible (the centred form loses where a piece's range straddles a kink). Other trees (a Max, a sum
-of two pieces) give a valid bound that :func:`specbound.lower_bound` intersects with its own.
+of two pieces) give a valid bound that :func:`specbound.lower_bound` intersects with its own. An affine
+predicate is a single leaf (exact both ways).
 """
 
 from __future__ import annotations
@@ -33,6 +34,8 @@ class Piece:
     a_rad: np.ndarray | None = None
     b: tuple[float, float] = (0.0, 0.0)
     k: tuple[float, float] = (1.0, 1.0)  # the factor of "scale"
+    idx: np.ndarray | None = None  # a leaf's coordinates with a non-zero coefficient
+    spread: bool = False  # a leaf with an interval coefficient (a_rad > 0 somewhere)
     exact_lo: bool = True
     exact_hi: bool = True
 
@@ -51,7 +54,10 @@ def _leaf(expr: sympy.Expr, states: list[sympy.Symbol]) -> Piece | None:
     """expr as an affine leaf, when it is a·x + b with numeric a, b (a Float counts as its decimal too)."""
     if not expr.free_symbols <= set(states):
         return None
-    if not expr.is_polynomial(*states) or sympy.Poly(expr, *states).total_degree() > 1:
+    try:
+        if not expr.is_polynomial(*states) or sympy.Poly(expr, *states).total_degree() > 1:
+            return None
+    except sympy.PolynomialError:  # not a polynomial sympy can take apart: not a leaf (the centred form bounds it)
         return None
     lo, hi = np.zeros(len(states)), np.zeros(len(states))
     for i, s in enumerate(states):
@@ -63,7 +69,9 @@ def _leaf(expr: sympy.Expr, states: list[sympy.Symbol]) -> Piece | None:
     if b is None:
         return None
     mid = 0.5 * (lo + hi)
-    return Piece("leaf", a_mid=mid, a_rad=safe_up(np.maximum(hi - mid, mid - lo)), b=b)
+    rad = safe_up(np.maximum(hi - mid, mid - lo))
+    idx = np.flatnonzero((mid != 0) | (lo != hi))
+    return Piece("leaf", a_mid=mid, a_rad=rad, b=b, idx=idx, spread=bool(np.any(lo[idx] != hi[idx])))
 
 
 def compile_piecewise(expr: sympy.Expr, states: list[sympy.Symbol]) -> Piece | None:
@@ -90,8 +98,9 @@ def compile_piecewise(expr: sympy.Expr, states: list[sympy.Symbol]) -> Piece | N
             return Piece("min", ks, exact_lo=all(k.exact_lo for k in ks), exact_hi=single and ks[0].exact_hi)
         return Piece("max", ks, exact_lo=single and ks[0].exact_lo, exact_hi=all(k.exact_hi for k in ks))
     if isinstance(expr, sympy.Add):
-        affine = [a for a in expr.args if _leaf(a, states) is not None]
-        rest = [a for a in expr.args if _leaf(a, states) is None]
+        is_leaf = [_leaf(a, states) is not None for a in expr.args]
+        affine = [a for a, yes in zip(expr.args, is_leaf) if yes]
+        rest = [a for a, yes in zip(expr.args, is_leaf) if not yes]
         kids_list = [compile_piecewise(a, states) for a in rest]
         if any(k is None for k in kids_list):
             return None
@@ -120,18 +129,6 @@ def compile_piecewise(expr: sympy.Expr, states: list[sympy.Symbol]) -> Piece | N
             return Piece("scale", (kid,), k=k, exact_lo=kid.exact_hi, exact_hi=kid.exact_lo)
         return Piece("scale", (kid,), k=k, exact_lo=False, exact_hi=False)
     return None
-
-
-def affine_lower(affine: tuple[np.ndarray, np.ndarray, float], z: Zonotope, lo: np.ndarray, hi: np.ndarray) -> float:
-    """A lower bound of a·x + b over x ∈ z ∩ [lo, hi] (⊆ [lo, hi]): with a = a_mid + δ, |δ| ≤ a_rad,
-    a·x ≥ a_mid·x − a_rad·|x|; a_mid·x is bounded below by the larger of the zonotope's support function and the
-    box's (Σ min(a_i lo_i, a_i hi_i), its rounding ≤ (n + 2)·u·Σ|terms| subtracted), |x| by max(|lo|, |hi|)."""
-    a, rad, b_lo = affine
-    terms = np.where(a > 0, a * lo, a * hi)
-    box = float(terms.sum()) - float(safe_up((a.size + 2) * U * np.abs(terms).sum()))
-    best = max(z.support_lower(a), float(np.nextafter(box, -np.inf)))
-    spread = float(safe_up(rad @ np.maximum(np.abs(lo), np.abs(hi)))) if np.any(rad) else 0.0
-    return float(np.nextafter(np.nextafter(best - spread, -np.inf) + b_lo, -np.inf))
 
 
 def bounds(node: Piece, z: Zonotope, lo: np.ndarray, hi: np.ndarray) -> tuple[float, float]:
@@ -164,28 +161,41 @@ def bounds(node: Piece, z: Zonotope, lo: np.ndarray, hi: np.ndarray) -> tuple[fl
     return _clean(float(np.nextafter(min(prods), -np.inf)), float(np.nextafter(max(prods), np.inf)))
 
 
-def _leaf_bounds(node: Piece, z: Zonotope, lo: np.ndarray, hi: np.ndarray) -> tuple[float, float]:
-    """Both sides of :func:`affine_lower` at once, on the leaf's non-zero coordinates only (the same roundings:
-    a·c and each a·g_j within (k + 2)·u·Σ|a_i|(|c_i| + Σ_j|g_ij|), the box sums within (k + 2)·u·Σ|terms|)."""
-    assert node.a_mid is not None and node.a_rad is not None
+def _leaf_bounds(node: Piece, z: Zonotope, lo: np.ndarray, hi: np.ndarray, upper: bool = True) -> tuple[float, float]:
+    """[lower, upper] of a'·x + b over x ∈ z ∩ [lo, hi] for every a' ∈ a_mid ± a_rad, b ∈ [b_lo, b_hi], on the
+    leaf's k non-zero coordinates: a_mid·x is bounded by the tighter of the zonotope's support function (a·c and
+    each a·g_j within (k + 2)·u·Σ|a_i|(|c_i| + Σ_j|g_ij|)) and the box's (its sums within (k + 2)·u·Σ|terms|),
+    the coefficients' spread by a_rad·max(|lo|, |hi|), every sum rounded outward. ``upper`` False: +inf above."""
+    assert node.a_mid is not None and node.a_rad is not None and node.idx is not None
     b_lo, b_hi = node.b
-    idx = np.flatnonzero((node.a_mid != 0) | (node.a_rad != 0))
+    idx = node.idx
     if idx.size == 0:
         return b_lo, b_hi
     a, rad = node.a_mid[idx], node.a_rad[idx]
     c, g, lo, hi = z.c[idx], z.g[idx], lo[idx], hi[idx]
+    gamma = (idx.size + 2) * U
     centre = float(a @ c)
     spread = float(safe_up(np.abs(a @ g).sum()))
-    err = float(safe_up((idx.size + 2) * U * (np.abs(a) @ np.abs(c) + np.abs(a) @ np.abs(g).sum(axis=1))))
+    err = float(safe_up(gamma * (np.abs(a) @ np.abs(c) + np.abs(a) @ np.abs(g).sum(axis=1))))
+    wide = float(safe_up(rad @ np.maximum(np.abs(lo), np.abs(hi)))) if node.spread else 0.0
+    t_lo = np.where(a > 0, a * lo, a * hi)
     sup_lo = float(np.nextafter(centre - spread - err, -np.inf))
-    sup_hi = float(np.nextafter(centre + spread + err, np.inf))
-    t_lo, t_hi = np.where(a > 0, a * lo, a * hi), np.where(a > 0, a * hi, a * lo)
-    box_lo = float(np.nextafter(float(t_lo.sum()) - float(safe_up((idx.size + 2) * U * np.abs(t_lo).sum())), -np.inf))
-    box_hi = float(np.nextafter(float(t_hi.sum()) + float(safe_up((idx.size + 2) * U * np.abs(t_hi).sum())), np.inf))
-    wide = float(safe_up(rad @ np.maximum(np.abs(lo), np.abs(hi)))) if np.any(rad) else 0.0
+    box_lo = float(np.nextafter(float(t_lo.sum()) - float(safe_up(gamma * np.abs(t_lo).sum())), -np.inf))
     low = float(np.nextafter(np.nextafter(max(sup_lo, box_lo) - wide, -np.inf) + b_lo, -np.inf))
+    if not upper:
+        return _clean(low, math.inf)
+    t_hi = np.where(a > 0, a * hi, a * lo)
+    sup_hi = float(np.nextafter(centre + spread + err, np.inf))
+    box_hi = float(np.nextafter(float(t_hi.sum()) + float(safe_up(gamma * np.abs(t_hi).sum())), np.inf))
     high = float(np.nextafter(np.nextafter(min(sup_hi, box_hi) + wide, np.inf) + b_hi, np.inf))
     return _clean(low, high)
+
+
+def lower(node: Piece, z: Zonotope, lo: np.ndarray, hi: np.ndarray) -> float:
+    """The lower bound of :func:`bounds` (a leaf's upper side is not computed)."""
+    if node.op == "leaf":
+        return _leaf_bounds(node, z, lo, hi, upper=False)[0]
+    return bounds(node, z, lo, hi)[0]
 
 
 def _clean(low: float, high: float) -> tuple[float, float]:

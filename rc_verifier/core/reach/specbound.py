@@ -1,7 +1,9 @@
 """Lower bounds of each spec predicate h(x, time) over a set enclosure and a time interval.
 
-Every predicate gets the centred form h(c) + ∇h(B)·(x − c) with the interval gradient over the enclosure's box B (for an affine h the gradient
-is a point and this is the zonotope's exact support function), intersected with (i.e. the larger of it and) the natural interval extension over B.
+An affine predicate, or a Min/Max/Abs tree of affine pieces such as a box spec, is bounded by the pieces' support
+functions (reach/piecewise.py); where that bound is exact it is the only one. Every other predicate gets the centred
+form h(c) + ∇h(B)·(x − c) with the interval gradient over the enclosure's box B, intersected with (i.e. the larger
+of it and) the natural interval extension over B, and with the pieces' bound where there is one.
 """
 
 from __future__ import annotations
@@ -14,7 +16,8 @@ import sympy
 from ..errors import ProblemError
 from ..interval import IntervalDomainError, IntervalFunction, UnsupportedExpression
 from ..spec import TIME, Spec
-from .piecewise import Piece, affine_lower, bounds, compile_piecewise
+from . import piecewise
+from .piecewise import Piece, compile_piecewise
 from .scalar import FastIntervalFunction
 from .zonotope import Zonotope, safe_up
 
@@ -31,12 +34,17 @@ class PredicateBound:
     value: FastIntervalFunction  # h over (x, time)
     grad: FastIntervalFunction | None  # h then ∇_x h over (x, time), one evaluator; None when not available
     coords: np.ndarray  # state indices h depends on
-    #: h(x) = a·x + b, a ∈ a_mid ± a_rad, b ≥ b_lo, for a time-free affine h: lower_bound's fast path (no
-    #: evaluator call on every step); None for any other predicate
-    affine: tuple[np.ndarray, np.ndarray, float] | None = None
-    #: a time-free Min/Max/Abs tree of affine pieces (a box spec): its bound by support functions (reach/piecewise.py),
-    #: the only one used where it is exact; None for any other predicate
+    #: a time-free affine h, or a Min/Max/Abs tree of affine pieces (a box spec): its bound by support functions
+    #: (reach/piecewise.py, no evaluator call on every step), the only one used where it is exact; None otherwise
     pieces: Piece | None = None
+
+    @property
+    def affine(self) -> tuple[np.ndarray, np.ndarray, float] | None:
+        """(a_mid, a_rad, b_lo) when h(x) = a·x + b, a ∈ a_mid ± a_rad, b ≥ b_lo (a time-free affine h), else None."""
+        leaf = self.pieces
+        if leaf is None or leaf.op != "leaf" or leaf.a_mid is None or leaf.a_rad is None:
+            return None
+        return leaf.a_mid, leaf.a_rad, leaf.b[0]
 
 
 def compile_spec(spec: Spec, states: list[sympy.Symbol]) -> list[PredicateBound]:
@@ -59,30 +67,8 @@ def compile_spec(spec: Spec, states: list[sympy.Symbol]) -> list[PredicateBound]
                 grad = FastIntervalFunction(IntervalFunction([expr, *grads], symbols))
             except UnsupportedExpression:
                 grad = None
-        affine = _affine(expr, grads, states, grad)
-        pieces = compile_piecewise(expr, list(states)) if affine is None else None
-        out.append(PredicateBound(atom.predicate.label, atom.kind, value, grad, coords, affine, pieces))
+        out.append(PredicateBound(atom.predicate.label, atom.kind, value, grad, coords, compile_piecewise(expr, list(states))))
     return out
-
-
-def _affine(expr: sympy.Expr, grads: list[sympy.Expr], states: list[sympy.Symbol],
-            grad: FastIntervalFunction | None) -> tuple[np.ndarray, np.ndarray, float] | None:
-    """(a_mid, a_rad, b_lo) when h(x) = a·x + b, time-free, with a ∈ a_mid ± a_rad and b ≥ b_lo, b = h(0),
-    both enclosed by the predicate's own outward-rounded evaluator (a decimal constant is an interval there);
-    else None."""
-    if grad is None or TIME in expr.free_symbols or any(g.free_symbols for g in grads):
-        return None
-    zero = np.zeros((len(states) + 1, 1))
-    try:
-        elo, ehi = grad(zero, zero)
-    except (IntervalDomainError, ValueError):
-        return None
-    a_lo, a_hi = elo[1:, 0], ehi[1:, 0]
-    b_lo = float(elo[0, 0])
-    if not (np.all(np.isfinite(a_lo)) and np.all(np.isfinite(a_hi)) and np.isfinite(b_lo)):
-        return None
-    mid = 0.5 * (a_lo + a_hi)
-    return mid, safe_up(np.maximum(a_hi - mid, mid - a_lo)), b_lo
 
 
 def _time_cols(lo: np.ndarray, hi: np.ndarray, t0: float, t1: float) -> tuple[np.ndarray, np.ndarray]:
@@ -100,12 +86,9 @@ def lower_bound(pb: PredicateBound, z: Zonotope, box_lo: np.ndarray, box_hi: np.
     # the mean-value segment [c, x] must lie in the gradient's box: include the centre
     lo = np.minimum(lo, z.c)
     hi = np.maximum(hi, z.c)
-    if pb.affine is not None:
-        best = affine_lower(pb.affine, z, lo, hi)
-        return best if np.isfinite(best) else -np.inf
     tree = -np.inf
     if pb.pieces is not None:
-        tree = bounds(pb.pieces, z, lo, hi)[0]
+        tree = piecewise.lower(pb.pieces, z, lo, hi)
         if pb.pieces.exact_lo:
             return tree if np.isfinite(tree) else -np.inf
     try:

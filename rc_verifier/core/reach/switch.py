@@ -35,7 +35,8 @@ def pythonpath() -> str:
 class CompileSwitch:
     """Process-wide: whether the compiled code should be used yet, and the code once loaded (``fn``).
 
-    ``load`` loads (or compiles) it and returns it, or None when it cannot; ``cached`` says whether its machine code
+    ``load`` loads (or compiles) it and returns it, or None when it cannot (the subclasses pass lambdas that look the
+    module's function up at call time, so a test can replace it); ``cached`` says whether its machine code
     is in the disk cache; ``worker`` is the ``python -c`` program that compiles it into the cache (exit status 0 on
     success); ``errors`` collects why it could not be had (the uncompiled code then keeps running).
     """
