@@ -279,16 +279,22 @@ def format_result(r: VerificationResult) -> str:
     return text
 
 
+def _eps_source(r: VerificationResult) -> str:
+    """Where a derived ε came from (verify() puts it first in ``checks``: "ε = …: none given, …"), else ''."""
+    first = r.checks[0] if r.checks else ""
+    return f" ({first.split(': ', 1)[1]})" if first.startswith("ε = ") and ": " in first else ""
+
+
 def _format_set(r: VerificationResult) -> str:
     """A reach result (its certificate in ``coverage``) or a probe's falsification (a witness, no constants)."""
     cov = r.coverage or {}
     lines = [
         f"{r.problem}: {r.verdict.value.upper()}",
         f"  {r.message}",
-        f"  ε = {r.eps:g}, method = {r.method}",
+        f"  ε = {r.eps:g}, method = {r.method}{_eps_source(r)}",
         f"  proven g ≥ {cov.get('g_lower_bound', r.robustness)}" + (f", tightest at {cov['tightest']}" if cov.get("tightest") else "")
         if r.method == "reach" else "",
-        *(f"  {c}" for c in r.checks[:12]),
+        *(f"  {c}" for c in r.checks[1 if _eps_source(r) else 0:][:12]),
         f"  counts: {r.counts}" if r.counts else "",
         f"  robustness = {r.robustness:.6g}, wall time = {r.wall_time:.3f} s",
     ]
@@ -301,7 +307,7 @@ def _format_uniform(r: VerificationResult) -> str:
     lines = [
         f"{r.problem}: {r.verdict.value.upper()}",
         f"  {r.message}",
-        f"  ε = {r.eps:g}, margin = {r.margin.total:.3g}" if r.margin else f"  ε = {r.eps:g}",
+        (f"  ε = {r.eps:g}, margin = {r.margin.total:.3g}" if r.margin else f"  ε = {r.eps:g}") + _eps_source(r),
         f"  search = {r.search}, α_x = {r.alpha_x:.4g}, α_u = {r.alpha_u:.4g}, transform = {r.transform} ({r.transform_source})",
         f"  {'μ_x' if r.bound == 'lognorm' else 'L_x'} = {r.l_x:.6g}, L_u = {r.l_u:.6g}, λ = {r.rc_lambda:.6g}, γ = {r.rc_gamma:.6g}, "
         f"σ = {r.sigma:.6g} ({'one-sided bound, docs/one_sided_bound.md' if r.bound == 'lognorm' else 'Theorems 2-3'})",
@@ -320,7 +326,7 @@ def _format_adaptive(r: VerificationResult) -> str:
     lines = [
         f"{r.problem}: {r.verdict.value.upper()}",
         f"  {r.message}",
-        f"  ε = {r.eps:g}, method = adaptive, metric: {r.transform_source}",
+        f"  ε = {r.eps:g}, method = adaptive, metric: {r.transform_source}{_eps_source(r)}",
         f"  largest local μ₂ = {r.l_x:.6g}, L_b = {r.l_b:.6g} ({r.lipschitz_source})",
         f"  certified {cov.get('certified_fraction', 0):.4%} of X_init × U, at floor {cov.get('floor_fraction', 0):.4%}, "
         f"open {cov.get('open_fraction', 0):.4%}; g ≥ {cov.get('g_lower_bound')} proven for every trajectory",

@@ -89,14 +89,16 @@ def test_config_topic_recorder_and_replay(tmp_path: Path, capsys: pytest.Capture
     assert "ControllerParams.values[0] (kp): inf is not a finite number" in out
 
 
-def _my_lane_file(tmp_path: Path) -> Path:
-    """lane-keeping under another name: a user's own system, not registered anywhere."""
+def _my_lane_file(tmp_path: Path, eps: bool = True) -> Path:
+    """lane-keeping under another name: a user's own system, not registered anywhere (``eps=False``: with no ε)."""
     import yaml
 
     from rc_verifier.core.registry import get_problem
 
     config = dict(get_problem("lane-keeping").config)
     config["name"] = "my-lane"
+    if not eps:
+        del config["eps"]
     path = tmp_path / "my_lane.yaml"
     path.write_text(yaml.safe_dump(config), encoding="utf-8")
     return path
@@ -122,6 +124,25 @@ def test_problem_file_parameter(session: Session, tmp_path: Path) -> None:
     assert node.get_parameter("problem").value == "my-lane"
     unstable = client.wait_final(params_seq=client.send_params(["kp", "kd"], [0.0, -1.0]))
     assert unstable.problem == "my-lane" and unstable.verdict == VerificationStatus.FALSIFIED, unstable.detail
+
+
+def test_problem_file_without_eps(session: Session, tmp_path: Path) -> None:
+    """A problem file with no ε: the node's eps is 10 % of the spec's scale (|e| ≤ 0.5: 0.05), and its runs decide."""
+    node = session.add(
+        VerifierNode(
+            context=session.context,
+            parameter_overrides=[
+                Parameter("problem_file", value=str(_my_lane_file(tmp_path, eps=False))),
+                Parameter("disturbance.lower", value=[-0.3]),
+                Parameter("disturbance.upper", value=[0.3]),
+            ],
+        )
+    )
+    assert node.get_parameter("eps").value == pytest.approx(0.05)
+    client = VerifierClient(session)
+    client.wait_connected()
+    first = client.wait_final(run_id=1)
+    assert first.verdict == VerificationStatus.VERIFIED and first.eps == pytest.approx(0.05), first.detail
 
 
 @pytest.mark.parametrize(

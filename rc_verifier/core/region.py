@@ -36,6 +36,7 @@ import numpy as np
 from .errors import Cancelled, InputError, NumericalError, RCVerifierError
 from .problem import Problem
 from .problem_file import problem_from_config
+from .spec_bounds import default_eps
 from .uncertain import PARAM_PAD, parameter_point, restrict, uncertain_problem
 
 REGION_SCHEMA_VERSION = 1
@@ -189,7 +190,7 @@ def decide_box(task: Mapping[str, Any]) -> dict[str, Any]:
     try:
         ext = _extended(_canonical(task["config"]), _canonical(task["ranges"]), _canonical(task.get("inputs") or {}))
         problem = restrict(ext, box, settings.pad)
-        eps = settings.eps if settings.eps is not None else (problem.default_eps or 0.1)
+        eps = settings.eps if settings.eps is not None else default_eps(problem)[0]
         names = list(box)
         witness = None
         chains = 0

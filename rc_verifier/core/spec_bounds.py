@@ -1,4 +1,4 @@
-"""Constants of the spec's predicates over a box, and the rounding of a suggested ε.
+"""Constants of the spec's predicates over a box, the ε a problem without one gets, and the rounding of a suggested ε.
 
 Shared by the uniform search (verify), the adaptive search and the falsifier, so that none of them
 imports another's private helpers (the verify ↔ adaptive import cycle).
@@ -88,3 +88,43 @@ def round_down(value: float, digits: int = 2) -> float:
     scale = 10.0**exponent
     rounded = math.floor(value / scale) * scale
     return rounded if rounded <= value else rounded - scale
+
+
+#: ε a problem that names none gets, as a share of its spec's scale (:func:`spec_scale`): the ε-relaxed
+#: methods (uniform, adaptive) then resolve margins down to 10 % of it; reach and the probe do not use ε
+EPS_SHARE = 0.1
+
+
+def spec_scale(problem: Problem) -> float | None:
+    """The least, over the spec's predicates, of sup h over X × [0, D_T]: how deep inside a predicate a state can be.
+
+    For ``|x| ≤ c`` this is c, for a ball its radius. An upper bound by interval arithmetic (never too small);
+    None where no predicate has a finite positive bound.
+    """
+    states = problem.dynamics.states if isinstance(problem.dynamics, SymbolicDynamics) else None
+    if states is None:
+        states = tuple(sympy.Symbol(n, real=True) for n in problem.state_names)
+    lo = np.concatenate([problem.state_box.lower, [0.0]])[:, None]
+    hi = np.concatenate([problem.state_box.upper, [problem.duration]])[:, None]
+    sups: list[float] = []
+    for atom in problem.spec.atoms:
+        try:
+            _, top = IntervalFunction([atom.predicate.expr], (*states, TIME))(lo, hi)
+        except Exception:  # an expression interval arithmetic cannot bound gives no scale, not an error
+            continue
+        value = float(top[0, 0])
+        if math.isfinite(value) and value > 0:
+            sups.append(value)
+    return min(sups) if sups else None
+
+
+def default_eps(problem: Problem) -> tuple[float, str]:
+    """The ε of a run that names none, and where it comes from: the problem's own, else 1 % of its spec's scale."""
+    if problem.default_eps is not None:
+        return float(problem.default_eps), "the problem's"
+    scale = spec_scale(problem)
+    if scale is None:
+        return EPS_SHARE, f"none given, so {EPS_SHARE:g}: the spec's scale over X could not be bounded; only the uniform and adaptive searches use ε"
+    eps = round_down(EPS_SHARE * scale)
+    return eps, (f"none given, so {EPS_SHARE:.0%} of the spec's scale {scale:.6g} (its predicates' least largest value over X), "
+                 "rounded down; only the uniform and adaptive searches use ε")

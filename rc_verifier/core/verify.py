@@ -37,7 +37,7 @@ from .result import Margin, UniformCertificate, Verdict, VerificationResult, Wit
 from .sampling import grid
 from .search import Chain, GenuineCheck, Search, SearchOutcome, SearchSetup, predicted_memory
 from .spec import PredicateFn
-from .spec_bounds import SpecConstants, round_down, spec_constants
+from .spec_bounds import SpecConstants, default_eps, round_down, spec_constants
 
 __all__ = ["BOUNDS", "DEFAULT_BUDGET", "DEFAULT_RESERVE", "MAX_STEPS", "METHODS", "SpecConstants", "prepare", "verify"]
 
@@ -235,18 +235,23 @@ class Prepared:
     bound: GrowthBound
 
 
-def _check_eps(eps: float | None, problem: Problem) -> float:
+def _resolve_eps(eps: float | None, problem: Problem) -> tuple[float, str]:
+    """A checked ε and, where it was derived (not given, none in the problem), why that one (spec_bounds.default_eps)."""
+    source = ""
     if eps is None:
-        eps = problem.default_eps
-    if eps is None:
-        raise InputError(f"problem {problem.name!r} has no default ε: give --eps")
+        eps, source = default_eps(problem)
+        source = "" if problem.default_eps is not None else source
     try:
         eps = float(eps)
     except (TypeError, ValueError):
         raise InputError(f"ε must be a number, got {eps!r}") from None
     if not math.isfinite(eps) or eps <= 0:
         raise InputError(f"ε must be a finite number > 0, got {eps}")
-    return eps
+    return eps, source
+
+
+def _check_eps(eps: float | None, problem: Problem) -> float:
+    return _resolve_eps(eps, problem)[0]
 
 
 def prepare(
@@ -417,26 +422,43 @@ def verify(
     if time_limit is not None and not (isinstance(time_limit, (int, float)) and time_limit > 0 and math.isfinite(time_limit)):
         raise InputError(f"time limit must be a finite number of seconds > 0, got {time_limit}")
     check_horizon(problem)
+    resolved, source = _resolve_eps(eps, problem)
+    result = _dispatch(problem, resolved, spec, time_limit, cancel, progress, notice)
+    if source:  # ε was not given and the problem names none: say which one the run used, and why
+        result.checks.insert(0, f"ε = {resolved:g}: {source}")
+    return result
+
+
+def _dispatch(
+    problem: Problem,
+    eps: float,
+    spec: Method,
+    time_limit: float | None,
+    cancel: Callable[[], bool] | None,
+    progress: Callable[[float, int], None] | None,
+    notice: NoticeHook | None,
+) -> VerificationResult:
+    """The run of the method ``spec`` names, at a checked ε."""
     # adaptive and reach are imported when asked for, to keep a first run light (issue 16), not to hide a cycle:
     # none of them imports this module (test_adaptive checks adaptive; auto gets ``run=verify``). auto, the
     # default, is imported with this module: its import (≈ 10 ms: auto, falsify) belongs to the engine's.
     if isinstance(spec, Auto):
         return verify_auto(
-            problem, _check_eps(eps, problem), budget=spec.budget, time_limit=time_limit, stop_at_first=spec.stop_at_first,
+            problem, eps, budget=spec.budget, time_limit=time_limit, stop_at_first=spec.stop_at_first,
             cancel=cancel, progress=progress, run=verify,
         )
     if isinstance(spec, Reach):
         from .reach import verify_reach
 
         return verify_reach(
-            problem, _check_eps(eps, problem), time_limit=time_limit, budget=spec.budget, cancel=cancel, progress=progress,
+            problem, eps, time_limit=time_limit, budget=spec.budget, cancel=cancel, progress=progress,
             **spec.options(),
         )
     if isinstance(spec, Adaptive):
         from .adaptive import verify_adaptive
 
         return verify_adaptive(
-            problem, _check_eps(eps, problem), time_limit=time_limit, budget=spec.budget, metric=spec.metric,
+            problem, eps, time_limit=time_limit, budget=spec.budget, metric=spec.metric,
             stop_at_first=spec.stop_at_first, cancel=cancel, progress=progress,
         )
     assert isinstance(spec, Uniform)

@@ -151,11 +151,13 @@ def recorded_method(final: Sequence[tuple[int, Any]]) -> tuple[str, str]:
 
 def _override(c: Config, problem_name: str | None, eps: float | None, warnings: list[str]) -> Config:
     """--problem NAME (the registered definition; a different problem resets the defaults) and --eps E."""
+    from rc_verifier.core.spec_bounds import default_eps
+
     run = c.run
     if problem_name:
         problem = _problem(problem_name, None, "--problem", warnings)
         if problem.name != run.problem.name:
-            run = RunConfig(problem, float(problem.default_eps or run.eps), run.method, run.search, budget=run.budget)
+            run = RunConfig(problem, default_eps(problem)[0], run.method, run.search, budget=run.budget)
         else:
             run = run.replace(problem=problem)
     if eps is not None:
@@ -190,11 +192,13 @@ def configurations(
                 f"{path}: no configuration: no messages on {chosen['config'] or DEFAULT_TOPICS['config']} and no "
                 "rc_verifier.problem metadata; give --problem NAME (and --eps E)"
             )
+        from rc_verifier.core.spec_bounds import default_eps
+
         base = _problem(problem, None, "--problem", warnings)
         method, search = recorded_method(final)
-        run = RunConfig(base, float(eps if eps is not None else base.default_eps or 0.0), method, search)
+        run = RunConfig(base, float(eps) if eps is not None else default_eps(base)[0], method, search)
         if not (run.eps > 0):
-            raise ReplayError(f"problem {base.name!r} has no default ε: give --eps")
+            raise ReplayError(f"--eps must be a number > 0, got {run.eps}")
         configs = [Config(run, start, "command line", None, bool(final and any(int(s.run_id) == 1 for _, s in final)))]
         source = "command line (--problem)"
     elif problem or eps is not None:

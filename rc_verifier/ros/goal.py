@@ -13,6 +13,7 @@ from typing import Any
 
 from rc_verifier.core.errors import RCVerifierError
 from rc_verifier.core.problem import Problem
+from rc_verifier.core.spec_bounds import default_eps
 from rc_verifier.inputs import InputFieldError, Inputs
 from rc_verifier.runconfig import GOAL, ConfigError, RunConfig, accept, check_method, check_search, merge_mode
 
@@ -47,7 +48,7 @@ def goal_run(config: RunConfig, inputs: Inputs, goal: Any, lookup: Callable[[str
             problem = lookup(goal.problem)
         except RCVerifierError as exc:
             raise InputFieldError(f"{FIELD}.problem", str(exc)) from None
-        config = RunConfig(problem, float(problem.default_eps or 0.0), budget=config.budget)
+        config = RunConfig(problem, default_eps(problem)[0], budget=config.budget)
         inputs = Inputs()
     if not (goal.eps <= 0) or math.isnan(goal.eps):  # NaN is not "<= 0": refuse it, do not default it
         if not math.isfinite(goal.eps):

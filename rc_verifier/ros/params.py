@@ -25,6 +25,7 @@ from rc_verifier.core import problem_file
 from rc_verifier.core.errors import RCVerifierError
 from rc_verifier.core.problem import Problem
 from rc_verifier.core.registry import problem_names
+from rc_verifier.core.spec_bounds import default_eps
 from rc_verifier.runconfig import (
     DEFAULT_BUDGET,
     METHOD_CHOICES,
@@ -125,7 +126,7 @@ def param_value(node: Node, name: str) -> Any:
 def problem_defaults(problem: Problem) -> dict[str, Parameter]:
     """The parameters a switch to ``problem`` resets (when the same change does not set them): eps and the defaults."""
     return {
-        "eps": Parameter("eps", Parameter.Type.DOUBLE, float(problem.default_eps or 0.0)),
+        "eps": Parameter("eps", Parameter.Type.DOUBLE, default_eps(problem)[0]),
         "controller.names": Parameter("controller.names", Parameter.Type.STRING_ARRAY, list(problem.params)),
         "controller.values": Parameter("controller.values", Parameter.Type.DOUBLE_ARRAY, [float(v) for v in problem.params.values()]),
         "disturbance.names": Parameter("disturbance.names", Parameter.Type.STRING_ARRAY, list(problem.input_names)),
@@ -163,8 +164,8 @@ def declare_parameters(node: Node, lookup: Callable[[str], Problem], file_proble
         raise ConfigError(f"parameter problem: {exc}") from None
     node.declare_parameter(
         "eps",
-        float(base.default_eps or 0.0),
-        descriptor("resolution ε of the ε-relaxed problem (> 0); defaults to the problem's", lo=0.0, hi=1.0e6),
+        default_eps(base)[0],
+        descriptor("resolution ε of the ε-relaxed problem (> 0); defaults to the problem's, else 10 % of its spec's scale", lo=0.0, hi=1.0e6),
     )
     node.declare_parameter(
         "method",

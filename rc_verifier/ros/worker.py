@@ -98,10 +98,11 @@ class Job:
         """The same run as a RunJob (its effective params and box become the configuration's defaults)."""
         from rc_verifier.core.problem_file import problem_from_config
         from rc_verifier.core.registry import get_problem
+        from rc_verifier.core.spec_bounds import default_eps
         from rc_verifier.runconfig import RunConfig
 
         problem = get_problem(self.problem) if self.config is None else problem_from_config(self.config, f"job {self.run_id}")
-        eps = self.eps if self.eps is not None else float(problem.default_eps or 0.0)
+        eps = self.eps if self.eps is not None else default_eps(problem)[0]
         bounds = {n: (float(lo), float(hi)) for n, lo, hi in zip(self.input_names, self.lower, self.upper)}
         config = RunConfig.from_mode(problem, eps, self.mode or "", self.budget, self.params, bounds)
         return RunJob(self.run_id, config.to_json(next_run_id=None, reason="job", starts_run=True), Inputs(), self.slot)

@@ -1,0 +1,87 @@
+"""A problem that names no ε still gets an answer: ε is 10 % of its spec's scale, and the result says so.
+
+The spec's scale is the least, over the spec's predicates, of its largest value over X (by interval
+arithmetic, so never too small); the CLI, verify(), the node's parameter, replay and region all take it.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+import pytest
+
+from rc_verifier.cli import main
+from rc_verifier.core.problem_file import problem_from_config
+from rc_verifier.core.result import Verdict
+from rc_verifier.core.spec_bounds import EPS_SHARE, default_eps, spec_scale
+from rc_verifier.core.verify import verify
+
+#: a damped oscillator under a small push; |x| ≤ 1.5 always, X = [-2, 2] × [-3, 3]
+CONFIG: dict[str, Any] = {
+    "name": "no-eps",
+    "states": {"x": [-2.0, 2.0], "v": [-3.0, 3.0]},
+    "initial": {"x": [-0.1, 0.1], "v": 0.0},
+    "inputs": {"u": [-0.2, 0.2]},
+    "params": {"k": 1.0},
+    "dynamics": {"x": "v", "v": "-k*x - v + u"},
+    "dt": 0.5,
+    "horizon": 2,
+    "spec": {"always": {"inside_box": {"coords": ["x"], "center": [0.0], "half_width": 1.5}}},
+}
+
+
+def _problem(**changes: Any) -> Any:
+    config = copy.deepcopy(CONFIG)
+    config.update(changes)
+    return problem_from_config(config, "test")
+
+
+def test_spec_scale_is_the_deepest_a_state_can_be_inside_the_spec() -> None:
+    scale = spec_scale(_problem())
+    assert scale is not None and 1.5 <= scale <= 1.5 * (1 + 1e-12)
+    # two predicates: the smaller scale counts (a ball of radius 0.4 around the origin of (x, v))
+    both = {"all": [CONFIG["spec"], {"always": {"inside_ball": {"coords": ["x", "v"], "center": [0, 0], "radius": 0.4}}}]}
+    scale = spec_scale(_problem(spec=both))
+    assert scale is not None and 0.4 <= scale <= 0.4 * (1 + 1e-12)
+
+
+def test_default_eps_is_the_problems_own_else_a_share_of_the_scale() -> None:
+    assert default_eps(_problem(eps=0.3)) == (0.3, "the problem's")
+    eps, source = default_eps(_problem())
+    assert eps == pytest.approx(EPS_SHARE * 1.5) and eps <= EPS_SHARE * spec_scale(_problem())  # rounded down, not up
+    assert "none given" in source and "spec's scale" in source
+
+
+def test_verify_without_eps_decides_and_says_which_eps_it_used() -> None:
+    result = verify(_problem(), time_limit=30)
+    assert result.verdict is Verdict.VERIFIED, result.message
+    assert result.eps == pytest.approx(0.15)
+    assert result.checks[0].startswith("ε = 0.15: none given, so 10%"), result.checks[:2]
+    # the same problem with its own ε: that one, and no such line
+    own = verify(_problem(eps=0.3), time_limit=30)
+    assert own.eps == 0.3 and not any(c.startswith("ε = ") for c in own.checks)
+    # an unsafe push is falsified without an ε too
+    unsafe = verify(_problem(inputs={"u": [2.5, 3.0]}, horizon=6), time_limit=30)
+    assert unsafe.verdict is Verdict.FALSIFIED, unsafe.message
+
+
+def test_cli_verify_without_eps(tmp_path: Any, capsys: pytest.CaptureFixture[str]) -> None:
+    import yaml
+
+    path = tmp_path / "no_eps.yaml"
+    path.write_text(yaml.safe_dump(CONFIG), encoding="utf-8")
+    code = main(["verify", "--problem-file", str(path), "--time-limit", "30"])
+    out = capsys.readouterr().out
+    assert code == 0 and "no-eps: VERIFIED" in out, out
+    assert "ε = 0.15, margin = " in out and "(none given, so 10% of the spec" in out
+    code = main(["bounds", "--problem-file", str(path)])
+    assert code == 0, capsys.readouterr()
+
+
+def test_a_bad_eps_is_still_refused() -> None:
+    from rc_verifier.core.errors import InputError
+
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(InputError, match="ε must be a finite number > 0"):
+            verify(_problem(), bad)
