@@ -1,8 +1,8 @@
 """The reach method (rc_verifier/core/reach, docs/reach.md): its enclosures must contain the exact flow.
 
 (a) linear systems with inputs: every vertex of X_init × U^k, propagated exactly (expm of the augmented
-system), lies in every step's enclosures, at the step's ends and inside it; (b) nonlinear systems: many
-RK4-simulated trajectories never leave them; (c) a halved Lagrange remainder is caught by (a)-style
+system), lies in every step's enclosures, at the step's ends and inside it; (b) nonlinear systems, one with a
+disturbance input: a million RK4-simulated trajectories each never leave them; (c) a halved Lagrange remainder is caught by (a)-style
 containment on a system where the remainder bound is attained; (d) verdicts: proven problems verified,
 unsafe ones never, and bad input gives one-line errors.
 """
@@ -117,24 +117,27 @@ def test_linear_exact_reachable_set_inside_every_enclosure(seed: int) -> None:
 # ------------------------------------------------------------------------------ (b) nonlinear
 
 
-def _rk4(f, x: np.ndarray, t: float, dt: float) -> np.ndarray:
-    steps = max(1, round(t / dt))
-    h = t / steps
-    for _ in range(steps):
-        k1 = f(x)
-        k2 = f(x + 0.5 * h * k1)
-        k3 = f(x + 0.5 * h * k2)
-        k4 = f(x + h * k3)
+def _rk4(f, x: np.ndarray, u: np.ndarray, t: float, substeps: int) -> np.ndarray:
+    h = t / substeps
+    for _ in range(substeps):
+        k1 = f(x, u)
+        k2 = f(x + 0.5 * h * k1, u)
+        k3 = f(x + 0.5 * h * k2, u)
+        k4 = f(x + h * k3, u)
         x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     return x
 
 
-def _vdp(x: np.ndarray) -> np.ndarray:
+def _vdp(x: np.ndarray, u: np.ndarray) -> np.ndarray:
     return np.stack([x[1], (1 - x[0] ** 2) * x[1] - x[0]])
 
 
-def _pendulum(x: np.ndarray) -> np.ndarray:
+def _pendulum(x: np.ndarray, u: np.ndarray) -> np.ndarray:
     return np.stack([x[1], -np.sin(x[0]) - np.tanh(3 * x[1]) + 0.5 * x[2], np.zeros_like(x[2])])
+
+
+def _pushed_pendulum(x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    return np.stack([x[1], -np.sin(x[0]) - np.tanh(3 * x[1]) + u[0]])
 
 
 NONLINEAR = {
@@ -145,32 +148,82 @@ NONLINEAR = {
                   "initial": {"th": [0.8, 1.0], "om": [-0.1, 0.1], "k": [0.9, 1.1]},
                   "dynamics": {"th": "om", "om": "-sin(th) - tanh(3*om) + 0.5*k", "k": "0"}, "dt": 0.5, "horizon": 6,
                   "spec": {"always": {"expr": "3 - th"}}}, _pendulum),
+    # a torque disturbance, constant on each of 6 segments: each segment's box enters as new generators
+    "pushed pendulum": ({"name": "pend-u", "states": {"th": [-4, 4], "om": [-6, 6]},
+                         "initial": {"th": [0.8, 1.0], "om": [-0.1, 0.1]}, "inputs": {"u": [-0.2, 0.2]},
+                         "dynamics": {"th": "om", "om": "-sin(th) - tanh(3*om) + u"}, "dt": 0.5, "horizon": 6,
+                         "spec": {"always": {"expr": "3 - th"}}}, _pushed_pendulum),
 }
+#: trajectories per model (the issue asks for millions), simulated in chunks of this many
+SAMPLES, CHUNK = 1_000_000, 250_000
+#: RK4 substeps per half step tried for the million, and those of the reference that measures their error
+SUBSTEPS, FINE_SUBSTEPS = (1, 2, 4), 16
+#: the most a point may lie outside an enclosure and still count as inside: ten times the simulation's error
+MAX_SLACK = 1e-6
+
+
+def _starts(prob: object, rng: np.random.Generator, count: int, corners: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Initial states (the corners of X_init first) and one input per segment: half bang-bang (the vertices of
+    U, where the worst case usually is), half uniform in U."""
+    lo, hi = prob.initial_box.lower, prob.initial_box.upper  # type: ignore[attr-defined]
+    x = rng.uniform(lo[:, None], hi[:, None], size=(prob.n, count))  # type: ignore[attr-defined]
+    if corners:
+        x[:, : 2 ** prob.n] = np.array(list(itertools.product(*zip(lo, hi)))).T  # type: ignore[attr-defined]
+    m, k = prob.m, prob.horizon  # type: ignore[attr-defined]
+    ulo, uhi = prob.input_box.lower, prob.input_box.upper  # type: ignore[attr-defined]
+    u = rng.uniform(ulo[None, :, None], uhi[None, :, None], size=(k, m, count))
+    bang = rng.random(size=(k, m, count)) < 0.5
+    u[:, :, : count // 2] = np.where(bang[:, :, : count // 2], ulo[None, :, None], uhi[None, :, None])
+    return x, u
+
+
+def _flow(f, rec: list, prob: object, x: np.ndarray, u: np.ndarray, substeps: int):
+    """Each step's (record, mid-step points, step-end points), simulated from x under inputs u."""
+    for t0, h, during, alo, ahi, end in rec:
+        k = min(int(t0 / prob.dt + 1e-9), prob.horizon - 1)  # type: ignore[attr-defined]
+        mid = _rk4(f, x, u[k], 0.5 * h, substeps)
+        x = _rk4(f, mid, u[k], 0.5 * h, substeps)
+        yield (t0, h, during, alo, ahi, end), mid, x
 
 
 @pytest.mark.parametrize("name", sorted(NONLINEAR))
-def test_nonlinear_simulated_trajectories_never_leave(name: str, samples: int = 10000, seed: int = 7) -> None:
+def test_nonlinear_simulated_trajectories_never_leave(name: str, seed: int = 7) -> None:
+    """A million RK4 trajectories (corners and, for inputs, bang-bang sequences included) stay in every a-priori
+    box, time-interval enclosure and step-end enclosure, at mid-step and at the step's end. The slack allowed
+    is ten times the simulation's own error, measured against finer steps on a subset (at least TOL, < 1e-6)."""
     cfg, f = NONLINEAR[name]
     prob = problem_from_config(cfg)
     part, rec = algorithm.trace(prob, max_step=0.0625)
     assert part.reason == "", part.reason
     rng = np.random.default_rng(seed)
-    lo, hi = prob.initial_box.lower, prob.initial_box.upper
-    x = rng.uniform(lo[:, None], hi[:, None], size=(prob.n, samples))
-    x[:, :2 ** prob.n] = np.array(list(itertools.product(*zip(lo, hi)))).T  # the corners too
-    t = 0.0
+    # the simulation's error: 2,000 trajectories at 1, 2, 4 substeps against FINE_SUBSTEPS; the fewest that err by
+    # less than a tenth of the slack simulate the million
+    x, u = _starts(prob, rng, 2000, corners=True)
+    for substeps in SUBSTEPS:
+        err = 0.0
+        for (_, c_mid, c_end), (_, f_mid, f_end) in zip(_flow(f, rec, prob, x, u, substeps), _flow(f, rec, prob, x, u, FINE_SUBSTEPS)):
+            err = max(err, float(np.max(np.abs(c_end - f_end))), float(np.max(np.abs(c_mid - f_mid))))
+        slack = max(TOL, 10 * err)
+        if slack < MAX_SLACK:
+            break
+    assert slack < MAX_SLACK, f"the simulation is too coarse to check the enclosures: error {err:g} at {substeps} substeps"
     dirs = np.vstack([np.eye(prob.n), -np.eye(prob.n), rng.normal(size=(8, prob.n))])
-    for t0, h, during, alo, ahi, end in rec:
-        assert abs(t0 - t) < 1e-12
-        mid = _rk4(f, x, 0.5 * h, 2e-3)
-        x = _rk4(f, mid, 0.5 * h, 2e-3)
-        t = t0 + h
-        for pts, label in ((mid, "mid-step"), (x, "step end")):
-            assert np.all(pts >= alo[:, None] - TOL) and np.all(pts <= ahi[:, None] + TOL), f"{label} outside the a-priori box at t={t0}"
-        for z, pts in ((during, mid), (during, x), (end, x)):
-            for d in dirs:
-                assert np.min(d @ pts) >= z.support_lower(d) - TOL, f"trajectory outside an enclosure at t={t0}"
-    assert t == pytest.approx(prob.duration)
+    done = 0
+    while done < SAMPLES:
+        x, u = _starts(prob, rng, CHUNK, corners=done == 0)
+        t = 0.0
+        for (t0, h, during, alo, ahi, end), mid, pts in _flow(f, rec, prob, x, u, substeps):
+            assert abs(t0 - t) < 1e-12
+            t = t0 + h
+            for p, label in ((mid, "mid-step"), (pts, "step end")):
+                assert np.all(p >= alo[:, None] - slack) and np.all(p <= ahi[:, None] + slack), f"{label} outside the a-priori box at t={t0}"
+            for z, p in ((during, mid), (during, pts), (end, pts)):
+                low = dirs @ p
+                for d, row in zip(dirs, low):
+                    assert float(np.min(row)) >= z.support_lower(d) - slack, f"trajectory outside an enclosure at t={t0}"
+        assert t == pytest.approx(prob.duration)
+        done += CHUNK
+    assert done >= 1_000_000
 
 
 # ------------------------------------------------------------------------------ (c) tampering is caught
