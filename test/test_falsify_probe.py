@@ -70,3 +70,17 @@ def test_a_one_percent_violation_of_each_robot_model_is_falsified_with_a_genuine
     assert u.shape == (problem.horizon, problem.m)
     assert np.all(u >= problem.input_box.lower) and np.all(u <= problem.input_box.upper)
     np.testing.assert_array_equal(w.states[0], x0)
+
+
+@pytest.mark.parametrize("stem", ["cartpole", "quadrotor_planar"])
+def test_patience_ends_a_converged_probe_and_keeps_its_witnesses(stem: str) -> None:
+    """patience = 3: on the +10 % (safe) model the probe stops once its least g stops falling, long before its
+    10 s; on the −1 % one it still gives the witness (auto's probes before reach use it, core/auto.py)."""
+    safe = probe(scaled(MODELS / f"{stem}.yaml", 1.1), time_limit=10.0, seed=2, patience=3)
+    assert safe.witness is None and safe.converged and "converged" in safe.message, safe.message
+    assert safe.wall_time < 5.0 and safe.rounds >= 4, (safe.wall_time, safe.rounds)
+    # without patience the same probe runs to its limit
+    full = probe(scaled(MODELS / f"{stem}.yaml", 1.1), time_limit=1.0, seed=2)
+    assert not full.converged and full.wall_time >= 1.0
+    unsafe = probe(scaled(MODELS / f"{stem}.yaml", 0.99), time_limit=10.0, seed=2, patience=3)
+    assert unsafe.witness is not None and unsafe.witness.genuine and not unsafe.converged, unsafe.message

@@ -11,7 +11,7 @@ Order, each under what is left of one time limit:
    few seconds at most: linear in the number of disturbance segments, it proves most safe models in
    well under a second (lane-keeping gains the uniform search leaves inconclusive: 0.03-0.1 s), so
    the probe's full share, spent in vain on a safe system, comes after it;
-4. the probe for the rest of its share;
+4. the probe for the rest of its share, or until its least g stops falling (``PROBE_PATIENCE``);
 5. reach with its default steps, then the adaptive search (local bounds, refinement), which may also
    find a counterexample;
 6. the uniform search again at the full budget, if that budget admits it;
@@ -57,6 +57,10 @@ PROBE_SHARE, PROBE_CAP = 0.1, 2.0
 PROBE_SHARE_INPUTS = 0.2
 #: of that share, the seconds spent before the coarse reach attempt (the probe's first round fits in it)
 PROBE_QUICK = 0.3
+#: the probes before reach stop once their least g has not fallen for this many rounds (falsify.probe's
+#: ``patience``): on the safe robot and ARCH models it stops falling by the 3rd round, while every unsafe one
+#: (the robots' −1 %, quad_D08) gives its witness in round 1 or 2; the last probe keeps its whole time
+PROBE_PATIENCE = 3
 #: reach is tried first with coarse steps (cheap: compiled, it proves Laub-Loomis W = 0.01 and the 12-state
 #: quadrotors in a fraction of a second) for at most this long and this share of what is left, then with its
 #: default steps, which most problems need (van der Pol at 0.0625 s does not split into provable parts)
@@ -179,11 +183,11 @@ def verify_auto(
             return finish(first, "uniform")
         keep(first)
 
-    def run_probe(seconds: float, seed: int) -> ProbeOutcome | None:
+    def run_probe(seconds: float, seed: int, patience: int | None = None) -> ProbeOutcome | None:
         """The falsification probe as one attempt: its ProbeOutcome, or None after an error (recorded)."""
         t0 = time.perf_counter()
         try:
-            found = probe(problem, time_limit=max(0.0, seconds), seed=seed, cancel=cancel)
+            found = probe(problem, time_limit=max(0.0, seconds), seed=seed, cancel=cancel, patience=patience)
         except Cancelled:
             raise
         except Exception as exc:  # as for a method: one line naming the probe, and auto moves on
@@ -204,7 +208,7 @@ def verify_auto(
     probe_share = min(PROBE_CAP, (PROBE_SHARE_INPUTS if problem.m > 0 else PROBE_SHARE) * limit)
     probe_spent = 0.0
     if left() > 0.05:
-        found = run_probe(min(PROBE_QUICK, probe_share, left()), seed=0)
+        found = run_probe(min(PROBE_QUICK, probe_share, left()), seed=0, patience=PROBE_PATIENCE)
         if found is not None:
             probe_spent = found.wall_time
             if found.witness is not None:
@@ -227,7 +231,7 @@ def verify_auto(
     for method, label in plan:
         if method is None:  # the rest of the probe's share
             if probe_share - probe_spent > 0.05 and left() > 0.05:
-                found = run_probe(min(probe_share - probe_spent, left()), seed=2)
+                found = run_probe(min(probe_share - probe_spent, left()), seed=2, patience=PROBE_PATIENCE)
                 if found is not None and found.witness is not None:
                     return finish(_falsified(problem, eps, found), "probe")
             continue

@@ -35,6 +35,8 @@ MAX_BATCH = 4096
 MIN_STEPS = 8
 #: least robust candidates kept between rounds, and confirmed by the reference integrator
 ELITE = 16
+#: a round "improves" when it lowers the least sampled g by more than this share of it (``patience``)
+IMPROVEMENT = 1e-4
 #: the probe re-simulates at most this many candidates per round whose sampled g is still ≥ 0 (the reference
 #: may find a peak between samples). Every candidate sampled below 0 is tried. Each try is a DOP853 solve at
 #: rtol 1e-11 (≈ 60 ms on the cart-pole's 5 s): trying the whole elite of a spec whose scale is 0.05 spent
@@ -53,6 +55,7 @@ class ProbeOutcome:
     rounds: int
     wall_time: float
     message: str
+    converged: bool = False  # stopped before its time limit: the least g stopped improving (``patience``)
 
 
 def _symbols(problem: Problem) -> tuple[sympy.Symbol, ...]:
@@ -212,9 +215,13 @@ def probe(
     time_limit: float = 2.0,
     seed: int = 0,
     cancel: Callable[[], bool] | None = None,
+    patience: int | None = None,
 ) -> ProbeOutcome:
     """Search for a genuine counterexample for at most ``time_limit`` seconds.
 
+    ``patience``: stop sooner, after that many rounds in a row in which the least sampled g did not fall
+    (by more than IMPROVEMENT of itself): the local search has converged, and on a safe system the rest of
+    the time would be spent in vain (auto's probes before reach; None: use the whole time limit).
     The candidates follow from ``seed``; how many rounds run (and how large they grow) depends on the
     time the machine gives, so only a work-limited caller (``region``) is deterministic.
     """
@@ -253,6 +260,7 @@ def probe(
     checked: set[bytes] = set()
     witness: Witness | None = None
     message = ""
+    least, stale, converged = math.inf, 0, False
     while True:
         if cancel is not None and cancel():
             raise Cancelled()
@@ -279,6 +287,14 @@ def probe(
         if time.perf_counter() > deadline:
             message = f"no counterexample in {trajectories} simulated chains ({rounds} rounds); least sampled g {best_g[0]:.4g}"
             break
+        improved = not math.isfinite(least) or best_g[0] < least - IMPROVEMENT * abs(least)
+        stale = 0 if improved else stale + 1
+        least = min(least, float(best_g[0]))
+        if patience is not None and stale >= patience:
+            converged = True
+            message = (f"no counterexample in {trajectories} simulated chains ({rounds} rounds); least sampled g "
+                       f"{best_g[0]:.4g}, unchanged for {stale} rounds (converged)")
+            break
         # next round: perturb the elite in normalised coordinates, shrinking; keep some global samples
         parents = best_z[:, rng.integers(0, best_z.shape[1], size=batch * 3 // 4)]
         step = sigma * rng.standard_normal(parents.shape)
@@ -296,6 +312,7 @@ def probe(
         rounds=rounds,
         wall_time=time.perf_counter() - started,
         message=message,
+        converged=converged,
     )
 
 
