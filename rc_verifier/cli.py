@@ -208,10 +208,10 @@ class _Progress:
     line on stderr even when a loaded machine makes that take seconds).
     """
 
-    def __init__(self, label: str = "of predicted work", first: float = 1.0, every: float = 2.0) -> None:
+    def __init__(self, label: str = "of predicted work", first: float = 1.0, every: float = 2.0, unit: str = "segments") -> None:
         self.start = time.perf_counter()
         self.last = -math.inf  # when a line was last printed
-        self.label = label
+        self.label, self.unit = label, unit
         self.first, self.every = first, every
         self.stage_first = math.inf
         self.stage = "starting"
@@ -231,7 +231,7 @@ class _Progress:
         if self.state is None:
             return f"{self.stage} ({elapsed:.0f} s)"
         fraction, segments = self.state
-        return f"{fraction:6.1%} {self.label}, {segments} segments ({elapsed:.0f} s)"
+        return f"{fraction:6.1%} {self.label}, {segments} {self.unit} ({elapsed:.0f} s)"
 
     def __call__(self, fraction: float, segments: int) -> None:
         self.state = (float(fraction), int(segments))
@@ -379,7 +379,14 @@ def cmd_verify(args: argparse.Namespace) -> int:
     _old_spellings(args)
     args.method = _method(args)
     # a uniform run predicted short shows progress only if it runs 5 s anyway (its errors stay one line)
-    progress = _Progress("certified", first=1.0) if args.method in ("adaptive", "reach", "auto") else _Progress(first=5.0)
+    # adaptive reports the share it has certified; reach and auto how far they have got (reach: the share of X_init
+    # proven plus the current part's time; auto: across its attempts), which is not a share proven
+    if args.method == "adaptive":
+        progress = _Progress("certified", first=1.0)
+    elif args.method in ("reach", "auto"):
+        progress = _Progress("of the way", first=1.0, unit="steps" if args.method == "reach" else "steps or segments")
+    else:
+        progress = _Progress(first=5.0)
     progress.stage = "reading the problem"
     with progress:
         return _verify_with(args, progress)

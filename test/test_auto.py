@@ -281,3 +281,32 @@ def test_method_objects_are_hashable_values() -> None:
     assert table[Reach(max_step=0.1, extra={"lift": 0})] == "a" and table[Reach()] == "b"
     with pytest.raises(InputError):
         Reach(extra=[("lift", 0)])  # type: ignore[arg-type]
+
+
+def test_an_undecided_run_reports_the_attempt_that_proved_the_most(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The coarse reach attempt proves nothing, the default-step one 34 % of X_init: the inconclusive verdict
+    names the second (before, the first kept its place as 'most informative', and cvdp23 at 120 s said
+    '0 part(s) proven' although 415 of 423 parts were)."""
+    import rc_verifier.core.adaptive as adaptive
+    import rc_verifier.core.reach as reach
+    from rc_verifier.core.result import VerificationResult
+
+    def undecided(problem, eps, *, message: str, share: float, key: str) -> VerificationResult:  # type: ignore[no-untyped-def]
+        return VerificationResult(verdict=Verdict.INCONCLUSIVE, message=message, problem=problem.name, method="x", eps=eps,
+                                  robustness=-math.inf, coverage={key: share})
+
+    def fake_reach(problem, eps, **kwargs):  # type: ignore[no-untyped-def]
+        coarse = kwargs.get("max_step") == auto_module.COARSE_REACH.max_step
+        text = "reach: 0 part(s) proven" if coarse else "reach: 415 of 423 part(s) proven (34.4 % of X_init)"
+        return undecided(problem, eps, message=text, share=0.0 if coarse else 0.344, key="proven_fraction")
+
+    def fake_adaptive(problem, eps, **kwargs):  # type: ignore[no-untyped-def]
+        return undecided(problem, eps, message="adaptive: 1 % certified", share=0.01, key="certified_fraction")
+
+    monkeypatch.setattr(reach, "verify_reach", fake_reach)
+    monkeypatch.setattr(adaptive, "verify_adaptive", fake_adaptive)
+    problem = problem_from_config(chain5(2.9), "test")
+    result = verify(problem, method="auto", time_limit=6.0)
+    assert result.verdict is Verdict.INCONCLUSIVE
+    assert [a["method"] for a in result.attempts if a["method"] != "probe"][:3] == ["reach (coarse steps)", "reach", "adaptive"]
+    assert "Most informative: reach: 415 of 423 part(s) proven (34.4 % of X_init)" in result.message, result.message

@@ -436,3 +436,12 @@ def test_time_limit_holds_for_the_whole_command() -> None:
     assert data["verdict"] in ("inconclusive", "verified")
     # 1 s is the target (measured here: 4.09-4.15 s wall for --time-limit 4); 1.5 s under the test run's load
     assert wall < 4.5, f"{wall:.2f} s for --time-limit 3"
+
+
+def test_reach_and_auto_progress_is_not_called_certified(capsys: pytest.CaptureFixture[str]) -> None:
+    """auto's and reach's progress is how far they have got (reach: the share proven plus the current part's time),
+    not a share proven: the heartbeat says 'of the way' (it said '58.6% certified' where reach had proven 34.4 %)."""
+    path = Path(__file__).resolve().parents[1] / "bench" / "arch-nln" / "verify" / "cvdp23.yaml"
+    assert main(["verify", "--problem-file", str(path), "--time-limit", "3"]) == 0
+    err = capsys.readouterr().err
+    assert "of the way" in err and "certified" not in err, err

@@ -144,9 +144,7 @@ def verify_auto(
 
     def keep(result: VerificationResult) -> None:
         nonlocal best
-        if best is None or (math.isfinite(result.robustness) and not math.isfinite(best.robustness)):
-            best = result
-        elif result.verdict is Verdict.INCONCLUSIVE and best.verdict is Verdict.OVER_BUDGET:
+        if best is None or _informative(result) > _informative(best):
             best = result
 
     def attempt(method: Method, share_hi: float, time_limit: float, label: str | None = None) -> VerificationResult | None:
@@ -278,6 +276,15 @@ def verify_auto(
     out.verdict = Verdict.INCONCLUSIVE
     out.message = f"inconclusive: {reason} after {time.perf_counter() - started:.3g} s of {limit:g} s; tried {tried}. Most informative: {out.message}"
     return finish(out, out.method or "auto")
+
+
+def _informative(result: VerificationResult) -> tuple[float, bool, bool]:
+    """How much an undecided result tells, to pick the one auto reports: the share it proved (reach: of X_init,
+    adaptive: of X_init × U), then whether it has a finite g, then inconclusive over over_budget."""
+    cov = result.coverage or {}
+    share = cov.get("proven_fraction", cov.get("certified_fraction", 0.0))
+    share = float(share) if isinstance(share, (int, float)) and math.isfinite(share) else 0.0
+    return share, math.isfinite(result.robustness), result.verdict is Verdict.INCONCLUSIVE
 
 
 def _lifted(problem: Problem) -> bool:
