@@ -187,8 +187,8 @@ def _flow(f, rec: list, prob: object, x: np.ndarray, u: np.ndarray, substeps: in
 
 
 @pytest.mark.parametrize("name", sorted(NONLINEAR))
-def test_nonlinear_simulated_trajectories_never_leave(name: str, seed: int = 7) -> None:
-    """A million RK4 trajectories (corners and, for inputs, bang-bang sequences included) stay in every a-priori
+def test_nonlinear_simulated_trajectories_never_leave(name: str, samples: int = SAMPLES, seed: int = 7) -> None:
+    """A million RK4 trajectories (``samples``; corners and, for inputs, bang-bang sequences included) stay in every a-priori
     box, time-interval enclosure and step-end enclosure, at mid-step and at the step's end. The slack allowed
     is ten times the simulation's own error, measured against finer steps on a subset (at least TOL, < 1e-6)."""
     cfg, f = NONLINEAR[name]
@@ -209,8 +209,9 @@ def test_nonlinear_simulated_trajectories_never_leave(name: str, seed: int = 7) 
     assert slack < MAX_SLACK, f"the simulation is too coarse to check the enclosures: error {err:g} at {substeps} substeps"
     dirs = np.vstack([np.eye(prob.n), -np.eye(prob.n), rng.normal(size=(8, prob.n))])
     done = 0
-    while done < SAMPLES:
-        x, u = _starts(prob, rng, CHUNK, corners=done == 0)
+    while done < samples:
+        chunk = min(CHUNK, samples - done)
+        x, u = _starts(prob, rng, chunk, corners=done == 0)
         t = 0.0
         for (t0, h, during, alo, ahi, end), mid, pts in _flow(f, rec, prob, x, u, substeps):
             assert abs(t0 - t) < 1e-12
@@ -222,8 +223,8 @@ def test_nonlinear_simulated_trajectories_never_leave(name: str, seed: int = 7) 
                 for d, row in zip(dirs, low):
                     assert float(np.min(row)) >= z.support_lower(d) - slack, f"trajectory outside an enclosure at t={t0}"
         assert t == pytest.approx(prob.duration)
-        done += CHUNK
-    assert done >= 1_000_000
+        done += chunk
+    assert done == samples
 
 
 # ------------------------------------------------------------------------------ (c) tampering is caught
