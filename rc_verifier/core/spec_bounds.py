@@ -119,7 +119,7 @@ def spec_scale(problem: Problem) -> float | None:
 
 
 def default_eps(problem: Problem) -> tuple[float, str]:
-    """The ε of a run that names none, and where it comes from: the problem's own, else 1 % of its spec's scale."""
+    """The ε of a run that names none, and where it comes from: the problem's own, else EPS_SHARE (10 %) of its spec's scale."""
     if problem.default_eps is not None:
         return float(problem.default_eps), "the problem's"
     scale = spec_scale(problem)
