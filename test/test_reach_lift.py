@@ -16,6 +16,7 @@ import pytest
 import sympy
 import yaml
 from scipy.optimize import linprog
+from test_reach import _rk4
 
 from rc_verifier.core.problem_file import problem_from_config
 from rc_verifier.core.reach import algorithm
@@ -156,20 +157,10 @@ def test_lifted_cartpole_simulated_trajectories_never_leave(samples: int = 3000,
     dirs = np.vstack([np.eye(4), -np.eye(4), rng.normal(size=(8, 4))])
     dt = prob.dt  # type: ignore[attr-defined]
 
-    def rk4(x: np.ndarray, wk: np.ndarray, t: float, steps: int = 4) -> np.ndarray:
-        h = t / steps
-        for _ in range(steps):
-            k1 = f(x, wk)
-            k2 = f(x + 0.5 * h * k1, wk)
-            k3 = f(x + 0.5 * h * k2, wk)
-            k4 = f(x + h * k3, wk)
-            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        return x
-
     for t0, h, during, alo, ahi, end in rec:
         wk = w[min(int((t0 + 1e-12) // dt), prob.horizon - 1)]  # type: ignore[attr-defined]
-        mid = rk4(x, wk, 0.5 * h)
-        x = rk4(mid, wk, 0.5 * h)
+        mid = _rk4(f, x, wk, 0.5 * h, 4)
+        x = _rk4(f, mid, wk, 0.5 * h, 4)
         assert np.all(x >= alo[:, None] - TOL) and np.all(x <= ahi[:, None] + TOL), f"outside the a-priori box at t={t0}"
         for z, pts in ((during, mid), (during, x), (end, x)):
             for d in dirs:
