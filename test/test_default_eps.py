@@ -10,6 +10,7 @@ import copy
 from typing import Any
 
 import pytest
+from test_problem_file import BASE
 
 from rc_verifier.cli import main
 from rc_verifier.core.problem_file import problem_from_config
@@ -17,17 +18,10 @@ from rc_verifier.core.result import Verdict
 from rc_verifier.core.spec_bounds import EPS_SHARE, default_eps, spec_scale
 from rc_verifier.core.verify import verify
 
-#: a damped oscillator under a small push; |x| ≤ 1.5 always, X = [-2, 2] × [-3, 3]
-CONFIG: dict[str, Any] = {
-    "name": "no-eps",
-    "states": {"x": [-2.0, 2.0], "v": [-3.0, 3.0]},
-    "initial": {"x": [-0.1, 0.1], "v": 0.0},
-    "inputs": {"u": [-0.2, 0.2]},
-    "params": {"k": 1.0},
-    "dynamics": {"x": "v", "v": "-k*x - v + u"},
-    "dt": 0.5,
-    "horizon": 2,
-    "spec": {"always": {"inside_box": {"coords": ["x"], "center": [0.0], "half_width": 1.5}}},
+#: test_problem_file's small valid problem (a damped oscillator, |x| ≤ 1.5 always, X = [-2, 2] × [-3, 3]) without its
+#: ε and its grid search, under a small push
+CONFIG: dict[str, Any] = {k: v for k, v in BASE.items() if k not in ("eps", "mode")} | {
+    "name": "no-eps", "inputs": {"u": [-0.2, 0.2]},
 }
 
 

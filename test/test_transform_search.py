@@ -20,11 +20,11 @@ from rc_verifier.core.problem import Problem, Transform
 from rc_verifier.core.rc import rc_coefficients
 from rc_verifier.core.registry import get_problem
 from rc_verifier.core.spec_bounds import spec_constants
-from rc_verifier.core.verify import _SHARED_BOUND, _check_eps
+from rc_verifier.core.verify import _SHARED_BOUND, _resolve_eps
 
 
 def _inputs(problem: Problem):
-    eps = _check_eps(None, problem)
+    eps = _resolve_eps(None, problem)[0]
     eb = _SHARED_BOUND.entry_bounds(problem, problem.state_box)
     base = _SHARED_BOUND.constants(problem, Transform.identity(problem.n, problem.m), problem.state_box)
     l_b = spec_constants(problem, problem.state_box, base.rate).l_b

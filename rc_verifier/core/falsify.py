@@ -284,16 +284,14 @@ def probe(
         if witness is not None:
             message = f"genuine counterexample after {trajectories} simulated chains ({rounds} rounds)"
             break
-        if time.perf_counter() > deadline:
-            message = f"no counterexample in {trajectories} simulated chains ({rounds} rounds); least sampled g {best_g[0]:.4g}"
-            break
         improved = not math.isfinite(least) or best_g[0] < least - IMPROVEMENT * abs(least)
         stale = 0 if improved else stale + 1
         least = min(least, float(best_g[0]))
-        if patience is not None and stale >= patience:
-            converged = True
-            message = (f"no counterexample in {trajectories} simulated chains ({rounds} rounds); least sampled g "
-                       f"{best_g[0]:.4g}, unchanged for {stale} rounds (converged)")
+        late = time.perf_counter() > deadline
+        converged = not late and patience is not None and stale >= patience
+        if converged or late:
+            message = f"no counterexample in {trajectories} simulated chains ({rounds} rounds); least sampled g {best_g[0]:.4g}"
+            message += f", unchanged for {stale} rounds (converged)" if converged else ""
             break
         # next round: perturb the elite in normalised coordinates, shrinking; keep some global samples
         parents = best_z[:, rng.integers(0, best_z.shape[1], size=batch * 3 // 4)]

@@ -250,10 +250,6 @@ def _resolve_eps(eps: float | None, problem: Problem) -> tuple[float, str]:
     return eps, source
 
 
-def _check_eps(eps: float | None, problem: Problem) -> float:
-    return _resolve_eps(eps, problem)[0]
-
-
 def prepare(
     problem: Problem,
     eps: float | None = None,
@@ -264,7 +260,7 @@ def prepare(
     deadline: float | None = None,
 ) -> Prepared:
     """Constants, transformation and RC coefficients for one run (no search yet; ``deadline`` cuts the T search short)."""
-    eps = _check_eps(eps, problem)
+    eps = _resolve_eps(eps, problem)[0]
     mode = mode or problem.default_mode
     if mode not in MODES:
         raise InputError(f"mode must be one of {MODES}, got {mode!r}")
