@@ -280,9 +280,9 @@ def format_result(r: VerificationResult) -> str:
 
 
 def _eps_source(r: VerificationResult) -> str:
-    """Where a derived ε came from (verify() puts it first in ``checks``: "ε = …: none given, …"), else ''."""
+    """Why a derived ε (``eps_source`` "derived") is the one used: verify() puts the reason first in ``checks``."""
     first = r.checks[0] if r.checks else ""
-    return f" ({first.split(': ', 1)[1]})" if first.startswith("ε = ") and ": " in first else ""
+    return f" ({first.split(': ', 1)[1]})" if r.eps_source == "derived" and ": " in first else ""
 
 
 def _format_set(r: VerificationResult) -> str:

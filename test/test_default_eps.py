@@ -7,6 +7,7 @@ arithmetic, so never too small); the CLI, verify(), the node's parameter, replay
 from __future__ import annotations
 
 import copy
+import json
 from typing import Any
 
 import pytest
@@ -14,7 +15,7 @@ from test_problem_file import BASE
 
 from rc_verifier.cli import main
 from rc_verifier.core.problem_file import problem_from_config
-from rc_verifier.core.result import Verdict
+from rc_verifier.core.result import Verdict, VerificationResult
 from rc_verifier.core.spec_bounds import EPS_SHARE, default_eps, spec_scale
 from rc_verifier.core.verify import verify
 
@@ -52,9 +53,14 @@ def test_verify_without_eps_decides_and_says_which_eps_it_used() -> None:
     assert result.verdict is Verdict.VERIFIED, result.message
     assert result.eps == pytest.approx(0.15)
     assert result.checks[0].startswith("ε = 0.15: none given, so 10%"), result.checks[:2]
+    assert result.eps_source == "derived"
+    again = VerificationResult.from_dict(json.loads(json.dumps(result.to_dict())))
+    assert again.eps_source == "derived" and again.checks[0] == result.checks[0]
     # the same problem with its own ε: that one, and no such line
     own = verify(_problem(eps=0.3), time_limit=30)
-    assert own.eps == 0.3 and not any(c.startswith("ε = ") for c in own.checks)
+    assert own.eps == 0.3 and own.eps_source == "problem" and not any(c.startswith("ε = ") for c in own.checks)
+    given = verify(_problem(eps=0.3), eps=0.2, time_limit=30)
+    assert given.eps == 0.2 and given.eps_source == "given" and not any(c.startswith("ε = ") for c in given.checks)
     # an unsafe push is falsified without an ε too
     unsafe = verify(_problem(inputs={"u": [2.5, 3.0]}, horizon=6), time_limit=30)
     assert unsafe.verdict is Verdict.FALSIFIED, unsafe.message

@@ -427,6 +427,9 @@ class VerificationResult:
     message: str
     problem: str
     eps: float
+    #: where ``eps`` came from: "given" (by the caller), "problem" (the problem file's), "derived" (neither:
+    #: spec_bounds.default_eps, its reason first in ``checks``), or "" (a result written before this field)
+    eps_source: str
     #: the method that produced this verdict: "uniform", "adaptive", "reach", "probe" (or "auto" before one decided)
     method: str
     robustness: float  # verified: the proven lower bound of g; falsified: the witness's g
@@ -465,12 +468,14 @@ class VerificationResult:
         attempts: list[dict[str, Any]] | None = None,
         certificate: Certificate | None = None,
         coverage: Mapping[str, Any] | None = None,
+        eps_source: str = "",
         **legacy: Any,
     ) -> None:
         self.verdict = verdict
         self.message = message
         self.problem = problem
         self.eps = eps
+        self.eps_source = eps_source
         search = mode if mode in SEARCHES else ""
         self.method = method or ("uniform" if search else (mode or ""))
         self.robustness = robustness
@@ -613,6 +618,7 @@ class VerificationResult:
             "problem": self.problem,
             "method": self.method or "uniform",
             "eps": num(self.eps),
+            "eps_source": self.eps_source,
             "robustness": num(self.robustness),
             "suggested_eps": num(self.suggested_eps),
             "budget": num(self.budget),
@@ -648,6 +654,7 @@ class VerificationResult:
             message=str(d.get("message", "")),
             problem=str(d.get("problem", "")),
             eps=number(d.get("eps")),
+            eps_source=str(d.get("eps_source") or ""),
             method=str(d.get("method") or ""),
             robustness=number(d.get("robustness")),
             suggested_eps=_optional(d.get("suggested_eps")),

@@ -420,6 +420,7 @@ def verify(
     check_horizon(problem)
     resolved, source = _resolve_eps(eps, problem)
     result = _dispatch(problem, resolved, spec, time_limit, cancel, progress, notice)
+    result.eps_source = "given" if eps is not None else "derived" if source else "problem"
     if source:  # ε was not given and the problem names none: say which one the run used, and why
         result.checks.insert(0, f"ε = {resolved:g}: {source}")
     return result
