@@ -314,3 +314,26 @@ def test_domain_error_only_over_the_widened_box_is_one_line() -> None:
     """Trajectories leave X towards sqrt's domain edge: the restart's box leaves the domain; one line says where."""
     with pytest.raises(InputError, match=r"only over the widened box .* \(the adaptive search's outer box\), not over X: "):
         verify(problem_from_config(_sqrt_problem(0.6, 3)), method="adaptive")
+
+
+def test_dynamics_undefined_inside_x_init_is_named_without_warnings() -> None:
+    """ẍ = −1/x − ẋ with x = 0 in X_init: no method can decide; the result names each method's cause once
+    (the Jacobian unbounded over X, the trajectory that blew up and where it started), and numpy's
+    divide-by-zero warnings do not reach the user."""
+    import warnings
+
+    problem = problem_from_config({
+        "name": "singular", "states": {"x": [-1, 1], "v": [-2, 2]},
+        "initial": {"x": [-0.1, 0.1], "v": [-0.1, 0.1]}, "inputs": {"w": [-0.1, 0.1]},
+        "dynamics": {"x": "v", "v": "-1/x - v + w"}, "dt": 0.2, "horizon": 5,
+        "spec": {"always": {"expr": "1 - x**2"}},
+    })
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = verify(problem, time_limit=2.0)
+    assert result.verdict is Verdict.INCONCLUSIVE, result.message
+    assert "Errors: " in result.message, result.message
+    assert "Jacobian or rate unbounded" in result.message, result.message
+    assert "non-finite" in result.message and "the first from state (0, 0)" in result.message, result.message
+    assert result.message.count("Jacobian or rate unbounded") == 1, result.message
+    assert not [w for w in caught if issubclass(w.category, RuntimeWarning)], [str(w.message) for w in caught]

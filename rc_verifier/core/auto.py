@@ -275,6 +275,8 @@ def verify_auto(
     reason = "time limit reached" if left() <= 0.5 else "no method decided"
     out.verdict = Verdict.INCONCLUSIVE
     out.message = f"inconclusive: {reason} after {time.perf_counter() - started:.3g} s of {limit:g} s; tried {tried}. Most informative: {out.message}"
+    if errors:  # what stopped the others, each cause once: often the reason (dynamics undefined somewhere in X)
+        out.message += ". Errors: " + "; ".join(dict.fromkeys(errors))
     return finish(out, out.method or "auto")
 
 

@@ -174,11 +174,32 @@ def integrate_segments(
     """
     x0 = np.asarray(x0)
     count = x0.shape[1] if x0.ndim == 2 else 0
-    if steps > 0 and count and x0.shape[0]:
-        picked = _pick_kernel(f, count * steps, kernel, expected_column_steps, sampler, done_column_steps, deadline)
-        if picked is not None:
-            return _integrate_compiled(picked[0], picked[1], cast(SymbolicRHS, f), x0, u, dt, steps, growth, inv_tx, hook, sampler)
-    return _integrate_numpy(f, x0, u, dt, steps, growth, inv_tx, hook)
+    # a trajectory that leaves f's domain (1/x at x = 0) becomes inf/NaN: that is reported below as one
+    # NumericalError naming its start, so numpy's RuntimeWarnings would only repeat it on stderr
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        if steps > 0 and count and x0.shape[0]:
+            picked = _pick_kernel(f, count * steps, kernel, expected_column_steps, sampler, done_column_steps, deadline)
+            if picked is not None:
+                out = _integrate_compiled(picked[0], picked[1], cast(SymbolicRHS, f), x0, u, dt, steps, growth, inv_tx, hook, sampler)
+                _check_finite(out.x_end, x0)
+                return out
+        out = _integrate_numpy(f, x0, u, dt, steps, growth, inv_tx, hook)
+    _check_finite(out.x_end, x0)
+    return out
+
+
+def _check_finite(x: np.ndarray, x0: np.ndarray) -> None:
+    """NumericalError if any trajectory ended non-finite, naming how many and where the first one started.
+
+    One pass and no temporary in the usual case: a sum is finite only if every entry is.
+    """
+    if x.size == 0 or np.isfinite(x.sum()) or np.all(np.isfinite(x)):
+        return
+    bad = ~np.all(np.isfinite(x), axis=0)
+    first = np.asarray(x0)[:, int(np.argmax(bad))]
+    start = ", ".join(f"{v:.6g}" for v in first)
+    raise NumericalError(f"{int(np.count_nonzero(bad))} trajectories became non-finite (the dynamics blow up within a "
+                         f"segment), the first from state ({start})")
 
 
 #: a cold compile is not started with less time than this left before a deadline (measured 10–20 s)
@@ -383,11 +404,7 @@ def _integrate_compiled(
         sampler.running[...] = run
     # the kernel's hull starts from the initial states (each block's Lb/Hb is a copy of them): no pass of its own here
     lo, hi = lo_b.min(axis=0), hi_b.max(axis=0)
-    # one pass and no temporary: a sum is finite only if every entry is (the full check runs if it is not)
-    if not np.isfinite(x.sum()) and not np.all(np.isfinite(x)):
-        bad = int(np.count_nonzero(~np.all(np.isfinite(x), axis=0)))
-        raise NumericalError(f"{bad} trajectories became non-finite (the dynamics blow up within a segment)")
-    return SegmentResult(x, err, err_max, lo, hi)
+    return SegmentResult(x, err, err_max, lo, hi)  # integrate_segments checks that every column is finite
 
 
 def _integrate_numpy(
@@ -451,7 +468,4 @@ def _integrate_numpy(
             x = x_new
             _hull(x, lo, hi)
             hook(x, (step + 1) * h)
-    if not np.all(np.isfinite(x)):
-        bad = int(np.count_nonzero(~np.all(np.isfinite(x), axis=0)))
-        raise NumericalError(f"{bad} trajectories became non-finite (the dynamics blow up within a segment)")
-    return SegmentResult(x, err, err_max, lo, hi)
+    return SegmentResult(x, err, err_max, lo, hi)  # integrate_segments checks that every column is finite
