@@ -35,6 +35,7 @@ import os
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import ModuleType
@@ -477,24 +478,34 @@ def import_generated(prefix: str, key: str, source: str) -> tuple[Any, Path]:
 
 def load(source: str) -> Kernel | None:
     """Write, import and compile (or load from the cache) a generated module; None if that fails."""
-    key = source_key(source)
+
+    def build(key: str) -> Kernel:
+        warm = is_cached(key)
+        configure_llvm()
+        module, path = import_generated("rcv", key, source)
+        kernel = Kernel(key, path, module, warm)
+        kernel.advance(False)  # compile errors surface here, not in the middle of a search
+        return kernel
+
+    return _load_once(_LOADED, source_key(source), build)
+
+
+def _load_once(loaded: dict[str, Any], key: str, build: Callable[[str], Any]) -> Any | None:
+    """``loaded[key]``, built once per process by ``build(key)``; None (and remembered) where numba is missing
+    or building fails: an unsupported expression, an unwritable cache or a compiler error keeps the engine on numpy."""
     with _LOCK:
-        if key in _LOADED:
-            return _LOADED[key]
+        if key in loaded:
+            return loaded[key]
         if key in _FAILED or numba_module() is None:
             return None
         try:
-            warm = is_cached(key)
-            configure_llvm()
-            module, path = import_generated("rcv", key, source)
-            kernel = Kernel(key, path, module, warm)
-            kernel.advance(False)  # compile errors surface here, not in the middle of a search
-        except Exception as exc:  # unsupported expression, unwritable cache, compiler error: stay on numpy
+            value = build(key)
+        except Exception as exc:
             _FAILED.add(key)
             ERRORS.append(f"{key}: {type(exc).__name__}: {exc}")
             return None
-        _LOADED[key] = kernel
-        return kernel
+        loaded[key] = value
+        return value
 
 
 def _warm_up(module: ModuleType, fn: Any) -> None:
@@ -819,25 +830,17 @@ def augmented_loaded(source: str) -> bool:
 
 def load_augmented(source: str) -> Any | None:
     """The augmented kernel's ``advance``, compiled or loaded from the disk cache; None if that fails (numpy then)."""
-    key = source_key(source)
-    with _LOCK:
-        if key in _AUGMENTED:
-            return _AUGMENTED[key]
-        if key in _FAILED or numba_module() is None:
-            return None
-        try:
-            warm = is_cached(key, "advance", AUGMENTED_PREFIX)
-            configure_llvm()
-            module, _ = import_generated(AUGMENTED_PREFIX, key, source)
-            started = time.perf_counter()
-            _warm_up_augmented(module)
-            LOAD_LOG.append((key, "augmented", time.perf_counter() - started, warm))
-        except Exception as exc:  # unsupported expression, unwritable cache, compiler error: stay on numpy
-            _FAILED.add(key)
-            ERRORS.append(f"{key}: {type(exc).__name__}: {exc}")
-            return None
-        _AUGMENTED[key] = module.advance
+
+    def build(key: str) -> Any:
+        warm = is_cached(key, "advance", AUGMENTED_PREFIX)
+        configure_llvm()
+        module, _ = import_generated(AUGMENTED_PREFIX, key, source)
+        started = time.perf_counter()
+        _warm_up_augmented(module)
+        LOAD_LOG.append((key, "augmented", time.perf_counter() - started, warm))
         return module.advance
+
+    return _load_once(_AUGMENTED, source_key(source), build)
 
 
 def _warm_up_augmented(module: ModuleType) -> None:
