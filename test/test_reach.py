@@ -544,3 +544,20 @@ def test_presplit_parts_cover_x_init(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(algorithm, "PRESPLIT", False)
     plain, cov0 = _proven_starts(monkeypatch, cfg)
     assert cov0["presplits"] == 0 and _uncovered(plain, pts) == 0
+
+
+def test_an_undecided_result_says_where_in_x_init_the_unproven_parts_lie() -> None:
+    """ẋ = −x from x0 ∈ [0, 2] with always x ≤ 1.5: every x0 ≤ 1.5 is provable, x0 > 1.5 is not; the parts
+    left unproven when reach runs out of parts lie in x0 ∈ [1.5 − a part's width, 2], and the result says so."""
+    problem = problem_from_config({
+        "name": "half", "states": {"x": [-3, 3], "y": [-1, 1]}, "initial": {"x": [0.0, 2.0], "y": [0.0, 0.1]},
+        "dynamics": {"x": "-x", "y": "-y"}, "dt": 0.25, "horizon": 4, "spec": {"always": {"expr": "1.5 - x"}},
+    })
+    res = verify_reach(problem, 0.01, max_parts=16, time_limit=20)
+    assert res.verdict is Verdict.INCONCLUSIVE, res.message
+    cov = res.coverage
+    assert cov["open_parts"] >= 1 and 0.5 < cov["proven_fraction"] < 0.75 + 1e-12, cov
+    lo, hi = cov["open_box"]["x"]
+    assert 1.0 <= lo <= 1.5 and hi == 2.0 and cov["open_box"]["y"] == [0.0, 0.1], cov["open_box"]  # within X_init
+    assert "unproven: x ∈ [" in res.message and "open part(s)" in res.message, res.message
+    assert "y ∈" not in res.message.split("unproven:")[1], res.message  # y was not split: not named

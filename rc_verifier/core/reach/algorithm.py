@@ -376,6 +376,31 @@ def _split(part: PartResult) -> tuple[Start, Start] | None:
     return (Start(a, k, running.copy(), where_t.copy(), w), Start(b, k, running.copy(), where_t.copy(), w))
 
 
+def _open_region(problem: Problem, unproven: list[Start]) -> tuple[dict[str, list[float]], str]:
+    """Where in X_init the unproven parts lie: the hull of their start boxes (parts that start at t = 0) per state,
+    and a clause for the message naming the states it narrows (empty when every part was proven).
+
+    A user can then look there (simulate, falsify, or split the problem) instead of at all of X_init.
+    """
+    boxes = [part.z.box() for part in unproven if part.k0 == 0]
+    if not boxes:
+        later = len(unproven)
+        return {}, (f"; {later} unproven part(s) start after t = 0" if later else "")
+    n = problem.n
+    x_lo, x_hi = problem.initial_box.lower, problem.initial_box.upper
+    # the start boxes are outward-rounded: what they hold beyond X_init by a few ulps starts no trajectory
+    lo = np.maximum(np.min([b[0][:n] for b in boxes], axis=0), x_lo)
+    hi = np.minimum(np.max([b[1][:n] for b in boxes], axis=0), x_hi)
+    names = problem.state_names
+    region = {name: [float(a), float(b)] for name, a, b in zip(names, lo, hi)}
+    width = np.maximum(x_hi - x_lo, 0.0)
+    narrowed = [i for i in range(n) if width[i] > 0 and (hi[i] - lo[i]) < width[i] * (1 - 1e-9)]
+    where = ", ".join(f"{names[i]} ∈ [{lo[i]:.6g}, {hi[i]:.6g}]" for i in narrowed) or "spread over all of X_init"
+    later = len(unproven) - len(boxes)
+    return region, (f"; unproven: {where} (hull of {len(boxes)} open part(s)"
+                    + (f", and {later} starting after t = 0" if later else "") + ")")
+
+
 def verify_reach_impl(problem: Problem, eps: float, time_limit: float | None, budget: float | None,
                       cancel: Callable[[], bool] | None, progress: Callable[[float, int], None] | None,
                       options: dict[str, Any]) -> VerificationResult:
@@ -407,11 +432,13 @@ def verify_reach_impl(problem: Problem, eps: float, time_limit: float | None, bu
     failed_at: dict[int, PartResult] = {}  # depth → the last part that failed there
     proven_at: set[int] = set()  # depths where some part was proven
     last: PartResult | None = None
+    current: Start | None = None  # the part being run (unproven if the run stops inside it)
     stepjit.SWITCH.deadline = deadline if math.isfinite(deadline) else None
     with np.errstate(all="ignore"):
         try:
             while queue:
                 nxt = queue.pop()
+                current = nxt
                 hint = nxt.presplit
                 if hint is None and PRESPLIT and nxt.depth in failed_at and nxt.depth not in proven_at:
                     hint = failed_at[nxt.depth]  # the depth rule
@@ -424,6 +451,7 @@ def verify_reach_impl(problem: Problem, eps: float, time_limit: float | None, bu
                         queue.extend(_pair(pre, nxt.depth + 1)[::-1])
                         continue
                 part = run_part(run, nxt)
+                current = None
                 last = part
                 if part.bound > 0:
                     proven_at.add(nxt.depth)
@@ -458,6 +486,8 @@ def verify_reach_impl(problem: Problem, eps: float, time_limit: float | None, bu
     if tight is not None and tight.tightest_atom >= 0:
         atom_label = problem.spec.atoms[tight.tightest_atom].describe()
     lifted = describe_lift(model.lift, problem.state_names)
+    unproven = [*queue, *([failed.start] if failed is not None else []), *([current] if stopped and current is not None else [])]
+    open_box, open_note = _open_region(problem, unproven)
     coverage: dict[str, Any] = {
         "method": "reach: zonotopes, conservative linearisation with interval Lagrange remainder (docs/reach.md)",
         "g_lower_bound": bound,
@@ -474,6 +504,8 @@ def verify_reach_impl(problem: Problem, eps: float, time_limit: float | None, bu
         "horizon_time": problem.dt * problem.horizon,
         "options": opts,
         "lifted": lifted,
+        "open_parts": len(unproven),
+        "open_box": open_box,
     }
     checks = [
         "dynamics: symbolic; f, its Jacobian, Hessians and J·f enclosed by outward-rounded interval arithmetic (core/interval.py)",
@@ -495,12 +527,13 @@ def verify_reach_impl(problem: Problem, eps: float, time_limit: float | None, bu
                    f"{run.steps} steps, tightest at t = {coverage['tightest']['time']:.4g} on {atom_label})")
     elif stopped:
         message = (f"reach: stopped at the {stopped} after {run.steps} steps; {len(finished)} of {parts_total} part(s) "
-                   f"proven ({100 * run.done_fraction:.3g} % of X_init), last part reached t = {coverage['time_reached']:.4g}")
+                   f"proven ({100 * run.done_fraction:.3g} % of X_init), last part reached t = {coverage['time_reached']:.4g}"
+                   f"{open_note}")
         verdict = Verdict.INCONCLUSIVE
     else:
         verdict = Verdict.INCONCLUSIVE
         why = failed.reason if failed is not None else "no part"
-        message = f"reach: cannot prove the spec ({why}); {len(finished)} part(s) proven, {splits} split(s)"
+        message = f"reach: cannot prove the spec ({why}); {len(finished)} part(s) proven, {splits} split(s){open_note}"
     return VerificationResult(
         verdict=verdict, message=message, problem=problem.name, mode="reach", eps=float(eps),
         robustness=bound, budget=budget, wall_time=wall, params=dict(problem.params),
