@@ -285,6 +285,20 @@ def _eps_source(r: VerificationResult) -> str:
     return f" ({first.split(': ', 1)[1]})" if r.eps_source == "derived" and ": " in first else ""
 
 
+def _reach_bound(cov: dict[str, Any], robustness: float) -> str:
+    """reach's proven bound and where it is tightest, or, where no bound holds for all of X_init, how much is proven."""
+    bound = cov.get("g_lower_bound", robustness)
+    if isinstance(bound, (int, float)) and math.isfinite(bound):
+        tight = cov.get("tightest") or {}
+        t, pred = tight.get("time"), tight.get("predicate")
+        where = f", tightest at t = {t:.4g} on {pred}" if isinstance(t, (int, float)) and math.isfinite(t) and pred else ""
+        return f"  proven g ≥ {bound:.6g}{where}"
+    share = cov.get("proven_fraction")
+    proven = (f": {cov.get('parts_proven', 0)} of {cov.get('parts_total', 0)} part(s), {100 * share:.3g} % of X_init"
+              if isinstance(share, (int, float)) and math.isfinite(share) else "")
+    return f"  no bound of g proven for all of X_init{proven}"
+
+
 def _format_set(r: VerificationResult) -> str:
     """A reach result (its certificate in ``coverage``) or a probe's falsification (a witness, no constants)."""
     cov = r.coverage or {}
@@ -292,8 +306,7 @@ def _format_set(r: VerificationResult) -> str:
         f"{r.problem}: {r.verdict.value.upper()}",
         f"  {r.message}",
         f"  ε = {r.eps:g}, method = {r.method}{_eps_source(r)}",
-        f"  proven g ≥ {cov.get('g_lower_bound', r.robustness)}" + (f", tightest at {cov['tightest']}" if cov.get("tightest") else "")
-        if r.method == "reach" else "",
+        _reach_bound(cov, r.robustness) if r.method == "reach" else "",
         *(f"  {c}" for c in r.checks[1 if _eps_source(r) else 0:][:12]),
         f"  counts: {r.counts}" if r.counts else "",
         f"  robustness = {r.robustness:.6g}, wall time = {r.wall_time:.3f} s",

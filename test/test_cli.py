@@ -445,3 +445,17 @@ def test_reach_and_auto_progress_is_not_called_certified(capsys: pytest.CaptureF
     assert main(["verify", "--problem-file", str(path), "--time-limit", "3"]) == 0
     err = capsys.readouterr().err
     assert "of the way" in err and "certified" not in err, err
+
+
+def test_reach_bound_line_says_what_is_proven_not_minus_inf() -> None:
+    """A verified reach result shows its bound and where it is tightest; an undecided one shows how much of X_init
+    its parts proved, never 'proven g ≥ -inf' with a NaN time."""
+    from rc_verifier.cli import _reach_bound
+
+    verified = {"g_lower_bound": 0.0194, "tightest": {"time": 6.5, "predicate": "always expr(2.75 - y)"}}
+    assert _reach_bound(verified, 0.0194) == "  proven g ≥ 0.0194, tightest at t = 6.5 on always expr(2.75 - y)"
+    undecided = {"g_lower_bound": -math.inf, "tightest": {"time": math.nan, "predicate": ""}, "parts_proven": 415,
+                 "parts_total": 423, "proven_fraction": 0.344}
+    line = _reach_bound(undecided, -math.inf)
+    assert line == "  no bound of g proven for all of X_init: 415 of 423 part(s), 34.4 % of X_init", line
+    assert "inf" not in line and "nan" not in line
