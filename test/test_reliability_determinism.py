@@ -23,6 +23,7 @@ from rclpy.parameter import Parameter
 
 from rc_verifier.core.registry import get_problem
 from rc_verifier.core.result import VerificationResult
+from rc_verifier.core.spec_bounds import default_eps
 from rc_verifier.core.verify import verify
 from rc_verifier.inputs import to_float
 from rc_verifier.ros.harness import FINAL, Session, VerifierClient, stamp
@@ -74,8 +75,10 @@ def same(a: Any, b: Any) -> bool:
 
 
 def run(kp: float, kd: float, lower: float, upper: float) -> dict[str, Any]:
+    """The engine's result for one input, called as the worker calls it: with its configuration's ε (the problem's
+    own, passed explicitly, so ``eps_source`` is "given" on both paths)."""
     problem = get_problem("lane-keeping").with_params({"kp": kp, "kd": kd}).with_input_box([lower], [upper])
-    return comparable(verify(problem).to_dict())
+    return comparable(verify(problem, default_eps(problem)[0]).to_dict())
 
 
 def test_engine_results_do_not_depend_on_what_ran_before() -> None:
