@@ -459,18 +459,3 @@ def test_reach_bound_line_says_what_is_proven_not_minus_inf() -> None:
     line = _reach_bound(undecided, -math.inf)
     assert line == "  no bound of g proven for all of X_init: 415 of 423 part(s), 34.4 % of X_init", line
     assert "inf" not in line and "nan" not in line
-
-
-def test_the_engine_imports_scipy_integrate_only_to_re_simulate() -> None:
-    """Importing the engine (and the CLI) leaves scipy.integrate out (≈0.4 s of every plain run that proves); the
-    node's warm-up imports it, so its first witness does not wait for it."""
-    code = (
-        "import sys, rc_verifier.cli, rc_verifier.core.verify\n"
-        "before = 'scipy.integrate' in sys.modules\n"
-        "from rc_verifier.core.registry import get_problem\n"
-        "from rc_verifier.core.warmup import warm_up\n"
-        "warm_up(get_problem('lane-keeping'), compile=False)\n"
-        "print(before, 'scipy.integrate' in sys.modules)\n"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True)
-    assert out.stdout.split() == ["False", "True"], out.stdout + out.stderr

@@ -60,8 +60,6 @@ def _warm_up(problem: Problem, eps: float | None, mode: str | None, compile: boo
 
         for bound in ("paper", "lognorm") if isinstance(dyn, SymbolicDynamics) else ("paper",):
             prepare(problem, eps, mode, bound=bound)
-        from .reference import preload as preload_reference
-
-        preload_reference()  # scipy.integrate: the first witness is re-simulated with it
+        import scipy.integrate  # noqa: F401  (the witness and the cross-check solve with it)
     except Exception:  # an optimisation only: the run itself reports what is wrong with the problem
         return
