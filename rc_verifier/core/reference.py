@@ -10,29 +10,19 @@ are sampled minima, which can only be above the true minimum, so g < 0 stays sou
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
 
 import numpy as np
+
+# at import, with the engine: the first run of a process would otherwise pay it (≈0.4 s, most of what scipy.optimize
+# paid here before the transformation search stopped using it); the CLI imports the engine only for a run
+# (imported lazily, 2026-12-18: plain reach runs were 0.2-0.4 s faster, but the uniform search's error cross-check
+# needs it on every run, so a fresh process's first verify() took 0.43-0.51 s against issue 16's 0.2 s: reverted)
+from scipy.integrate import solve_ivp
 
 from .dynamics import BatchRHS
 from .errors import NumericalError
 from .result import Witness
 from .spec import PredicateFn, Spec
-
-
-def solve_ivp(*args: Any, **kwargs: Any) -> Any:
-    """scipy.integrate.solve_ivp, imported on first use: importing scipy.integrate takes ≈0.4 s (scipy.special and
-    scipy.optimize come with it), which a run that re-simulates nothing (a proof, a probe without a witness) need not
-    pay; a long-lived process (the node's worker) pays it at its warm-up instead (core/warmup.py calls preload)."""
-    from scipy.integrate import solve_ivp as solve
-
-    return solve(*args, **kwargs)
-
-
-def preload() -> None:
-    """Import scipy.integrate now, so that the first witness of a long-lived process is confirmed without waiting for it."""
-    import scipy.integrate  # noqa: F401
-
 
 RTOL = 1e-11
 ATOL = 1e-12
