@@ -85,3 +85,24 @@ def test_a_bad_eps_is_still_refused() -> None:
     for bad in (0.0, -1.0, float("nan"), float("inf")):
         with pytest.raises(InputError, match="ε must be a finite number > 0"):
             verify(_problem(), bad)
+
+
+def test_a_region_map_of_a_problem_without_eps_names_the_eps_its_boxes_used(tmp_path: Any) -> None:
+    """The region request resolves ε once (10 % of the spec's scale here), its boxes run at it, and the map
+    records it: the node's region gate refuses a map whose ε is not a number."""
+    import json
+
+    from rc_verifier.core.region import RegionRequest, RegionSettings, pave
+    from rc_verifier.ros.region_gate import RegionGate
+
+    cfg = copy.deepcopy(CONFIG)
+    cfg["params"] = {"k": 1.0}
+    cfg["dynamics"] = {"x": "v", "v": "-k*x - 0.5*v + u"}
+    problem = problem_from_config(cfg)
+    request = RegionRequest.of(problem, {"k": (0.8, 1.2)}, settings=RegionSettings(budget=400), depth=0)
+    assert request.settings.eps == default_eps(problem)[0] == pytest.approx(0.15)
+    region = pave(request)
+    assert region["eps"] == request.settings.eps, region["eps"]
+    path = tmp_path / "map.json"
+    path.write_text(json.dumps(region))
+    RegionGate(path)  # loads: a map without a numeric ε would be refused here

@@ -190,7 +190,7 @@ def decide_box(task: Mapping[str, Any]) -> dict[str, Any]:
     try:
         ext = _extended(_canonical(task["config"]), _canonical(task["ranges"]), _canonical(task.get("inputs") or {}))
         problem = restrict(ext, box, settings.pad)
-        eps = settings.eps if settings.eps is not None else default_eps(problem)[0]
+        eps = settings.eps if settings.eps is not None else default_eps(problem)[0]  # a task built by hand
         names = list(box)
         witness = None
         chains = 0
@@ -311,6 +311,8 @@ class RegionRequest:
         in_clean = {str(k): (float(v[0]), float(v[1])) for k, v in (inputs or {}).items()}
         request = RegionRequest(dict(problem.config), clean, in_clean, **kwargs)
         request.settings.check()
+        if request.settings.eps is None:  # one ε for every box and for the map (the node's gate compares it)
+            request.settings = replace(request.settings, eps=default_eps(problem)[0])
         if not isinstance(request.depth, int) or request.depth < 0:
             raise InputError(f"depth must be a non-negative integer, got {request.depth}")
         if request.time_limit is not None and not (math.isfinite(request.time_limit) and request.time_limit > 0):

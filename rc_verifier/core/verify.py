@@ -235,19 +235,21 @@ class Prepared:
     bound: GrowthBound
 
 
-def _resolve_eps(eps: float | None, problem: Problem) -> tuple[float, str]:
-    """A checked ε and, where it was derived (not given, none in the problem), why that one (spec_bounds.default_eps)."""
-    source = ""
+def _resolve_eps(eps: float | None, problem: Problem) -> tuple[float, str, str]:
+    """A checked ε, where it came from (``result.eps_source``: given, problem, derived) and, where derived, why that
+    one (spec_bounds.default_eps)."""
+    source, reason = "given", ""
     if eps is None:
-        eps, source = default_eps(problem)
-        source = "" if problem.default_eps is not None else source
+        source = "problem" if problem.default_eps is not None else "derived"
+        eps, why = default_eps(problem)
+        reason = why if source == "derived" else ""
     try:
         eps = float(eps)
     except (TypeError, ValueError):
         raise InputError(f"ε must be a number, got {eps!r}") from None
     if not math.isfinite(eps) or eps <= 0:
         raise InputError(f"ε must be a finite number > 0, got {eps}")
-    return eps, source
+    return eps, source, reason
 
 
 def prepare(
@@ -418,11 +420,11 @@ def verify(
     if time_limit is not None and not (isinstance(time_limit, (int, float)) and time_limit > 0 and math.isfinite(time_limit)):
         raise InputError(f"time limit must be a finite number of seconds > 0, got {time_limit}")
     check_horizon(problem)
-    resolved, source = _resolve_eps(eps, problem)
+    resolved, source, reason = _resolve_eps(eps, problem)
     result = _dispatch(problem, resolved, spec, time_limit, cancel, progress, notice)
-    result.eps_source = "given" if eps is not None else "derived" if source else "problem"
-    if source:  # ε was not given and the problem names none: say which one the run used, and why
-        result.checks.insert(0, f"ε = {resolved:g}: {source}")
+    result.eps_source = source
+    if reason:  # ε was not given and the problem names none: say which one the run used, and why
+        result.checks.insert(0, f"ε = {resolved:g}: {reason}")
     return result
 
 
