@@ -546,6 +546,27 @@ def test_presplit_parts_cover_x_init(monkeypatch: pytest.MonkeyPatch) -> None:
     assert cov0["presplits"] == 0 and _uncovered(plain, pts) == 0
 
 
+def test_parts_done_with_do_not_keep_their_per_segment_zonotopes(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A run of many parts must not grow by a zonotope per segment per part (cvdp23: ~0.76 MB a part, 1.3 GB
+    after 6 min): once a part is proven or split, its checkpoints are dropped (and a proven one's linear flows)."""
+    seen: list[algorithm.PartResult] = []
+    orig = algorithm.run_part
+
+    def spy(run: algorithm._Run, start: algorithm.Start) -> algorithm.PartResult:
+        res = orig(run, start)
+        assert res.checkpoints  # run_part records them: what the split needs
+        seen.append(res)
+        return res
+
+    monkeypatch.setattr(algorithm, "run_part", spy)
+    cfg = dict(NONLINEAR["vdp"][0], initial={"x": [1.0, 1.7], "y": [2.35, 2.45]})
+    res = verify_reach(problem_from_config(cfg), 0.05, max_step=0.0625, max_parts=32, third=0)
+    assert res.verdict is Verdict.VERIFIED and (res.coverage or {})["splits"] >= 1, res.message
+    assert len(seen) >= 3
+    assert all(not part.checkpoints for part in seen)
+    assert all(not part.seg_linear for part in seen if part.bound > 0)
+
+
 def test_an_undecided_result_says_where_in_x_init_the_unproven_parts_lie() -> None:
     """ẋ = −x from x0 ∈ [0, 2] with always x ≤ 1.5: every x0 ≤ 1.5 is provable, x0 > 1.5 is not; the parts
     left unproven when reach runs out of parts lie in x0 ∈ [1.5 − a part's width, 2], and the result says so."""

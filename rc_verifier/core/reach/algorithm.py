@@ -455,10 +455,12 @@ def verify_reach_impl(problem: Problem, eps: float, time_limit: float | None, bu
                 last = part
                 if part.bound > 0:
                     proven_at.add(nxt.depth)
+                    part.checkpoints, part.seg_linear = [], []  # only a split needs them (_split, _presplit)
                     finished.append(part)
                     run.done_fraction += part.start.weight
                     continue
                 halves = _split(part) if len(finished) + len(queue) + 2 <= int(opts["max_parts"]) else None
+                part.checkpoints = []  # a zonotope per segment: kept, they made long runs grow by ~1 MB a part
                 if halves is None:
                     failed = part
                     break
