@@ -567,6 +567,28 @@ def test_parts_done_with_do_not_keep_their_per_segment_zonotopes(monkeypatch: py
     assert all(not part.seg_linear for part in seen if part.bound > 0)
 
 
+def test_the_model_cache_is_bounded_as_gains_change() -> None:
+    """A node following a controller builds one model per gain set (~1.8 MB each for the cart-pole): the cache
+    keeps the most recent CACHE_SIZE, a gain set seen again is a hit, and the compiled step's arguments live on
+    the model (not in a second, unbounded table)."""
+    from rc_verifier.core.reach import model as model_mod
+
+    prob = problem_from_config({
+        "name": "gains", "states": {"x": [-4, 4], "v": [-4, 4]}, "initial": {"x": [0.9, 1.0], "v": [0, 0.1]},
+        "params": {"kp": 2.0, "kd": 1.0}, "dynamics": {"x": "v", "v": "-kp*tanh(x) - kd*v"}, "dt": 0.5,
+        "horizon": 2, "spec": {"always": {"expr": "3 - x"}}})
+    name, base = "kp", 2.0
+    first = model_mod.build_model(prob.with_params({name: base}))
+    assert model_mod.build_model(prob.with_params({name: base})) is first
+    for i in range(1, 3 * model_mod.CACHE_SIZE):
+        model_mod.build_model(prob.with_params({name: base * (1 + 0.01 * i)}))
+        assert len(model_mod._CACHE) <= model_mod.CACHE_SIZE
+    assert model_mod.build_model(prob.with_params({name: base})) is not first  # evicted, then rebuilt
+    last = model_mod.build_model(prob.with_params({name: base * (1 + 0.01 * (3 * model_mod.CACHE_SIZE - 1))}))
+    assert model_mod.build_model(prob.with_params({name: base * (1 + 0.01 * (3 * model_mod.CACHE_SIZE - 1))})) is last
+    assert isinstance(last.step_args, dict)
+
+
 def test_an_undecided_result_says_where_in_x_init_the_unproven_parts_lie() -> None:
     """ẋ = −x from x0 ∈ [0, 2] with always x ≤ 1.5: every x0 ≤ 1.5 is provable, x0 > 1.5 is not; the parts
     left unproven when reach runs out of parts lie in x0 ∈ [1.5 − a part's width, 2], and the result says so."""

@@ -7,6 +7,7 @@ The state of the reach method is z = (x, u): the segment's input is a constant e
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -46,6 +47,8 @@ class Model:
     third: ThirdOrder | None = field(repr=False, default=None)
     #: the lifted coordinates σ = K·x (reach/lift.py), states n_x .. n − 1; None: not lifted (n_x = n)
     lift: Lift | None = field(repr=False, default=None)
+    #: the compiled step's arguments per ``third`` (reach/stepjit.prepared; built on first use, None: no program)
+    step_args: dict[bool, tuple | None] = field(repr=False, default_factory=dict)
 
     @property
     def n_x(self) -> int:
@@ -78,8 +81,18 @@ class ThirdOrder:
 #: Picard–Lindelöf's uniqueness) need f ∈ C², so reach refuses them in the dynamics
 NONSMOOTH = (sympy.Piecewise, sympy.Heaviside, sympy.sign, sympy.floor, sympy.ceiling, sympy.Abs, sympy.Max, sympy.Min)
 
-#: keyed by the dynamics object's id; the value keeps the object alive so the id is never reused
-_CACHE: dict[tuple, tuple[object, Model]] = {}
+#: keyed by the dynamics object's id; the value keeps the object alive so the id is never reused. Bounded
+#: (least recently used out): a node following a controller builds one model per gain set, ~1.8 MB each for the
+#: cart-pole, and kept every one (282 MB after 21 gain sets, +1.9 MB a set, under auto)
+_CACHE: OrderedDict[tuple, tuple[object, Model]] = OrderedDict()
+CACHE_SIZE = 8
+
+
+def _remember(key: tuple, dyn: object, model: Model) -> None:
+    _CACHE[key] = (dyn, model)
+    _CACHE.move_to_end(key)
+    while len(_CACHE) > CACHE_SIZE:
+        _CACHE.popitem(last=False)
 
 
 def _exact(value: float) -> sympy.Rational:
@@ -101,6 +114,7 @@ def build_model(problem: Problem, lifted: bool = False) -> Model:
     key = (id(dyn), tuple(sorted(problem.params.items())), bool(lifted))
     hit = _CACHE.get(key)
     if hit is not None:
+        _CACHE.move_to_end(key)
         return hit[1]
     subs = {p: _exact(problem.params[str(p)]) for p in dyn.params}
     exprs = [sympy.sympify(e).xreplace(subs) for e in dyn.rhs]
@@ -115,7 +129,7 @@ def build_model(problem: Problem, lifted: bool = False) -> Model:
         done = lift(exprs, states, {str(s) for s in [*states, *dyn.inputs, *dyn.params]})
         if done is None:  # nothing to lift: the lifted model is the plain one (built once, shared)
             model = build_model(problem, lifted=False)
-            _CACHE[key] = (dyn, model)
+            _remember(key, dyn, model)
             return model
         exprs, lf = done
         states = states + list(lf.symbols) + [v.symbol for v in lf.values]
@@ -152,7 +166,7 @@ def build_model(problem: Problem, lifted: bool = False) -> Model:
         )
     except UnsupportedExpression as exc:
         raise ProblemError(f"problem {problem.name!r}: method reach cannot enclose the dynamics: {exc}") from None
-    _CACHE[key] = (dyn, model)
+    _remember(key, dyn, model)
     return model
 
 

@@ -694,8 +694,6 @@ def _smoke(fn: Callable[..., Any]) -> None:
 
 # ------------------------------------------------------------------------------ per-model arguments
 
-_PREPARED: dict[tuple[int, bool], tuple[object, tuple | None]] = {}
-
 
 def _prog(fn: object) -> jit.Program | None:
     return getattr(fn, "_program", None)
@@ -703,10 +701,9 @@ def _prog(fn: object) -> jit.Program | None:
 
 def prepared(model: Any, third: bool) -> tuple | None:
     """The model's evaluator programs and index arrays as the compiled step's arguments; None if one is missing."""
-    key = (id(model), third)
-    hit = _PREPARED.get(key)
-    if hit is not None:
-        return hit[1]
+    memo: dict[bool, tuple | None] = model.step_args  # on the model: they go when it does (model.py's cache)
+    if third in memo:
+        return memo[third]
     args: tuple | None = None
     t3 = model.third if third else None
     point = t3.fjh if t3 is not None else model.fj
@@ -724,7 +721,7 @@ def prepared(model: Any, third: bool) -> tuple | None:
         else:
             tidx, tw = np.zeros((0, 4), dtype=np.int64), np.zeros(0)
         args = (*flat, hidx, tidx, tw, FACTORIALS)
-    _PREPARED[key] = (model, args)  # the value keeps the model alive, so its id is not reused
+    memo[third] = args
     return args
 
 
