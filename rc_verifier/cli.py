@@ -14,7 +14,7 @@ from typing import Any, NoReturn
 
 from .core.errors import Cancelled, RCVerifierError
 from .core.problem import Problem, Transform
-from .core.result import VerificationResult
+from .core.result import Verdict, VerificationResult
 
 EPILOG = """\
 exit status:
@@ -275,7 +275,9 @@ def format_result(r: VerificationResult) -> str:
     text = _format_adaptive(r) if r.method == "adaptive" else _format_uniform(r) if r.method == "uniform" else _format_set(r)
     if r.attempts:
         tried = "; ".join(f"{a.get('method')} {a.get('verdict')} ({float(a.get('wall_time') or 0.0):.3g} s)" for a in r.attempts)
-        text += f"\n  auto: decided by {r.method or '-'}; tried {tried}"
+        decided = r.verdict in (Verdict.VERIFIED, Verdict.FALSIFIED)
+        lead = f"decided by {r.method or '-'}" if decided else f"undecided (the result shown is {r.method or '-'}'s)"
+        text += f"\n  auto: {lead}; tried {tried}"
     return text
 
 

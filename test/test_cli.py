@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import subprocess
 import sys
 import time
@@ -443,8 +444,11 @@ def test_reach_and_auto_progress_is_not_called_certified(capsys: pytest.CaptureF
     not a share proven: the heartbeat says 'of the way' (it said '58.6% certified' where reach had proven 34.4 %)."""
     path = Path(__file__).resolve().parents[1] / "bench" / "arch-nln" / "verify" / "cvdp23.yaml"
     assert main(["verify", "--problem-file", str(path), "--time-limit", "3"]) == 0
-    err = capsys.readouterr().err
+    out, err = capsys.readouterr()
     assert "of the way" in err and "certified" not in err, err
+    # and an undecided auto result does not say a method decided it (it said "auto: decided by reach")
+    assert "INCONCLUSIVE" in out and re.search(r"auto: undecided \(the result shown is \w+'s\)", out), out
+    assert "decided by" not in out, out
 
 
 def test_reach_bound_line_says_what_is_proven_not_minus_inf() -> None:
