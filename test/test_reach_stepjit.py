@@ -209,3 +209,47 @@ def test_switch_does_not_start_loading_past_the_run_deadline(monkeypatch: pytest
     assert switch.consider() is None and not loads
     switch.deadline = None
     assert switch.consider() is not None and loads == [1]
+
+
+def test_compiled_affine_bound_equals_lower_bound(monkeypatch: pytest.MonkeyPatch) -> None:
+    """stepjit.leaf_lower (the compiled bound of an exact affine predicate, used on every step) against
+    specbound.lower_bound on random zonotopes with input rows beyond nx, a-priori boxes that cut them or not, and
+    float and interval coefficients: equal to rounding, and below h at sampled points of the set."""
+    import sympy
+
+    from rc_verifier.core.reach import specbound
+    from rc_verifier.core.spec import Atom, Predicate, Spec
+
+    fn = stepjit.load()
+    assert fn is not None, stepjit.ERRORS
+    monkeypatch.setattr(stepjit.SWITCH, "fn", fn)  # in use, as in a reach run that switched
+    x, y, w = sympy.symbols("x y w")
+    exprs = [sympy.Float(2.75) - y, 3 * x - y / 3 + 1, sympy.Float(0.5) * x + w - 2, sympy.Integer(4) - x]
+    rng = np.random.default_rng(21)
+    compared = 0
+    for k in range(60):
+        expr = exprs[k % len(exprs)]
+        pb = specbound.compile_spec(Spec(Atom("always", Predicate(expr, "h"))), [x, y, w])[0]
+        leaf = specbound.fast_leaf(pb)
+        assert leaf is not None, expr
+        nx, big = 3, 3 + int(rng.integers(0, 3))  # the step's zonotope also has input rows
+        c = rng.normal(size=big)
+        g = rng.normal(scale=10.0 ** rng.uniform(-3, 0), size=(big, int(rng.integers(0, 12))))
+        if g.shape[1]:
+            g[:, rng.integers(0, g.shape[1])] = 0.0  # a zero generator (dropped by project)
+        z = Zonotope(c, g)
+        zlo, zhi = z.box()
+        cut = rng.uniform(0, 1, size=nx) * (zhi[:nx] - zlo[:nx]) * (k % 2)
+        alo, ahi = zlo[:nx] + cut * rng.uniform(0, 0.5), zhi[:nx] - cut * rng.uniform(0, 0.5)
+        ref = specbound.lower_bound(pb, z.project(slice(0, nx)), alo, ahi, 0.0, 0.1)
+        got = stepjit.leaf_lower(c, g, alo, ahi, nx, leaf)
+        assert got is not None
+        assert got == pytest.approx(ref, rel=1e-12, abs=1e-12), (expr, got, ref)
+        pts = c[:, None] + g @ rng.uniform(-1, 1, size=(g.shape[1], 200))
+        inside = np.all((pts[:nx] >= alo[:, None]) & (pts[:nx] <= ahi[:, None]), axis=0)
+        f = sympy.lambdify((x, y, w), expr, "numpy")
+        vals = np.broadcast_to(np.asarray(f(pts[0], pts[1], pts[2]), dtype=float), (pts.shape[1],))
+        assert np.all(vals[inside] >= got), expr
+        compared += 1
+    assert compared == 60
+

@@ -63,12 +63,16 @@ PROBE_QUICK = 0.3
 PROBE_PATIENCE = 3
 #: reach is tried first with coarse steps (cheap: compiled, it proves Laub-Loomis W = 0.01 and the 12-state
 #: quadrotors in a fraction of a second) for at most this long and this share of what is left, then with its
-#: default steps, which most problems need (van der Pol at 0.0625 s does not split into provable parts)
-COARSE_REACH = Reach(max_step=0.125)
+#: default steps, which most problems need (van der Pol at 0.0625 s does not split into provable parts).
+#: Its proofs are single parts (Laub-Loomis W = 0.01, the quadrotors D = 0.1 and 0.4); where the coarse steps cannot
+#: prove the whole set, splitting at them did not pay (Laub-Loomis W = 0.05 split into 55 parts for its whole
+#: 1.5 s cap, then the default steps proved it in 3 parts and 1.3 s), so it stops at max_parts
+COARSE_REACH = Reach(max_step=0.125, max_parts=4)
 COARSE_REACH_CAP, COARSE_REACH_SHARE = 1.5, 0.1
 #: the second reach attempt may split the initial set into this many parts (reach's default stops at 64): the
-#: time limit bounds it anyway, and van der Pol mu = 2 needs 108 parts at the default step
-REACH = Reach(max_parts=1024)
+#: time limit bounds it anyway (a part done with keeps ~12 KB, its start set). Van der Pol mu = 2 needs 108 parts at
+#: the default step, cvdp23 1,886 (proven in 607 s, g ≥ 3.0e-5; at the old 1,024 no time limit could prove it)
+REACH = Reach(max_parts=16384)
 #: reach's compiled step is loaded before the first reach attempt when at least this much time is left (s)
 PRELOAD_STEP_MIN_LEFT = 3.0
 #: reach's share of what is left after the probe (the adaptive search gets the rest): most of it, as on the

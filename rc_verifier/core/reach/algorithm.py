@@ -21,12 +21,12 @@ from ..result import Verdict, VerificationResult
 from . import enclosure, stepjit
 from .lift import PIECES, LiftFailure, describe_lift, relift
 from .model import Model, build_model
-from .specbound import PredicateBound, compile_spec, lower_bound
+from .specbound import PredicateBound, compile_spec, fast_leaf, lower_bound
 from .zonotope import U, Zonotope, reduce_girard, safe_up
 
 DEFAULTS: dict[str, Any] = {
     "max_step": 0.02,  # largest time step (s); the segment is cut into 2^p equal steps
-    "max_order": 60,  # generators per dimension kept by Girard's reduction (60: vdp1 5 parts, lalo_W005 12, against 6 and 15 at 30)
+    "max_order": 120,  # generators per dimension kept by Girard's reduction (docs/reach.md, Order)
     "max_parts": 64,  # most initial sub-boxes (splitting)
     "max_halvings": 6,  # a step that cannot be validated is halved at most this often
     "refine": 1,  # passes that tighten each step's box by its time-interval enclosure (0: none)
@@ -174,6 +174,7 @@ def run_part(run: _Run, start: Start) -> PartResult:
     running = start.running.copy()
     where_t = start.where_t.copy()
     is_always = np.array([p.kind == "always" for p in run.preds], dtype=bool)
+    leaves = [fast_leaf(p) if p.kind != "final" else None for p in run.preds]
     z = start.z
     # X enlarged by 1e-8 of its width: outward rounding alone must not fail a state on X's boundary
     slack = X_SLACK * prob.state_box.widths
@@ -233,11 +234,17 @@ def run_part(run: _Run, start: Start) -> PartResult:
                 run.record.append((t0, hh, st.during.project(slice(0, nx)), alo, ahi, st.end.project(slice(0, nx))))
             t_lo, _ = _widen_time(t0)
             _, t_hi = _widen_time(t0 + hh)
-            during = st.during.project(slice(0, nx))
+            during: Zonotope | None = None
             for a, pb in enumerate(run.preds):
                 if pb.kind == "final":
                     continue
-                lb = lower_bound(pb, during, alo, ahi, t_lo, t_hi)
+                # an exact affine predicate's bound, compiled (lower_bound's value, ~40 % of a cvdp23 step on numpy)
+                leaf = leaves[a]
+                lb = stepjit.leaf_lower(st.during.c, st.during.g, alo, ahi, nx, leaf) if leaf is not None else None
+                if lb is None:
+                    if during is None:
+                        during = st.during.project(slice(0, nx))
+                    lb = lower_bound(pb, during, alo, ahi, t_lo, t_hi)
                 if pb.kind == "always" and lb < running[a]:
                     running[a], where_t[a] = lb, t0
                 elif pb.kind == "eventually" and lb > running[a]:
@@ -256,7 +263,8 @@ def run_part(run: _Run, start: Start) -> PartResult:
             # sensitivity (for choosing a split direction only; not part of the proof)
             phi = st.linear[:n, :n] @ phi
             res.seg_linear[-1] = st.linear[:n, :n] @ res.seg_linear[-1]
-            res.last_size = float(st.end.project(slice(0, n)).radius().sum())
+            if SPLIT_SIZE > 0:  # only _split's choice of where to split reads it
+                res.last_size = float(st.end.project(slice(0, n)).radius().sum())
             try:
                 end = st.end if model.lift is None else relift(model.lift, st.end, nx)
             except LiftFailure as exc:

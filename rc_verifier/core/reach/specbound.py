@@ -76,6 +76,19 @@ def _time_cols(lo: np.ndarray, hi: np.ndarray, t0: float, t1: float) -> tuple[np
             np.append(hi, np.nextafter(t1, np.inf)).reshape(-1, 1))
 
 
+def fast_leaf(pb: PredicateBound) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, bool] | None:
+    """For an affine predicate whose pieces' bound is exact (lower_bound then returns it alone): its leaf's state
+    indices, coefficients, their radii, b's lower end and whether the coefficients spread, as the compiled bound
+    (stepjit.leaf_lower) takes them; None for any other predicate."""
+    leaf = pb.pieces
+    if leaf is None or leaf.op != "leaf" or not leaf.exact_lo or leaf.a_mid is None or leaf.a_rad is None \
+            or leaf.idx is None:
+        return None
+    idx = np.ascontiguousarray(leaf.idx, dtype=np.int64)
+    return (idx, np.ascontiguousarray(leaf.a_mid[idx], dtype=np.float64),
+            np.ascontiguousarray(leaf.a_rad[idx], dtype=np.float64), float(leaf.b[0]), bool(leaf.spread))
+
+
 def lower_bound(pb: PredicateBound, z: Zonotope, box_lo: np.ndarray, box_hi: np.ndarray, t0: float, t1: float) -> float:
     """A lower bound of h(x, τ) over x ∈ z ∩ [box_lo, box_hi], τ ∈ [t0, t1] (x-part only; n coordinates)."""
     zlo, zhi = z.box()

@@ -340,6 +340,75 @@ def _quadratic(hlo, hhi, zc, zg, zs, dist, lin_err, hidx, n, order):
 
 
 @_jit
+def leaf_lower(c, g, alo, ahi, nx, idx, a, rad, b_lo, spread_on):
+    """specbound.lower_bound of an affine predicate a·x + b (a ∈ a ± rad) whose support-function bound is exact
+    (piecewise._leaf_bounds' lower side), over the zonotope (c, g)'s first nx rows intersected with [alo, ahi]:
+    the same operations on the same values, in loop order (the γ terms hold for any order)."""
+    zlo = np.empty(nx)
+    zhi = np.empty(nx)
+    empty = False
+    for i in range(nx):
+        s = 0.0
+        for j in range(g.shape[1]):
+            s += abs(g[i, j])
+        r = _su(s) if g.shape[1] > 0 else 0.0
+        lo_i = _nmax(math.nextafter(c[i] - r, NINF), alo[i])
+        hi_i = _nmin(math.nextafter(c[i] + r, PINF), ahi[i])
+        if lo_i > hi_i:
+            empty = True
+        zlo[i] = lo_i
+        zhi[i] = hi_i
+    if empty:  # cannot happen for valid enclosures: the a-priori box alone, as lower_bound does
+        for i in range(nx):
+            zlo[i] = alo[i]
+            zhi[i] = ahi[i]
+    for i in range(nx):  # the centre is in the box (lower_bound's mean-value segment)
+        zlo[i] = _nmin(zlo[i], c[i])
+        zhi[i] = _nmax(zhi[i], c[i])
+    k = idx.size
+    if k == 0:
+        low = b_lo
+    else:
+        gamma = (k + 2) * _U
+        centre = 0.0
+        abs_c = 0.0
+        abs_g = 0.0
+        wide = 0.0
+        t_sum = 0.0
+        t_abs = 0.0
+        for q in range(k):
+            i = idx[q]
+            centre += a[q] * c[i]
+            abs_c += abs(a[q]) * abs(c[i])
+            row = 0.0
+            for j in range(g.shape[1]):
+                row += abs(g[i, j])
+            abs_g += abs(a[q]) * row
+            wide += rad[q] * _nmax(abs(zlo[i]), abs(zhi[i]))
+            t = a[q] * zlo[i] if a[q] > 0 else a[q] * zhi[i]
+            t_sum += t
+            t_abs += abs(t)
+        spread = 0.0
+        for j in range(g.shape[1]):
+            d = 0.0
+            for q in range(k):
+                d += a[q] * g[idx[q], j]
+            spread += abs(d)
+        spread = _su(spread)
+        err = _su(gamma * (abs_c + abs_g))
+        wide = _su(wide) if spread_on else 0.0
+        sup_lo = math.nextafter(centre - spread - err, NINF)
+        box_lo = math.nextafter(t_sum - _su(gamma * t_abs), NINF)
+        best = sup_lo
+        if box_lo > best:  # Python's max(sup_lo, box_lo), NaN included
+            best = box_lo
+        low = math.nextafter(math.nextafter(best - wide, NINF) + b_lo, NINF)
+    if low != low or low == PINF or low == NINF:
+        return NINF
+    return low
+
+
+@_jit
 def _mid_rad(lo, hi):
     mid = 0.5 * (lo + hi)
     rad = np.empty(lo.size)
@@ -644,6 +713,7 @@ def is_cached() -> bool:
 
 _LOADED: list[Callable[..., Any] | None] = []
 _REDUCE: list[Callable[..., Any]] = []
+_LEAF: list[Callable[..., Any]] = []
 
 
 def reduce_girard(c: np.ndarray, g: np.ndarray, max_order: float) -> np.ndarray | None:
@@ -652,6 +722,19 @@ def reduce_girard(c: np.ndarray, g: np.ndarray, max_order: float) -> np.ndarray 
     if SWITCH.fn is None or not _REDUCE:
         return None
     return _REDUCE[0](np.ascontiguousarray(g, dtype=np.float64), float(max_order))
+
+
+def leaf_lower(c: np.ndarray, g: np.ndarray, alo: np.ndarray, ahi: np.ndarray, nx: int,
+               leaf: tuple[np.ndarray, np.ndarray, np.ndarray, float, bool]) -> float | None:
+    """specbound.lower_bound of an exact affine predicate (``leaf``: specbound.fast_leaf's indices, coefficients,
+    their radii, b's lower end, whether the coefficients spread) over the zonotope's first nx rows and the a-priori
+    box, compiled; None while the compiled step is not in use (then call lower_bound)."""
+    if SWITCH.fn is None or not _LEAF:
+        return None
+    idx, a, rad, b_lo, spread = leaf
+    return float(_LEAF[0](np.ascontiguousarray(c, dtype=np.float64), np.ascontiguousarray(g, dtype=np.float64),
+                          np.ascontiguousarray(alo, dtype=np.float64), np.ascontiguousarray(ahi, dtype=np.float64),
+                          int(nx), idx, a, rad, float(b_lo), bool(spread)))
 
 
 def load() -> Callable[..., Any] | None:
@@ -668,7 +751,10 @@ def load() -> Callable[..., Any] | None:
                 fn = module.step
                 _smoke(fn)  # compiles (or loads) the one signature used
                 module._reduce(np.ones((1, 2)), 1.0)  # and reduce_girard's (called from Python too)
+                one = np.zeros(1)
+                module.leaf_lower(one, np.ones((1, 2)), one, one, 1, np.zeros(1, dtype=np.int64), one, one, 0.0, False)
                 _REDUCE.append(module._reduce)
+                _LEAF.append(module.leaf_lower)
                 LOAD_LOG.append((time.perf_counter() - started, warm))
             except Exception as exc:  # unwritable cache, compiler error: the numpy step stays
                 ERRORS.append(f"{type(exc).__name__}: {exc}")
