@@ -589,6 +589,14 @@ def test_the_model_cache_is_bounded_as_gains_change() -> None:
     assert isinstance(last.step_args, dict)
 
 
+def test_a_run_stopped_part_way_says_how_long_the_rest_would_take() -> None:
+    """cvdp23 at auto's default 120 s stops with part of X_init proven; the message then forecasts the rest at the
+    pace so far, so a user can choose a time limit (none when too little was proven to tell, or nothing is left)."""
+    line = algorithm._pace(0.6, 100.0)
+    assert "60 % in 100 s" in line and "about 67 s more" in line, line
+    assert algorithm._pace(0.01, 100.0) == "" and algorithm._pace(1.0, 100.0) == "" and algorithm._pace(0.5, 0.0) == ""
+
+
 def test_an_undecided_result_says_where_in_x_init_the_unproven_parts_lie() -> None:
     """ẋ = −x from x0 ∈ [0, 2] with always x ≤ 1.5: every x0 ≤ 1.5 is provable, x0 > 1.5 is not; the parts
     left unproven when reach runs out of parts lie in x0 ∈ [1.5 − a part's width, 2], and the result says so."""

@@ -409,6 +409,16 @@ def _open_region(problem: Problem, unproven: list[Start]) -> tuple[dict[str, lis
                     + (f", and {later} starting after t = 0" if later else "") + ")")
 
 
+def _pace(fraction: float, seconds: float) -> str:
+    """Where a run stopped part-way with parts still being proven: how long the rest would take at the pace so far
+    (a forecast, not a promise: the parts left may be harder or split more), so a user can choose a time limit."""
+    if not (0.05 <= fraction < 1.0) or seconds <= 0:
+        return ""
+    more = seconds * (1.0 - fraction) / fraction
+    return (f"; at the pace so far ({100 * fraction:.3g} % in {seconds:.3g} s) the rest would take about {more:.2g} s "
+            "more with a longer time limit")
+
+
 def verify_reach_impl(problem: Problem, eps: float, time_limit: float | None, budget: float | None,
                       cancel: Callable[[], bool] | None, progress: Callable[[float, int], None] | None,
                       options: dict[str, Any]) -> VerificationResult:
@@ -538,7 +548,7 @@ def verify_reach_impl(problem: Problem, eps: float, time_limit: float | None, bu
     elif stopped:
         message = (f"reach: stopped at the {stopped} after {run.steps} steps; {len(finished)} of {parts_total} part(s) "
                    f"proven ({100 * run.done_fraction:.3g} % of X_init), last part reached t = {coverage['time_reached']:.4g}"
-                   f"{open_note}")
+                   f"{open_note}{_pace(run.done_fraction, wall)}")
         verdict = Verdict.INCONCLUSIVE
     else:
         verdict = Verdict.INCONCLUSIVE
