@@ -595,6 +595,12 @@ def test_a_run_stopped_part_way_says_how_long_the_rest_would_take() -> None:
     line = algorithm._pace(0.6, 100.0)
     assert "60 % in 100 s" in line and "about 67 s more" in line, line
     assert algorithm._pace(0.01, 100.0) == "" and algorithm._pace(1.0, 100.0) == "" and algorithm._pace(0.5, 0.0) == ""
+    # a run stopped by its step budget gets no forecast: its message must be the same on every machine (a region
+    # paving compares the serial and the Dask runs' messages), and more time would not help it
+    cfg = dict(NONLINEAR["vdp"][0], initial={"x": [1.0, 1.7], "y": [2.35, 2.45]})
+    res = verify_reach(problem_from_config(cfg), 0.05, max_step=0.0625, max_parts=32, third=0, budget=400)
+    assert "stopped at the budget" in res.message and "pace" not in res.message, res.message
+    assert (res.coverage or {})["parts_proven"] >= 1
 
 
 def test_an_undecided_result_says_where_in_x_init_the_unproven_parts_lie() -> None:

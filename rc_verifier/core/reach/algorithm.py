@@ -548,7 +548,7 @@ def verify_reach_impl(problem: Problem, eps: float, time_limit: float | None, bu
     elif stopped:
         message = (f"reach: stopped at the {stopped} after {run.steps} steps; {len(finished)} of {parts_total} part(s) "
                    f"proven ({100 * run.done_fraction:.3g} % of X_init), last part reached t = {coverage['time_reached']:.4g}"
-                   f"{open_note}{_pace(run.done_fraction, wall)}")
+                   f"{open_note}{_pace(run.done_fraction, wall) if stopped == 'time limit' else ''}")
         verdict = Verdict.INCONCLUSIVE
     else:
         verdict = Verdict.INCONCLUSIVE
