@@ -71,7 +71,7 @@ COARSE_REACH = Reach(max_step=0.125, max_parts=4)
 COARSE_REACH_CAP, COARSE_REACH_SHARE = 1.5, 0.1
 #: the second reach attempt may split the initial set into this many parts (reach's default stops at 64): the
 #: time limit bounds it anyway (a part done with keeps ~12 KB, its start set). Van der Pol mu = 2 needs 108 parts at
-#: the default step, cvdp23 1,886 (proven in 607 s, g ≥ 3.0e-5; at the old 1,024 no time limit could prove it)
+#: the default step, cvdp23 1,182 (the plain command proves it in 172 s; at the old 1,024 no time limit could)
 REACH = Reach(max_parts=16384)
 #: reach's compiled step is loaded before the first reach attempt when at least this much time is left (s)
 PRELOAD_STEP_MIN_LEFT = 3.0

@@ -238,7 +238,7 @@ def run_part(run: _Run, start: Start) -> PartResult:
             for a, pb in enumerate(run.preds):
                 if pb.kind == "final":
                     continue
-                # an exact affine predicate's bound, compiled (lower_bound's value, ~40 % of a cvdp23 step on numpy)
+                # an exact affine predicate's bound, compiled (lower_bound's value; in Python it was ~40 % of a cvdp23 step)
                 leaf = leaves[a]
                 lb = stepjit.leaf_lower(st.during.c, st.during.g, alo, ahi, nx, leaf) if leaf is not None else None
                 if lb is None:

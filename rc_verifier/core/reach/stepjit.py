@@ -346,12 +346,12 @@ def leaf_lower(c, g, alo, ahi, nx, idx, a, rad, b_lo, spread_on):
     the same operations on the same values, in loop order (the γ terms hold for any order)."""
     zlo = np.empty(nx)
     zhi = np.empty(nx)
+    rows = np.zeros(nx)  # Σ_j |g_ij|: the box's radius and the leaf's rounding term both use it
     empty = False
     for i in range(nx):
-        s = 0.0
         for j in range(g.shape[1]):
-            s += abs(g[i, j])
-        r = _su(s) if g.shape[1] > 0 else 0.0
+            rows[i] += abs(g[i, j])
+        r = _su(rows[i]) if g.shape[1] > 0 else 0.0
         lo_i = _nmax(math.nextafter(c[i] - r, NINF), alo[i])
         hi_i = _nmin(math.nextafter(c[i] + r, PINF), ahi[i])
         if lo_i > hi_i:
@@ -380,10 +380,7 @@ def leaf_lower(c, g, alo, ahi, nx, idx, a, rad, b_lo, spread_on):
             i = idx[q]
             centre += a[q] * c[i]
             abs_c += abs(a[q]) * abs(c[i])
-            row = 0.0
-            for j in range(g.shape[1]):
-                row += abs(g[i, j])
-            abs_g += abs(a[q]) * row
+            abs_g += abs(a[q]) * rows[i]
             wide += rad[q] * _nmax(abs(zlo[i]), abs(zhi[i]))
             t = a[q] * zlo[i] if a[q] > 0 else a[q] * zhi[i]
             t_sum += t
